@@ -1,0 +1,10 @@
+//! Pure wire formats of tabletcal. Nothing here touches a socket, a clock or a
+//! logger: bytes and JSON go in, typed values come out, and back.
+//!
+//! # Layout
+//! - [`layout`]: where the tablet page draws its landmarks (CSS px) and how CSS px
+//!   convert to millimetres on a given screen. Shared by the page protocol, the
+//!   vision module (blob ↔ landmark assignment) and the calibration datasets.
+#![deny(missing_docs)]
+
+pub mod layout;

@@ -1,0 +1,50 @@
+//! The `tabletcal` command line: argument definitions (clap) and dispatch to one
+//! module per subcommand. Each subcommand writes its human output to the writer it
+//! is given, so tests can run it in-process.
+
+use std::io::Write;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod sim_cell;
+
+/// Exit status for bad input (a broken dataset, an invalid flag value).
+pub const EXIT_BAD_INPUT: u8 = 2;
+
+/// Calibrate a robot's eye-in-hand camera and a pen tool with a tablet computer.
+///
+/// The daemon serves the tablet page and the operator console, talks to the DENSO
+/// controller over b-CAP and to the camera; `calibrate` fits a recorded dataset.
+/// Every part has a simulated stand-in, so the whole workflow runs without
+/// hardware.
+#[derive(Debug, Parser)]
+#[command(name = "tabletcal", version, about, long_about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print the simulated cell's ground truth (camera in hand, pen tip, tablet
+    /// pose, intrinsics, screen, layout) and where the camera sees each landmark.
+    SimCell(sim_cell::Args),
+}
+
+/// Runs a parsed command line, writing its output to `out`.
+pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
+    let result = match cli.command {
+        Command::SimCell(args) => sim_cell::run(&args, out),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            // `{:#}` prints the whole anyhow chain on one line.
+            eprintln!("tabletcal: error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

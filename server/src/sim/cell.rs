@@ -1,0 +1,323 @@
+//! The ground-truth cell of the simulation: where the camera sits on the hand,
+//! where the pen tip is, where the tablet lies, what the camera and the screen
+//! are. Pure geometry; the noise models live with the simulators that use it.
+//!
+//! The default, [`Cell::paper`], is the paper's fitted six-DoF cell (the
+//! reproduced optimum of `model.md`), completed with the out-of-plane numbers the
+//! paper's planar model cannot see (camera height on the hand, pen length, tablet
+//! height), chosen so that the centre landmark is seen at the paper's depth.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use protocol::layout::{Layout, Screen};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{DensoPose, Intrinsics};
+
+/// The six-DoF model's parameters (the paper's Table 5 names, mm and degrees).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SixDof {
+    /// Camera x offset in the hand frame, mm.
+    pub xc: f64,
+    /// Camera y offset in the hand frame, mm.
+    pub yc: f64,
+    /// Camera rotation about x (added to 180°), degrees.
+    pub ac: f64,
+    /// Camera rotation about y (added to 180°), degrees.
+    pub bc: f64,
+    /// Camera rotation about z, degrees.
+    pub gc: f64,
+    /// Pen tip x in the hand frame, mm.
+    pub xp: f64,
+    /// Pen tip y in the hand frame, mm.
+    pub yp: f64,
+    /// Tablet rotation about x (added to 180°), degrees.
+    pub at: f64,
+    /// Tablet rotation about y, degrees.
+    pub bt: f64,
+    /// Tablet rotation about z, degrees.
+    pub gt: f64,
+    /// Tablet origin (page top-left) x in the base frame, mm.
+    pub xt: f64,
+    /// Tablet origin (page top-left) y in the base frame, mm.
+    pub yt: f64,
+}
+
+impl SixDof {
+    /// The reproduced six-DoF stage-1 optimum on the paper's data (`model.md`).
+    pub const PAPER_OPTIMUM: SixDof = SixDof {
+        xc: -2.045,
+        yc: 34.092,
+        ac: -0.495,
+        bc: 0.481,
+        gc: 0.73,
+        xp: -0.468,
+        yp: -22.27,
+        at: 1.53,
+        bt: -11.943,
+        gt: -1.265,
+        xt: 193.342,
+        yt: 31.627,
+    };
+}
+
+/// Everything the simulation knows to be true about a cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cell {
+    /// The hand pose at which the camera takes the calibration frame.
+    pub capture_pose: DensoPose,
+    /// The camera in the hand frame (hand→camera), as a DENSO-style pose.
+    pub hand_to_camera: DensoPose,
+    /// The camera's intrinsics.
+    pub intrinsics: Intrinsics,
+    /// The pen tip in the hand frame, mm.
+    pub pen_tip: [f64; 3],
+    /// The tablet page's frame in the base frame (base→tablet): origin at the
+    /// page's top-left, x right, y down, z into the screen.
+    pub base_to_tablet: DensoPose,
+    /// The tablet's screen.
+    pub screen: Screen,
+    /// The landmarks the page draws.
+    pub layout: Layout,
+}
+
+/// Where a pen tip is relative to the screen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScreenPoint {
+    /// Page x of the tip's foot on the screen plane, CSS px.
+    pub x: f64,
+    /// Page y of the tip's foot on the screen plane, CSS px.
+    pub y: f64,
+    /// Height of the tip above the screen, mm (negative: pressed into it).
+    pub height: f64,
+}
+
+impl Cell {
+    /// Camera height below the flange along the hand's z axis in the paper-like
+    /// cell, mm (not observable by the planar model).
+    pub const PAPER_CAMERA_Z: f64 = 40.0;
+    /// Pen tip distance below the flange along the hand's z axis, mm.
+    pub const PAPER_PEN_Z: f64 = 150.0;
+    /// Depth at which the camera sees the centre landmark (Table 2, m = 4), mm.
+    pub const PAPER_CENTRE_DEPTH: f64 = 169.2;
+
+    /// The paper's cell: the six-DoF optimum on the paper's capture pose,
+    /// intrinsics, Surface Pro 7 and 3×3 snake layout.
+    pub fn paper() -> Self {
+        Self::from_six_dof(
+            &SixDof::PAPER_OPTIMUM,
+            DensoPose::new(320.0, -70.0, 290.0, 180.0, 0.0, 180.0),
+            Intrinsics::PAPER_SR300,
+            Screen::SURFACE_PRO_7,
+            Layout::paper(),
+            (
+                Self::PAPER_CAMERA_Z,
+                Self::PAPER_PEN_Z,
+                Self::PAPER_CENTRE_DEPTH,
+            ),
+        )
+    }
+
+    /// A cell whose planar geometry is the six-DoF model `p`. The out-of-plane
+    /// numbers are `(camera_z, pen_z, centre_depth)`: camera and pen tip offsets
+    /// along the hand's z axis, and the depth at which the capture pose sees the
+    /// layout's centre, which fixes the tablet's height.
+    pub fn from_six_dof(
+        p: &SixDof,
+        capture_pose: DensoPose,
+        intrinsics: Intrinsics,
+        screen: Screen,
+        layout: Layout,
+        (camera_z, pen_z, centre_depth): (f64, f64, f64),
+    ) -> Self {
+        let mut cell = Self {
+            capture_pose,
+            hand_to_camera: DensoPose::new(p.xc, p.yc, camera_z, p.ac + 180.0, p.bc + 180.0, p.gc),
+            intrinsics,
+            pen_tip: [p.xp, p.yp, pen_z],
+            base_to_tablet: DensoPose::new(p.xt, p.yt, 0.0, p.at + 180.0, p.bt, p.gt),
+            screen,
+            layout,
+        };
+        // Depth is affine in the tablet height: two evaluations fix it.
+        let (cx, cy) = cell.layout_centre();
+        let depth_at = |cell: &Cell| cell.camera_point_at_capture(cx, cy).z;
+        let d0 = depth_at(&cell);
+        cell.base_to_tablet.z = 1.0;
+        let d1 = depth_at(&cell);
+        cell.base_to_tablet.z = (centre_depth - d0) / (d1 - d0);
+        cell
+    }
+
+    /// Mean landmark position of the layout, CSS px.
+    pub fn layout_centre(&self) -> (f64, f64) {
+        let n = self.layout.len().max(1) as f64;
+        let sx: f64 = self.layout.landmarks.iter().map(|l| l.x).sum();
+        let sy: f64 = self.layout.landmarks.iter().map(|l| l.y).sum();
+        (sx / n, sy / n)
+    }
+
+    /// The pen tip in the hand frame.
+    pub fn pen_tip(&self) -> Vector3<f64> {
+        Vector3::from(self.pen_tip)
+    }
+
+    /// A page point (CSS px) in the base frame, mm.
+    pub fn page_to_base(&self, x_css: f64, y_css: f64) -> Point3<f64> {
+        let k = self.screen.mm_per_css_px();
+        self.base_to_tablet.to_isometry() * Point3::new(k * x_css, k * y_css, 0.0)
+    }
+
+    /// A base-frame point relative to the screen: its foot on the page (CSS px)
+    /// and its height above the screen surface (mm).
+    pub fn base_to_page(&self, p: &Point3<f64>) -> ScreenPoint {
+        let k = self.screen.mm_per_css_px();
+        let q = self.base_to_tablet.to_isometry().inverse() * p;
+        // The tablet's z points into the screen, so "above" is −z.
+        ScreenPoint {
+            x: q.x / k,
+            y: q.y / k,
+            height: -q.z,
+        }
+    }
+
+    /// The base→camera transform when the hand is at `hand`.
+    pub fn base_to_camera(&self, hand: &DensoPose) -> Isometry3<f64> {
+        hand.to_isometry() * self.hand_to_camera.to_isometry()
+    }
+
+    /// A page point (CSS px) in the camera frame at the capture pose, mm.
+    pub fn camera_point_at_capture(&self, x_css: f64, y_css: f64) -> Point3<f64> {
+        self.base_to_camera(&self.capture_pose).inverse() * self.page_to_base(x_css, y_css)
+    }
+
+    /// Where the camera at the capture pose sees a page point: (u, v) in px and
+    /// the depth in mm, or `None` when it is behind the camera.
+    pub fn image_of_page_point(&self, x_css: f64, y_css: f64) -> Option<(f64, f64, f64)> {
+        self.intrinsics
+            .project(&self.camera_point_at_capture(x_css, y_css))
+    }
+
+    /// The pen tip in the base frame with the hand at `hand`, mm.
+    pub fn pen_tip_in_base(&self, hand: &DensoPose) -> Point3<f64> {
+        hand.to_isometry() * Point3::from(self.pen_tip())
+    }
+
+    /// The hand pose, looking down at yaw `phi_deg` (the paper's φ), that puts the
+    /// pen tip on the page point (x, y) CSS px, `height` mm above the screen.
+    pub fn hand_pose_touching(
+        &self,
+        x_css: f64,
+        y_css: f64,
+        phi_deg: f64,
+        height: f64,
+    ) -> DensoPose {
+        let target = self.page_to_base(x_css, y_css);
+        // "Above" the screen is along the screen's outward normal, −z of the tablet.
+        let normal = self.base_to_tablet.rotation() * -Vector3::z();
+        let tip = target + normal * height;
+        let orientation = DensoPose::downward(0.0, 0.0, 0.0, phi_deg);
+        let hand = tip - orientation.rotation() * self.pen_tip();
+        DensoPose::downward(hand.x, hand.y, hand.z, phi_deg)
+    }
+}
+
+impl Default for Cell {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Table 2 of the paper: (u, v, z, x_r, y_r, Δx, Δy) for m = 0..8.
+    const TABLE2: [[f64; 7]; 9] = [
+        [119.0, 105.0, 168.2, 289.0, 1.0, -3.0, 1.0],
+        [339.0, 108.0, 168.6, 347.0, 8.0, -2.0, 3.0],
+        [558.0, 109.0, 167.7, 403.0, 14.0, -1.0, 5.0],
+        [556.0, 246.0, 167.5, 395.0, -20.0, -1.0, 4.0],
+        [338.0, 244.0, 169.2, 327.0, -17.0, -3.0, -1.0],
+        [119.0, 242.0, 168.7, 257.0, -16.0, 3.0, 3.0],
+        [118.0, 379.0, 168.6, 249.0, -59.0, 2.0, 0.0],
+        [337.0, 379.0, 170.2, 305.0, -67.0, -1.0, 3.0],
+        [554.0, 381.0, 168.9, 363.0, -77.0, 1.0, 2.0],
+    ];
+
+    #[test]
+    fn centre_landmark_is_seen_at_the_paper_depth_and_place() {
+        let cell = Cell::paper();
+        let (u, v, z) = cell.image_of_page_point(720.0, 350.0).unwrap();
+        assert!((z - Cell::PAPER_CENTRE_DEPTH).abs() < 1e-9, "depth {z}");
+        let [pu, pv, ..] = TABLE2[4];
+        assert!((u - pu).abs() < 3.0 && (v - pv).abs() < 3.0, "({u}, {v})");
+    }
+
+    #[test]
+    fn every_landmark_is_in_view() {
+        let cell = Cell::paper();
+        for l in &cell.layout.landmarks {
+            let (u, v, z) = cell.image_of_page_point(l.x, l.y).unwrap();
+            assert!(
+                cell.intrinsics.contains(u, v),
+                "landmark {} at ({u}, {v})",
+                l.id
+            );
+            assert!(
+                (140.0..200.0).contains(&z),
+                "landmark {} at depth {z}",
+                l.id
+            );
+        }
+    }
+
+    #[test]
+    fn touch_poses_reproduce_the_papers_hand_positions() {
+        // The paper's operator touched landmark m + Δ with the hand at (x_r, y_r) and
+        // yaw φ = 90 − 22.5 m; the fitted cell puts the hand within the fit's
+        // residual (f2 ≈ 1 mm mean) of those positions.
+        let cell = Cell::paper();
+        let mut total = 0.0;
+        for (m, row) in TABLE2.iter().enumerate() {
+            let l = cell.layout.landmarks[m];
+            let phi = 90.0 - 22.5 * m as f64;
+            let hand = cell.hand_pose_touching(l.x + row[5], l.y + row[6], phi, 0.0);
+            let err = ((hand.x - row[3]).powi(2) + (hand.y - row[4]).powi(2)).sqrt();
+            assert!(
+                err < 3.0,
+                "landmark {m}: hand ({}, {}) vs ({}, {})",
+                hand.x,
+                hand.y,
+                row[3],
+                row[4]
+            );
+            total += err;
+        }
+        assert!(total / 9.0 < 1.6, "mean {}", total / 9.0);
+    }
+
+    #[test]
+    fn a_touching_pen_tip_is_on_the_screen_at_the_target() {
+        let cell = Cell::paper();
+        for (x, y, phi, h) in [
+            (400.0, 150.0, 90.0, 0.0),
+            (1040.0, 550.0, -90.0, 5.0),
+            (700.0, 300.0, 12.0, -0.3),
+        ] {
+            let hand = cell.hand_pose_touching(x, y, phi, h);
+            let s = cell.base_to_page(&cell.pen_tip_in_base(&hand));
+            assert!((s.x - x).abs() < 1e-9 && (s.y - y).abs() < 1e-9, "{s:?}");
+            assert!((s.height - h).abs() < 1e-9, "{s:?}");
+        }
+    }
+
+    #[test]
+    fn page_and_base_are_inverse() {
+        let cell = Cell::paper();
+        let p = cell.page_to_base(123.0, 456.0);
+        let s = cell.base_to_page(&p);
+        assert!((s.x - 123.0).abs() < 1e-9 && (s.y - 456.0).abs() < 1e-9 && s.height.abs() < 1e-9);
+    }
+}

@@ -1,0 +1,8 @@
+//! The simulated cell: a ground truth that the simulated robot, camera and tablet
+//! share, so that the whole workflow runs without hardware and the tests can
+//! measure the calibration against known answers.
+//!
+//! - [`cell`]: the ground-truth geometry (camera in hand, pen tip, tablet pose,
+//!   intrinsics, screen, layout) and the exact forward models on it.
+
+pub mod cell;
