@@ -3,6 +3,9 @@
 //!
 //! # Layout
 //! - [`geometry`]: rotations in degrees, DENSO poses ↔ transforms, the pinhole camera.
+//! - [`calibration`]: the paper's models, F¹/F², differential evolution and the
+//!   two-stage fit (pure).
+//! - [`dataset`]: the versioned dataset file format and its validation.
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
@@ -10,6 +13,8 @@
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
+pub mod calibration;
 pub mod cli;
+pub mod dataset;
 pub mod geometry;
 pub mod sim;

@@ -1,0 +1,479 @@
+//! The two-stage fit: DE (+ polish) on the stage-1 model, then DE on the two
+//! affine corrections, and the result type with the hand-target mapping (Eq. 25
+//! form). Pure: inputs in, a [`Calibration`] out, progress through a callback.
+
+use std::ops::ControlFlow;
+
+use serde::{Deserialize, Serialize};
+
+use super::de::{self, DeOutcome, DeProgress, DeSettings, StopReason};
+use super::model::{Capture, Kinematics, Model, Problem, Residual, Score};
+use super::stage2::{Affine, STAGE2_PARAMS, Stage2Problem, Stage2Residual};
+use super::{bounds, polish};
+use crate::geometry::{DensoPose, Intrinsics};
+
+/// Why a fit could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// Fewer landmarks than the model can be fitted with.
+    #[error("{have} landmarks are too few for the {model} model (need at least {need})")]
+    TooFewLandmarks {
+        /// Landmarks in the dataset.
+        have: usize,
+        /// Minimum needed.
+        need: usize,
+        /// Model name.
+        model: &'static str,
+    },
+    /// Bounds have the wrong length.
+    #[error("{what} bounds have {have} entries, the model has {need} parameters")]
+    BoundsLength {
+        /// Which stage.
+        what: &'static str,
+        /// Entries given.
+        have: usize,
+        /// Parameters.
+        need: usize,
+    },
+    /// No bounds were given and the data do not allow an estimate.
+    #[error("cannot derive search bounds from these data (degenerate geometry); give bounds")]
+    NoBounds,
+    /// DE rejected its settings or bounds.
+    #[error("{stage}: {source}")]
+    De {
+        /// "stage 1" or "stage 2".
+        stage: &'static str,
+        /// The cause.
+        source: de::DeError,
+    },
+}
+
+/// Minimum landmarks for a fit: the model has 12 parameters and every landmark
+/// gives 4 equations (f1 and f2 in x and y), so 3 would be exactly determined;
+/// 4 leaves some redundancy. Fewer is refused.
+pub const MIN_LANDMARKS: usize = 4;
+
+/// How to fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitSettings {
+    /// The stage-1 model.
+    pub model: Model,
+    /// Stage-1 DE settings (the seed lives here).
+    pub stage1: DeSettings,
+    /// Stage-2 DE settings (same seed by default).
+    pub stage2: DeSettings,
+    /// Stage-1 bounds; `None`: derived from the data ([`bounds::from_data`]).
+    pub bounds: Option<Vec<[f64; 2]>>,
+    /// Stage-2 bounds.
+    pub stage2_bounds: Vec<[f64; 2]>,
+    /// Run stage 2.
+    pub run_stage2: bool,
+}
+
+impl FitSettings {
+    /// The fast default: a small population with a Nelder–Mead polish of the best
+    /// every few generations, stopping when the population has converged.
+    pub fn fast(model: Model, seed: u64) -> Self {
+        FitSettings {
+            model,
+            stage1: DeSettings {
+                population: 32,
+                generations: 600,
+                cr: 0.9,
+                f: 0.5,
+                seed,
+                polish_every: 8,
+                polish_evals: 400,
+                final_polish: true,
+                tol: Some(1e-9),
+            },
+            stage2: DeSettings {
+                population: 24,
+                generations: 400,
+                cr: 0.9,
+                f: 0.5,
+                seed,
+                polish_every: 8,
+                polish_evals: 300,
+                final_polish: true,
+                tol: Some(1e-9),
+            },
+            bounds: None,
+            stage2_bounds: bounds::STAGE2.to_vec(),
+            run_stage2: true,
+        }
+    }
+
+    /// The paper's setting: plain DE with N = G = 10 000 on both stages.
+    pub fn paper(model: Model, seed: u64) -> Self {
+        FitSettings {
+            model,
+            stage1: DeSettings::paper(seed),
+            stage2: DeSettings::paper(seed),
+            bounds: None,
+            stage2_bounds: bounds::STAGE2.to_vec(),
+            run_stage2: true,
+        }
+    }
+}
+
+/// Progress of a fit, after each DE generation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// 1 or 2.
+    pub stage: u8,
+    /// The DE generation's figures.
+    pub de: DeProgress,
+}
+
+/// A parameter with its name, unit and value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NamedValue {
+    /// Name as in the paper's tables.
+    pub name: String,
+    /// `mm`, `deg` or `1`.
+    pub unit: String,
+    /// Value.
+    pub value: f64,
+}
+
+/// How DE ended.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// Generations run.
+    pub generations: usize,
+    /// Objective evaluations.
+    pub evaluations: u64,
+    /// Why it stopped.
+    pub stop: StopReason,
+}
+
+impl From<&DeOutcome> for RunInfo {
+    fn from(o: &DeOutcome) -> Self {
+        RunInfo {
+            generations: o.generations,
+            evaluations: o.evaluations,
+            stop: o.stop,
+        }
+    }
+}
+
+/// Stage 1's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stage1 {
+    /// Named parameters.
+    pub parameters: Vec<NamedValue>,
+    /// The raw parameter vector (model order).
+    pub vector: Vec<f64>,
+    /// The bounds used.
+    pub bounds: Vec<[f64; 2]>,
+    /// f1, f2, F¹ (mm).
+    pub score: Score,
+    /// Per-landmark residuals.
+    pub residuals: Vec<Residual>,
+    /// The kinematics of the fitted parameters.
+    pub kinematics: Kinematics,
+    /// DE's figures.
+    pub run: RunInfo,
+}
+
+/// Stage 2's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stage2 {
+    /// Named parameters (X1, Y1, th1, Sx1, Sy1, X2, …).
+    pub parameters: Vec<NamedValue>,
+    /// A1 (camera → tablet correction).
+    pub a1: Affine,
+    /// A2 (hand-target correction).
+    pub a2: Affine,
+    /// A1's centre, base mm.
+    pub centre1: [f64; 2],
+    /// A2's centre, base mm.
+    pub centre2: [f64; 2],
+    /// f1, f2, F² (mm).
+    pub score: Score,
+    /// Per-landmark residuals.
+    pub residuals: Vec<Stage2Residual>,
+    /// DE's figures.
+    pub run: RunInfo,
+}
+
+/// The predicted touching error (mean f2 residual) in mm and tablet CSS px.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TouchError {
+    /// mm.
+    pub mm: f64,
+    /// CSS px (mm / k).
+    pub px: f64,
+}
+
+/// A fitted calibration: what the fit found and how to use it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The model and the settings used (seed included).
+    pub settings: FitSettings,
+    /// The seed.
+    pub seed: u64,
+    /// The capture pose the camera points refer to.
+    pub capture: Capture,
+    /// The camera intrinsics.
+    pub intrinsics: Intrinsics,
+    /// mm per CSS px.
+    pub mm_per_css_px: f64,
+    /// Stage 1.
+    pub stage1: Stage1,
+    /// Stage 2, when run.
+    pub stage2: Option<Stage2>,
+    /// Predicted touching error after stage 1 (in-sample: the fitting landmarks).
+    pub touch_error_stage1: TouchError,
+    /// Predicted touching error after stage 2, when run.
+    pub touch_error_stage2: Option<TouchError>,
+}
+
+/// The hand's orientation at a touch, for the pen offset.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HandOrientation {
+    /// Looking straight down with the paper's yaw φ (degrees): DENSO (180, 0, 180 − φ).
+    Yaw(f64),
+    /// A DENSO orientation (RX, RY, RZ) in degrees, R = Rz·Ry·Rx.
+    Denso([f64; 3]),
+}
+
+impl HandOrientation {
+    /// The top-left 2×2 block of the hand rotation.
+    pub fn block(&self) -> [[f64; 2]; 2] {
+        let pose = match *self {
+            HandOrientation::Yaw(phi) => DensoPose::downward(0.0, 0.0, 0.0, phi),
+            HandOrientation::Denso([rx, ry, rz]) => DensoPose::new(0.0, 0.0, 0.0, rx, ry, rz),
+        };
+        rotation_block(&pose)
+    }
+}
+
+/// The top-left 2×2 block of a pose's rotation.
+pub fn rotation_block(pose: &DensoPose) -> [[f64; 2]; 2] {
+    let r = pose.rotation();
+    let m = r.matrix();
+    [[m[(0, 0)], m[(0, 1)]], [m[(1, 0)], m[(1, 1)]]]
+}
+
+impl Calibration {
+    /// The hand x, y (base mm) that puts the pen on the point seen at pixel
+    /// (u, v) with depth `depth` mm in an image taken at the capture pose, with
+    /// the hand at `orientation`: stage 1 only, x^bi − x'.
+    pub fn hand_target_stage1(
+        &self,
+        u: f64,
+        v: f64,
+        depth: f64,
+        orientation: &HandOrientation,
+    ) -> [f64; 2] {
+        let t = self.intrinsics.deproject(u, v, depth);
+        self.stage1
+            .kinematics
+            .hand_target([t.x, t.y, t.z], &orientation.block())
+    }
+
+    /// As [`Calibration::hand_target_stage1`], with both stages when stage 2 ran:
+    /// A2(A1(x^bi) − x') (Eq. 25 form).
+    pub fn hand_target(
+        &self,
+        u: f64,
+        v: f64,
+        depth: f64,
+        orientation: &HandOrientation,
+    ) -> [f64; 2] {
+        let Some(s2) = &self.stage2 else {
+            return self.hand_target_stage1(u, v, depth, orientation);
+        };
+        let t = self.intrinsics.deproject(u, v, depth);
+        let k = &self.stage1.kinematics;
+        let a = s2.a1.apply(s2.centre1, k.camera_to_base([t.x, t.y, t.z]));
+        let pen = k.pen_offset(&orientation.block());
+        s2.a2.apply(s2.centre2, [a[0] - pen[0], a[1] - pen[1]])
+    }
+
+    /// The final fitness (F² if stage 2 ran, else F¹).
+    pub fn final_score(&self) -> Score {
+        self.stage2.as_ref().map_or(self.stage1.score, |s| s.score)
+    }
+}
+
+fn named(names: impl Iterator<Item = (&'static str, &'static str)>, v: &[f64]) -> Vec<NamedValue> {
+    names
+        .zip(v)
+        .map(|((name, unit), value)| NamedValue {
+            name: name.to_string(),
+            unit: unit.to_string(),
+            value: *value,
+        })
+        .collect()
+}
+
+/// Fits a problem. `progress` is called after every DE generation and can stop
+/// the fit (the result then holds the best found so far).
+pub fn calibrate(
+    problem: &Problem,
+    intrinsics: &Intrinsics,
+    settings: &FitSettings,
+    progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<Calibration, FitError> {
+    let model = settings.model;
+    let dim = model.dim();
+    if problem.len() < MIN_LANDMARKS {
+        return Err(FitError::TooFewLandmarks {
+            have: problem.len(),
+            need: MIN_LANDMARKS,
+            model: model.kind.name(),
+        });
+    }
+    let b1 = match &settings.bounds {
+        Some(b) => b.clone(),
+        None => bounds::from_data(problem, model.kind).ok_or(FitError::NoBounds)?,
+    };
+    if b1.len() != dim {
+        return Err(FitError::BoundsLength {
+            what: "stage-1",
+            have: b1.len(),
+            need: dim,
+        });
+    }
+    let f = |p: &[f64]| problem.score(&model, p).total;
+    let mut cancelled = false;
+    let n = problem.len() as f64;
+    let res1 = |p: &[f64], out: &mut Vec<[f64; 2]>| problem.pair_residuals(&model, p, out);
+    let polish1 = |x0: &[f64], _f0: f64, _step: &[f64], budget: usize| {
+        polish::irls_lm(&res1, 1.0 / n, x0, &b1, budget)
+    };
+    let out1 = de::minimize_with_polish(&f, &b1, &settings.stage1, &polish1, &mut |d| {
+        let r = progress(&Progress { stage: 1, de: *d });
+        cancelled |= r.is_break();
+        r
+    })
+    .map_err(|source| FitError::De {
+        stage: "stage 1",
+        source,
+    })?;
+    let k = model.kinematics(&problem.capture, &out1.best);
+    let stage1 = Stage1 {
+        parameters: named(model.params().iter().map(|p| (p.name, p.unit)), &out1.best),
+        vector: out1.best.clone(),
+        bounds: b1,
+        score: problem.score(&model, &out1.best),
+        residuals: problem.residuals(&model, &out1.best),
+        kinematics: k,
+        run: RunInfo::from(&out1),
+    };
+    let k_mm = problem.mm_per_css_px;
+    let touch1 = TouchError {
+        mm: stage1.score.f2,
+        px: stage1.score.f2 / k_mm,
+    };
+    let stage2 = if settings.run_stage2 && !cancelled {
+        if settings.stage2_bounds.len() != STAGE2_PARAMS.len() {
+            return Err(FitError::BoundsLength {
+                what: "stage-2",
+                have: settings.stage2_bounds.len(),
+                need: STAGE2_PARAMS.len(),
+            });
+        }
+        let s2 = Stage2Problem::new(problem, &model, &out1.best);
+        let g = |q: &[f64]| s2.score(q).total;
+        let b2 = &settings.stage2_bounds;
+        let res2 = |q: &[f64], out: &mut Vec<[f64; 2]>| s2.pair_residuals(q, out);
+        let polish2 = |x0: &[f64], _f0: f64, _step: &[f64], budget: usize| {
+            polish::irls_lm(&res2, 1.0 / n, x0, b2, budget)
+        };
+        let out2 = de::minimize_with_polish(&g, b2, &settings.stage2, &polish2, &mut |d| {
+            progress(&Progress { stage: 2, de: *d })
+        })
+        .map_err(|source| FitError::De {
+            stage: "stage 2",
+            source,
+        })?;
+        let a1 = Affine::from_slice(&out2.best[0..5]);
+        let a2 = Affine::from_slice(&out2.best[5..10]);
+        Some(Stage2 {
+            parameters: named(STAGE2_PARAMS.iter().copied(), &out2.best),
+            a1,
+            a2,
+            centre1: s2.centre1(),
+            centre2: s2.centre2(&a1),
+            score: s2.score(&out2.best),
+            residuals: s2.residuals(&out2.best),
+            run: RunInfo::from(&out2),
+        })
+    } else {
+        None
+    };
+    let touch2 = stage2.as_ref().map(|s| TouchError {
+        mm: s.score.f2,
+        px: s.score.f2 / k_mm,
+    });
+    Ok(Calibration {
+        settings: settings.clone(),
+        seed: settings.stage1.seed,
+        capture: problem.capture,
+        intrinsics: *intrinsics,
+        mm_per_css_px: k_mm,
+        stage1,
+        stage2,
+        touch_error_stage1: touch1,
+        touch_error_stage2: touch2,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Dataset;
+
+    fn paper() -> Dataset {
+        Dataset::from_json(include_str!("../../../fixtures/sato2023.json")).expect("fixture parses")
+    }
+
+    fn fit(model: Model, seed: u64) -> Calibration {
+        let ds = paper();
+        let mut s = FitSettings::fast(model, seed);
+        s.bounds = ds.stage1_bounds(model.kind, false);
+        s.stage2_bounds = ds.stage2_bounds();
+        calibrate(&ds.problem(), &ds.intrinsics, &s, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn hand_target_reproduces_the_residual_predictions() {
+        let ds = paper();
+        let c = fit(Model::HTM, 1);
+        let s2 = c.stage2.as_ref().expect("stage 2 ran");
+        for (i, l) in ds.landmarks.iter().enumerate() {
+            let o = HandOrientation::Denso([l.touch.hand.rx, l.touch.hand.ry, l.touch.hand.rz]);
+            let h1 = c.hand_target_stage1(l.image.u, l.image.v, l.depth_mm, &o);
+            let p1 = c.stage1.residuals[i].predicted_hand_xy;
+            assert!((h1[0] - p1[0]).abs() < 1e-9 && (h1[1] - p1[1]).abs() < 1e-9);
+            let h2 = c.hand_target(l.image.u, l.image.v, l.depth_mm, &o);
+            let p2 = s2.residuals[i].predicted_hand_xy;
+            assert!((h2[0] - p2[0]).abs() < 1e-9 && (h2[1] - p2[1]).abs() < 1e-9);
+            // The paper's yaw form gives the same as the DENSO orientation.
+            let phi = 90.0 - 22.5 * i as f64;
+            let y = c.hand_target(l.image.u, l.image.v, l.depth_mm, &HandOrientation::Yaw(phi));
+            assert!((y[0] - h2[0]).abs() < 1e-9 && (y[1] - h2[1]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn too_few_landmarks_is_an_error() {
+        let ds = paper();
+        let mut p = ds.problem();
+        p.observations.truncate(3);
+        let s = FitSettings::fast(Model::HTM, 1);
+        let e = calibrate(&p, &ds.intrinsics, &s, &mut |_| ControlFlow::Continue(()));
+        assert!(
+            matches!(e, Err(FitError::TooFewLandmarks { have: 3, .. })),
+            "{e:?}"
+        );
+    }
+}

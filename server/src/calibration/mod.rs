@@ -1,0 +1,24 @@
+//! The calibration engine (Sato 2023, `model.md`): the six-DoF and DH models,
+//! the stage-1 and stage-2 fitness, differential evolution with a local polish,
+//! search bounds and the two-stage fit with its result type. Pure: no tokio, no
+//! logging, no I/O; a seed in, bit-identical results out whatever the thread count.
+//!
+//! - [`model`]: prepared observations ([`Problem`]), the models' parameters and
+//!   kinematics, F¹ and per-landmark residuals.
+//! - [`stage2`]: the affine corrections and F².
+//! - [`de`]: DE/rand/1/bin, deterministic and parallel.
+//! - [`polish`]: bounded Nelder–Mead.
+//! - [`bounds`]: the paper's ranges and data-derived defaults.
+//! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
+
+pub mod bounds;
+pub mod de;
+pub mod fit;
+pub mod model;
+pub mod polish;
+pub mod stage2;
+mod trig;
+
+pub use fit::{Calibration, FitError, FitSettings, HandOrientation, Progress, calibrate};
+pub use model::{Kinematics, Model, ModelKind, Problem, Score};
+pub use trig::sincos_deg;

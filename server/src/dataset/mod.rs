@@ -1,0 +1,444 @@
+//! The versioned dataset file (`"format": "tabletcal-dataset"`, version 1): what
+//! a calibration session recorded, as JSON, and its validation. The daemon
+//! writes it, `tabletcal calibrate` reads it; `docs/dataset.md` documents every
+//! field with its unit. Pure: parsing and checks on strings and values (reading
+//! the file is the one convenience, [`Dataset::load`]).
+//!
+//! Every error names the JSON path of the offending field (for example
+//! `landmarks[3].depth_mm`), so an operator can fix the file.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use protocol::layout::Screen;
+use serde::{Deserialize, Serialize};
+
+use crate::calibration::bounds;
+use crate::calibration::fit::{MIN_LANDMARKS, rotation_block};
+use crate::calibration::model::{Capture, ModelKind, Observation, Problem};
+use crate::calibration::stage2::STAGE2_PARAMS;
+use crate::geometry::{DensoPose, Intrinsics};
+
+/// The `format` value of a dataset file.
+pub const FORMAT: &str = "tabletcal-dataset";
+/// The version this code writes and reads.
+pub const VERSION: u32 = 1;
+
+/// A recorded calibration session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dataset {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`].
+    pub version: u32,
+    /// The tablet screen (PPI and devicePixelRatio).
+    pub screen: Screen,
+    /// The camera intrinsics (px).
+    pub intrinsics: Intrinsics,
+    /// The hand pose at which the calibration image was taken.
+    pub capture_pose: DensoPose,
+    /// The landmarks, any number (at least 4 to fit).
+    pub landmarks: Vec<LandmarkRecord>,
+    /// Optional search bounds per model, overriding the data-derived defaults
+    /// parameter by parameter.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<BoundsSection>,
+    /// Free-form provenance (session id, timestamps, operator, source).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub meta: Option<serde_json::Value>,
+}
+
+/// Optional bounds: `{"htm": {"xc": [-20, 20], …}, "dh": {…}, "stage2": {…}}`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoundsSection {
+    /// Six-DoF bounds by parameter name.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub htm: BTreeMap<String, [f64; 2]>,
+    /// DH bounds by parameter name.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub dh: BTreeMap<String, [f64; 2]>,
+    /// Stage-2 bounds by parameter name (X1, Y1, th1, Sx1, Sy1, X2, …).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub stage2: BTreeMap<String, [f64; 2]>,
+}
+
+/// One landmark's record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LandmarkRecord {
+    /// The landmark id (unique in the file).
+    pub id: u32,
+    /// Where the page drew it, CSS px.
+    pub page: PagePoint,
+    /// The blob centre in the calibration image, px.
+    pub image: ImagePoint,
+    /// Depth at the blob centre along the optical axis, mm (> 0).
+    pub depth_mm: f64,
+    /// Blob quality from the vision module, when known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blob: Option<BlobQuality>,
+    /// The touch.
+    pub touch: Touch,
+}
+
+/// A page point, CSS px.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PagePoint {
+    /// x, CSS px from the left.
+    pub x: f64,
+    /// y, CSS px from the top.
+    pub y: f64,
+}
+
+/// An image point, px.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImagePoint {
+    /// Column, px.
+    pub u: f64,
+    /// Row, px.
+    pub v: f64,
+}
+
+/// Blob quality figures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BlobQuality {
+    /// Blob area, px².
+    pub area_px: f64,
+    /// Contrast against the background, 0–1.
+    pub contrast: f64,
+    /// Spread of the depth values over the blob, mm.
+    pub depth_spread_mm: f64,
+}
+
+/// A touch: the hand pose read from the robot and the tablet's offset.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Touch {
+    /// The hand (flange) pose when the pen touched, as read from the controller.
+    pub hand: DensoPose,
+    /// Touch point minus landmark, CSS px, as the tablet reported it.
+    pub delta: Delta,
+}
+
+/// A touch offset, CSS px.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Delta {
+    /// x, CSS px.
+    pub dx: f64,
+    /// y, CSS px.
+    pub dy: f64,
+}
+
+/// What is wrong with a dataset.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Not JSON of the right shape (missing or mistyped field, NaN literal, …).
+    #[error("at {path}: {message}")]
+    Parse {
+        /// JSON path of the field.
+        path: String,
+        /// serde's message.
+        message: String,
+    },
+    /// Well-formed but invalid.
+    #[error("at {path}: {message}")]
+    Invalid {
+        /// JSON path of the field.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl DatasetError {
+    /// The JSON path of the offending field (empty for I/O errors).
+    pub fn path(&self) -> &str {
+        match self {
+            DatasetError::Io { .. } => "",
+            DatasetError::Parse { path, .. } | DatasetError::Invalid { path, .. } => path,
+        }
+    }
+}
+
+fn invalid(path: impl Into<String>, message: impl Into<String>) -> DatasetError {
+    DatasetError::Invalid {
+        path: path.into(),
+        message: message.into(),
+    }
+}
+
+fn finite(path: &str, v: f64) -> Result<(), DatasetError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(path, format!("must be a finite number, got {v}")))
+    }
+}
+
+fn positive(path: &str, v: f64) -> Result<(), DatasetError> {
+    finite(path, v)?;
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(path, format!("must be positive, got {v}")))
+    }
+}
+
+fn pose(path: &str, p: &DensoPose) -> Result<(), DatasetError> {
+    for (name, v) in ["x", "y", "z", "rx", "ry", "rz"].iter().zip(p.to_array()) {
+        finite(&format!("{path}.{name}"), v)?;
+    }
+    Ok(())
+}
+
+impl Dataset {
+    /// Parses and validates a dataset from JSON text.
+    pub fn from_json(text: &str) -> Result<Dataset, DatasetError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let ds: Dataset = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            DatasetError::Parse {
+                path: if path.is_empty() || path == "." {
+                    "$".to_string()
+                } else {
+                    path
+                },
+                message: e.into_inner().to_string(),
+            }
+        })?;
+        ds.validate()?;
+        Ok(ds)
+    }
+
+    /// Reads, parses and validates a dataset file.
+    pub fn load(path: &Path) -> Result<Dataset, DatasetError> {
+        let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Dataset::from_json(&text)
+    }
+
+    /// The dataset as pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a dataset always serialises")
+    }
+
+    /// Checks everything serde cannot: format and version, finite numbers,
+    /// positive depths and scales, unique ids, enough landmarks, sane bounds.
+    pub fn validate(&self) -> Result<(), DatasetError> {
+        if self.format != FORMAT {
+            return Err(invalid(
+                "format",
+                format!("expected \"{FORMAT}\", got \"{}\"", self.format),
+            ));
+        }
+        if self.version != VERSION {
+            return Err(invalid(
+                "version",
+                format!(
+                    "this tabletcal reads version {VERSION}, the file is version {}",
+                    self.version
+                ),
+            ));
+        }
+        positive("screen.ppi", self.screen.ppi)?;
+        positive("screen.device_pixel_ratio", self.screen.device_pixel_ratio)?;
+        let k = &self.intrinsics;
+        positive("intrinsics.fx", k.fx)?;
+        positive("intrinsics.fy", k.fy)?;
+        finite("intrinsics.cx", k.cx)?;
+        finite("intrinsics.cy", k.cy)?;
+        if k.width == 0 || k.height == 0 {
+            return Err(invalid("intrinsics", "width and height must be positive"));
+        }
+        pose("capture_pose", &self.capture_pose)?;
+        if self.landmarks.len() < MIN_LANDMARKS {
+            return Err(invalid(
+                "landmarks",
+                format!(
+                    "{} landmarks are too few to fit a model (need at least {MIN_LANDMARKS})",
+                    self.landmarks.len()
+                ),
+            ));
+        }
+        let mut seen = BTreeMap::new();
+        for (i, l) in self.landmarks.iter().enumerate() {
+            let at = format!("landmarks[{i}]");
+            if let Some(first) = seen.insert(l.id, i) {
+                return Err(invalid(
+                    format!("{at}.id"),
+                    format!("duplicate landmark id {} (also landmarks[{first}])", l.id),
+                ));
+            }
+            finite(&format!("{at}.page.x"), l.page.x)?;
+            finite(&format!("{at}.page.y"), l.page.y)?;
+            finite(&format!("{at}.image.u"), l.image.u)?;
+            finite(&format!("{at}.image.v"), l.image.v)?;
+            if !k.contains(l.image.u, l.image.v) {
+                return Err(invalid(
+                    format!("{at}.image"),
+                    format!(
+                        "({}, {}) lies outside the {}×{} image",
+                        l.image.u, l.image.v, k.width, k.height
+                    ),
+                ));
+            }
+            positive(&format!("{at}.depth_mm"), l.depth_mm)?;
+            if let Some(b) = &l.blob {
+                finite(&format!("{at}.blob.area_px"), b.area_px)?;
+                finite(&format!("{at}.blob.contrast"), b.contrast)?;
+                finite(&format!("{at}.blob.depth_spread_mm"), b.depth_spread_mm)?;
+            }
+            pose(&format!("{at}.touch.hand"), &l.touch.hand)?;
+            finite(&format!("{at}.touch.delta.dx"), l.touch.delta.dx)?;
+            finite(&format!("{at}.touch.delta.dy"), l.touch.delta.dy)?;
+        }
+        if let Some(b) = &self.bounds {
+            let htm: Vec<&str> = crate::calibration::model::HTM_PARAMS
+                .iter()
+                .map(|p| p.name)
+                .collect();
+            let dh: Vec<&str> = crate::calibration::model::DH_PARAMS
+                .iter()
+                .map(|p| p.name)
+                .collect();
+            let s2: Vec<&str> = STAGE2_PARAMS.iter().map(|p| p.0).collect();
+            for (section, map, names) in [
+                ("htm", &b.htm, htm),
+                ("dh", &b.dh, dh),
+                ("stage2", &b.stage2, s2),
+            ] {
+                for (name, [lo, hi]) in map {
+                    let at = format!("bounds.{section}.{name}");
+                    if !names.contains(&name.as_str()) {
+                        return Err(invalid(
+                            at,
+                            format!("unknown parameter (expected one of {})", names.join(", ")),
+                        ));
+                    }
+                    finite(&format!("{at}[0]"), *lo)?;
+                    finite(&format!("{at}[1]"), *hi)?;
+                    if lo >= hi {
+                        return Err(invalid(at, format!("min {lo} must be below max {hi}")));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The observations prepared for the models.
+    pub fn problem(&self) -> Problem {
+        let k = self.screen.mm_per_css_px();
+        let r = self.capture_pose.rotation();
+        let m = r.matrix();
+        let capture = Capture {
+            rotation: [
+                [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+                [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+                [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+            ],
+            xy: [self.capture_pose.x, self.capture_pose.y],
+        };
+        let observations: Vec<Observation> = self
+            .landmarks
+            .iter()
+            .map(|l| {
+                let t = self.intrinsics.deproject(l.image.u, l.image.v, l.depth_mm);
+                Observation {
+                    id: l.id,
+                    camera_point: [t.x, t.y, t.z],
+                    page_mm: [k * l.page.x, k * l.page.y],
+                    delta_mm: [k * l.touch.delta.dx, k * l.touch.delta.dy],
+                    hand_xy: [l.touch.hand.x, l.touch.hand.y],
+                    hand_rotation: rotation_block(&l.touch.hand),
+                }
+            })
+            .collect();
+        // Stage 2's centre: the landmark nearest the layout's centroid.
+        let n = self.landmarks.len().max(1) as f64;
+        let cx = self.landmarks.iter().map(|l| l.page.x).sum::<f64>() / n;
+        let cy = self.landmarks.iter().map(|l| l.page.y).sum::<f64>() / n;
+        let centre = (0..self.landmarks.len())
+            .min_by(|&a, &b| {
+                let d = |i: usize| {
+                    let l = &self.landmarks[i];
+                    (l.page.x - cx).powi(2) + (l.page.y - cy).powi(2)
+                };
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(0);
+        Problem {
+            capture,
+            observations,
+            mm_per_css_px: k,
+            centre,
+        }
+    }
+
+    /// Stage-1 bounds for `kind`: the dataset's own entries where given, the
+    /// data-derived defaults elsewhere (or the paper's ranges when
+    /// `paper_fallback`). `None` when bounds are needed and cannot be derived.
+    pub fn stage1_bounds(&self, kind: ModelKind, paper_fallback: bool) -> Option<Vec<[f64; 2]>> {
+        let problem = self.problem();
+        let mut b = if paper_fallback {
+            bounds::paper(kind)
+        } else {
+            bounds::from_data(&problem, kind)?
+        };
+        let (names, section) = match kind {
+            ModelKind::Htm => (
+                &crate::calibration::model::HTM_PARAMS[..],
+                self.bounds.as_ref().map(|s| &s.htm),
+            ),
+            ModelKind::Dh => (
+                &crate::calibration::model::DH_PARAMS[..],
+                self.bounds.as_ref().map(|s| &s.dh),
+            ),
+        };
+        if let Some(map) = section {
+            for (i, p) in names.iter().enumerate() {
+                if let Some(v) = map.get(p.name) {
+                    b[i] = *v;
+                }
+            }
+        }
+        Some(b)
+    }
+
+    /// Stage-2 bounds: the dataset's entries where given, the defaults elsewhere.
+    pub fn stage2_bounds(&self) -> Vec<[f64; 2]> {
+        let mut b = bounds::STAGE2.to_vec();
+        if let Some(s) = &self.bounds {
+            for (i, (name, _)) in STAGE2_PARAMS.iter().enumerate() {
+                if let Some(v) = s.stage2.get(*name) {
+                    b[i] = *v;
+                }
+            }
+        }
+        b
+    }
+
+    /// True when the dataset carries bounds for `kind`.
+    pub fn has_bounds(&self, kind: ModelKind) -> bool {
+        self.bounds.as_ref().is_some_and(|b| match kind {
+            ModelKind::Htm => !b.htm.is_empty(),
+            ModelKind::Dh => !b.dh.is_empty(),
+        })
+    }
+}
