@@ -3,6 +3,8 @@
 //!
 //! # Layout
 //! - [`geometry`]: rotations in degrees, DENSO poses ↔ transforms, the pinhole camera.
+//! - [`robot`]: the `Robot` trait, the b-CAP client (connection, client,
+//!   actor) and the motion guard.
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
@@ -12,4 +14,5 @@
 
 pub mod cli;
 pub mod geometry;
+pub mod robot;
 pub mod sim;

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod sim_cell;
+mod sim_robot;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -32,12 +33,16 @@ pub enum Command {
     /// Print the simulated cell's ground truth (camera in hand, pen tip, tablet
     /// pose, intrinsics, screen, layout) and where the camera sees each landmark.
     SimCell(sim_cell::Args),
+    /// Run the simulated DENSO controller: a b-CAP server on TCP that any
+    /// b-CAP client can drive (timed motion, keep-alives, busy replies).
+    SimRobot(sim_robot::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
 pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
     let result = match cli.command {
         Command::SimCell(args) => sim_cell::run(&args, out),
+        Command::SimRobot(args) => sim_robot::run(&args, out),
     };
     match result {
         Ok(code) => code,

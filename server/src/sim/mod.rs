@@ -4,5 +4,7 @@
 //!
 //! - [`cell`]: the ground-truth geometry (camera in hand, pen tip, tablet pose,
 //!   intrinsics, screen, layout) and the exact forward models on it.
+//! - [`controller`]: the simulated DENSO controller, a b-CAP server.
 
 pub mod cell;
+pub mod controller;

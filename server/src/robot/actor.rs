@@ -1,0 +1,446 @@
+//! [`BcapRobot`]: the cloneable handle to the one task that owns the b-CAP
+//! connection (Ryhl's actor pattern, mini-redis `buffered_client`).
+//!
+//! Callers send commands over a bounded channel and get replies on a
+//! oneshot, so requests are serialised and never interleave on the wire. The
+//! task always reads the reply to what it sent, even if the caller has gone.
+//! When the link drops it reconnects with exponential backoff and rebuilds the
+//! session (Service_Start, Controller_Connect, GetRobot, TakeArm if the arm
+//! was held). A query that was lost with the link is sent again on the new
+//! link; a motion command never is ([`RobotError::MotionOutcomeUnknown`]).
+//! On shutdown the arm is given back and the session closed.
+
+use std::time::Duration;
+
+use protocol::bcap::message::name_of;
+use protocol::bcap::{Array, MovePose, Pass, Request, ServiceOptions, Variant};
+use tokio::net::TcpStream;
+use tokio::sync::{mpsc, oneshot};
+
+use super::client::{CallError, Client};
+use super::{BoxFuture, Robot, RobotError, Speed};
+use crate::geometry::DensoPose;
+
+/// How to reach and talk to the controller.
+#[derive(Debug, Clone)]
+pub struct BcapConfig {
+    /// `host:port` of the controller (default port 5007).
+    pub addr: String,
+    /// Provider for Controller_Connect: `CaoProv.DENSO.VRC` (RC8/RC8A/COBOTTA)
+    /// or `CaoProv.DENSO.VRC9` (RC9).
+    pub provider: String,
+    /// Robot name for Controller_GetRobot (any label).
+    pub robot_name: String,
+    /// Longest wait for any packet (reply or keep-alive); DENSO's ROS driver
+    /// uses 3 s.
+    pub read_timeout: Duration,
+    /// Longest a single call may take in total.
+    pub call_timeout: Duration,
+    /// Keep-alive interval asked of the controller (Service_Start WDT).
+    pub wdt: Option<Duration>,
+    /// First reconnect delay; doubles up to `max_backoff`.
+    pub initial_backoff: Duration,
+    /// Largest reconnect delay.
+    pub max_backoff: Duration,
+    /// Give up reconnecting (and fail the command) after this long.
+    pub reconnect_deadline: Duration,
+    /// How often [`Robot::wait_idle`] asks whether the arm still moves.
+    pub poll_interval: Duration,
+    /// Longest [`Robot::wait_idle`] waits.
+    pub motion_timeout: Duration,
+}
+
+impl BcapConfig {
+    /// Defaults for a controller at `addr` (DENSO ROS timeouts: 3 s read,
+    /// WDT 400 ms).
+    pub fn new(addr: impl Into<String>) -> Self {
+        Self {
+            addr: addr.into(),
+            provider: "CaoProv.DENSO.VRC".into(),
+            robot_name: "Arm".into(),
+            read_timeout: Duration::from_secs(3),
+            call_timeout: Duration::from_secs(30),
+            wdt: Some(Duration::from_millis(400)),
+            initial_backoff: Duration::from_millis(50),
+            max_backoff: Duration::from_secs(2),
+            reconnect_deadline: Duration::from_secs(10),
+            poll_interval: Duration::from_millis(10),
+            motion_timeout: Duration::from_secs(120),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Op {
+    CurrentPose,
+    StartMove(DensoPose, Speed),
+    IsMoving,
+    Halt,
+    TakeArm,
+    GiveArm,
+    Motor(bool),
+}
+
+#[derive(Debug)]
+enum Msg {
+    Op(Op, oneshot::Sender<Result<Option<Variant>, RobotError>>),
+    Shutdown(oneshot::Sender<()>),
+}
+
+/// A b-CAP robot: a cloneable handle to the connection task.
+#[derive(Debug, Clone)]
+pub struct BcapRobot {
+    tx: mpsc::Sender<Msg>,
+    poll_interval: Duration,
+    motion_timeout: Duration,
+}
+
+impl BcapRobot {
+    /// Connects, opens the session (so a wrong address fails here, within
+    /// `reconnect_deadline`) and spawns the connection task.
+    pub async fn connect(config: BcapConfig) -> Result<Self, RobotError> {
+        let mut actor = Actor {
+            config: config.clone(),
+            session: None,
+            arm_wanted: false,
+        };
+        actor.ensure_session().await?;
+        let (tx, rx) = mpsc::channel(32);
+        tokio::spawn(actor.run(rx));
+        Ok(Self {
+            tx,
+            poll_interval: config.poll_interval,
+            motion_timeout: config.motion_timeout,
+        })
+    }
+
+    async fn op(&self, op: Op) -> Result<Option<Variant>, RobotError> {
+        let (tx, rx) = oneshot::channel();
+        self.tx
+            .send(Msg::Op(op, tx))
+            .await
+            .map_err(|_| RobotError::Stopped)?;
+        rx.await.map_err(|_| RobotError::Stopped)?
+    }
+
+    /// True while the arm moves (`@BUSY_STATUS`).
+    pub async fn is_moving(&self) -> Result<bool, RobotError> {
+        match self.op(Op::IsMoving).await? {
+            Some(v) => v.as_f64().map(|b| b != 0.0).ok_or(RobotError::BadReply {
+                function: "Variable_GetValue(@BUSY_STATUS)",
+                reason: format!("expected a BOOL, got VARIANT type 0x{:04x}", v.vt()),
+            }),
+            None => Err(RobotError::BadReply {
+                function: "Variable_GetValue(@BUSY_STATUS)",
+                reason: "no value".into(),
+            }),
+        }
+    }
+
+    /// Gives the arm back, closes the session and stops the task. Further
+    /// calls fail with [`RobotError::Stopped`].
+    pub async fn shutdown(&self) {
+        let (tx, rx) = oneshot::channel();
+        if self.tx.send(Msg::Shutdown(tx)).await.is_ok() {
+            let _ = rx.await;
+        }
+    }
+}
+
+fn unit(r: Result<Option<Variant>, RobotError>) -> Result<(), RobotError> {
+    r.map(|_| ())
+}
+
+impl Robot for BcapRobot {
+    fn current_pose(&self) -> BoxFuture<'_, Result<DensoPose, RobotError>> {
+        Box::pin(async move {
+            let v = self.op(Op::CurrentPose).await?;
+            let nums = v.as_ref().and_then(Variant::as_f64_vec);
+            match nums {
+                Some(n) if n.len() >= 6 => Ok(DensoPose::new(n[0], n[1], n[2], n[3], n[4], n[5])),
+                _ => Err(RobotError::BadReply {
+                    function: "Robot_Execute(CurPos)",
+                    reason: format!("expected 7 numbers, got {v:?}"),
+                }),
+            }
+        })
+    }
+
+    fn start_move(&self, target: DensoPose, speed: Speed) -> BoxFuture<'_, Result<(), RobotError>> {
+        Box::pin(async move { unit(self.op(Op::StartMove(target, speed)).await) })
+    }
+
+    fn wait_idle(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        Box::pin(async move {
+            let deadline = tokio::time::Instant::now() + self.motion_timeout;
+            while self.is_moving().await? {
+                if tokio::time::Instant::now() >= deadline {
+                    return Err(RobotError::MotionTimeout(self.motion_timeout));
+                }
+                tokio::time::sleep(self.poll_interval).await;
+            }
+            Ok(())
+        })
+    }
+
+    fn halt(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        Box::pin(async move { unit(self.op(Op::Halt).await) })
+    }
+
+    fn take_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        Box::pin(async move { unit(self.op(Op::TakeArm).await) })
+    }
+
+    fn give_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        Box::pin(async move { unit(self.op(Op::GiveArm).await) })
+    }
+
+    fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>> {
+        Box::pin(async move { unit(self.op(Op::Motor(on)).await) })
+    }
+}
+
+#[derive(Debug)]
+struct Session {
+    client: Client<TcpStream>,
+    controller: i32,
+    robot: i32,
+    busy: i32,
+}
+
+#[derive(Debug)]
+struct Actor {
+    config: BcapConfig,
+    session: Option<Session>,
+    /// The arm was taken and not given back: re-take it after a reconnect.
+    arm_wanted: bool,
+}
+
+impl Actor {
+    async fn run(mut self, mut rx: mpsc::Receiver<Msg>) {
+        while let Some(msg) = rx.recv().await {
+            match msg {
+                Msg::Op(op, reply) => {
+                    let result = self.run_op(op).await;
+                    // The caller may have given up; the reply was read anyway.
+                    let _ = reply.send(result);
+                }
+                Msg::Shutdown(done) => {
+                    self.close().await;
+                    let _ = done.send(());
+                    return;
+                }
+            }
+        }
+        // Every handle dropped: leave the controller tidy.
+        self.close().await;
+    }
+}
+
+/// The b-CAP request for `op` on session `s`.
+fn request(op: Op, s: &Session) -> Request {
+    {
+        let exec = |command: &str, param: Variant| Request::RobotExecute {
+            robot: s.robot,
+            command: command.into(),
+            param,
+        };
+        match op {
+            Op::CurrentPose => exec("CurPos", Variant::bstr("")),
+            Op::StartMove(t, speed) => Request::RobotMove {
+                robot: s.robot,
+                comp: 2, // MOVE L: a straight line, what a descent to the tablet needs.
+                pose: Variant::bstr(MovePose::p(t.to_array(), Pass::Encoder).to_pac_string()),
+                option: format!("Speed={},NEXT", speed.as_percent()),
+            },
+            Op::IsMoving => Request::VariableGetValue { variable: s.busy },
+            Op::Halt => Request::RobotHalt {
+                robot: s.robot,
+                option: String::new(),
+            },
+            Op::TakeArm => exec("TakeArm", Variant::Array(Array::I4(vec![0, 0]))),
+            Op::GiveArm => exec("GiveArm", Variant::Empty),
+            Op::Motor(on) => exec("Motor", Variant::Array(Array::I4(vec![i32::from(on), 0]))),
+        }
+    }
+}
+
+impl Actor {
+    async fn run_op(&mut self, op: Op) -> Result<Option<Variant>, RobotError> {
+        // At most two attempts: the second only for a query lost with the link.
+        for attempt in 0..2 {
+            self.ensure_session().await?;
+            let session = self.session.as_mut().expect("ensure_session succeeded");
+            let req = request(op, session);
+            match session.client.call(&req).await {
+                Ok(v) => {
+                    match op {
+                        Op::TakeArm => self.arm_wanted = true,
+                        Op::GiveArm => self.arm_wanted = false,
+                        _ => {}
+                    }
+                    return Ok(v);
+                }
+                Err(CallError::Answered(e)) => return Err(e),
+                Err(CallError::Link { sent, error }) => {
+                    tracing::warn!(cause = %error, "b-CAP link lost; will reconnect");
+                    self.session = None;
+                    if sent && req.is_motion() {
+                        return Err(RobotError::MotionOutcomeUnknown {
+                            function: name_of(req.function_id()),
+                        });
+                    }
+                    if attempt == 1 {
+                        return Err(error);
+                    }
+                }
+            }
+        }
+        unreachable!("the loop returns on its second attempt")
+    }
+
+    /// Opens a session if there is none, retrying with backoff until
+    /// `reconnect_deadline`.
+    async fn ensure_session(&mut self) -> Result<(), RobotError> {
+        if self.session.is_some() {
+            return Ok(());
+        }
+        let give_up = tokio::time::Instant::now() + self.config.reconnect_deadline;
+        let mut backoff = self.config.initial_backoff;
+        loop {
+            match self.open_session().await {
+                Ok(s) => {
+                    tracing::info!(addr = %self.config.addr, "b-CAP session open");
+                    self.session = Some(s);
+                    return Ok(());
+                }
+                Err(e) => {
+                    if tokio::time::Instant::now() + backoff > give_up {
+                        return Err(RobotError::Link {
+                            addr: self.config.addr.clone(),
+                            reason: format!(
+                                "no session after {:?}: {e}",
+                                self.config.reconnect_deadline
+                            ),
+                        });
+                    }
+                    tracing::debug!(cause = %e, ?backoff, "b-CAP connect failed; retrying");
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(self.config.max_backoff);
+                }
+            }
+        }
+    }
+
+    async fn open_session(&self) -> Result<Session, RobotError> {
+        let c = &self.config;
+        let link = |reason: String| RobotError::Link {
+            addr: c.addr.clone(),
+            reason,
+        };
+        let stream = tokio::time::timeout(c.read_timeout, TcpStream::connect(&c.addr))
+            .await
+            .map_err(|_| link(format!("connect timed out after {:?}", c.read_timeout)))?
+            .map_err(|e| link(format!("connect: {e}")))?;
+        let _ = stream.set_nodelay(true);
+        let mut client = Client::new(stream, c.addr.clone(), c.read_timeout, c.call_timeout);
+        let mut call = async |req: Request| match client.call(&req).await {
+            Ok(v) => Ok(v),
+            Err(CallError::Answered(e) | CallError::Link { error: e, .. }) => Err(e),
+        };
+        let handle = |v: Option<Variant>, function: &'static str| {
+            v.as_ref()
+                .and_then(Variant::as_i64)
+                .and_then(|h| i32::try_from(h).ok())
+                .ok_or(RobotError::BadReply {
+                    function,
+                    reason: format!("expected a VT_I4 handle, got {v:?}"),
+                })
+        };
+        let options = ServiceOptions {
+            wdt: c.wdt,
+            ..ServiceOptions::default()
+        };
+        call(Request::ServiceStart {
+            option: options.to_option_string(),
+        })
+        .await?;
+        let controller = handle(
+            call(Request::ControllerConnect {
+                name: "tabletcal".into(),
+                provider: c.provider.clone(),
+                machine: "localhost".into(),
+                option: String::new(),
+            })
+            .await?,
+            "Controller_Connect",
+        )?;
+        let robot = handle(
+            call(Request::ControllerGetRobot {
+                controller,
+                name: c.robot_name.clone(),
+                option: String::new(),
+            })
+            .await?,
+            "Controller_GetRobot",
+        )?;
+        let busy = handle(
+            call(Request::RobotGetVariable {
+                robot,
+                name: "@BUSY_STATUS".into(),
+                option: String::new(),
+            })
+            .await?,
+            "Robot_GetVariable(@BUSY_STATUS)",
+        )?;
+        if self.arm_wanted {
+            call(Request::RobotExecute {
+                robot,
+                command: "TakeArm".into(),
+                param: Variant::Array(Array::I4(vec![0, 0])),
+            })
+            .await?;
+        }
+        Ok(Session {
+            client,
+            controller,
+            robot,
+            busy,
+        })
+    }
+
+    /// GiveArm (if held), release the objects, close the session and the link.
+    async fn close(&mut self) {
+        let Some(mut s) = self.session.take() else {
+            return;
+        };
+        let mut steps = vec![
+            Request::VariableRelease { variable: s.busy },
+            Request::RobotRelease { robot: s.robot },
+            Request::ControllerDisconnect {
+                controller: s.controller,
+            },
+            Request::ServiceStop,
+        ];
+        if self.arm_wanted {
+            steps.insert(
+                0,
+                Request::RobotExecute {
+                    robot: s.robot,
+                    command: "GiveArm".into(),
+                    param: Variant::Empty,
+                },
+            );
+        }
+        for req in steps {
+            if let Err(CallError::Answered(e) | CallError::Link { error: e, .. }) =
+                s.client.call(&req).await
+            {
+                tracing::warn!(cause = %e, "b-CAP shutdown step failed");
+            }
+        }
+        self.arm_wanted = false;
+        use tokio::io::AsyncWriteExt;
+        let _ = s.client.connection().get_mut().shutdown().await;
+    }
+}
