@@ -4,3 +4,6 @@
 
 // The simulated cell's ground truth as the library exposes it.
 mod sim_cell;
+
+// b-CAP: the robot client against the simulated DENSO controller over loopback TCP.
+mod bcap;
