@@ -6,6 +6,8 @@
 //! - [`calibration`]: the paper's models, F¹/F², differential evolution and the
 //!   two-stage fit (pure).
 //! - [`dataset`]: the versioned dataset file format and its validation.
+//! - [`robot`]: the `Robot` trait, the b-CAP client (connection, client,
+//!   actor) and the motion guard.
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
@@ -17,4 +19,5 @@ pub mod calibration;
 pub mod cli;
 pub mod dataset;
 pub mod geometry;
+pub mod robot;
 pub mod sim;
