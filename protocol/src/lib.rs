@@ -5,6 +5,9 @@
 //! - [`layout`]: where the tablet page draws its landmarks (CSS px) and how CSS px
 //!   convert to millimetres on a given screen. Shared by the page protocol, the
 //!   vision module (blob ↔ landmark assignment) and the calibration datasets.
+//! - [`tablet`]: the JSON messages between the tablet page and the daemon
+//!   (hello, show, contact, ack, typed errors), versioned and strict.
 #![deny(missing_docs)]
 
 pub mod layout;
+pub mod tablet;

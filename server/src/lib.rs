@@ -6,10 +6,16 @@
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
+//! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
+//! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
+//! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
 //!
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
 pub mod cli;
+pub mod daemon;
 pub mod geometry;
+pub mod http;
 pub mod sim;
+pub mod tablet;

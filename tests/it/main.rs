@@ -4,3 +4,7 @@
 
 // The simulated cell's ground truth as the library exposes it.
 mod sim_cell;
+// The tablet protocol over real sockets: the daemon and the simulated tablet.
+mod tablet;
+// The real tablet page in headless Chromium (DevTools protocol).
+mod browser;

@@ -26,3 +26,6 @@ pub async fn within<T>(limit: Duration, what: &str, fut: impl Future<Output = T>
         Err(_) => panic!("timed out after {limit:?} waiting for {what}"),
     }
 }
+
+pub mod browser;
+pub mod daemon;

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod serve;
 mod sim_cell;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
@@ -32,12 +33,16 @@ pub enum Command {
     /// Print the simulated cell's ground truth (camera in hand, pen tip, tablet
     /// pose, intrinsics, screen, layout) and where the camera sees each landmark.
     SimCell(sim_cell::Args),
+    /// Run the daemon: the tablet page at /tablet and its WebSocket (the
+    /// operator console, robot and camera come later).
+    Serve(serve::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
 pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
     let result = match cli.command {
         Command::SimCell(args) => sim_cell::run(&args, out),
+        Command::Serve(args) => serve::run(&args, out),
     };
     match result {
         Ok(code) => code,

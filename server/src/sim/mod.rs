@@ -4,5 +4,7 @@
 //!
 //! - [`cell`]: the ground-truth geometry (camera in hand, pen tip, tablet pose,
 //!   intrinsics, screen, layout) and the exact forward models on it.
+//! - [`tablet`]: a simulated tablet page (WebSocket client) that reports pen touches.
 
 pub mod cell;
+pub mod tablet;

@@ -1,0 +1,127 @@
+//! The daemon: [`Config`] in, an HTTP/WebSocket server on a listener the caller
+//! bound, until the caller's [`CancellationToken`] fires. Binds nothing itself,
+//! so tests bind port 0 and never race; refuses to serve a non-loopback address
+//! without tokens.
+
+use std::net::SocketAddr;
+
+use protocol::layout::{Layout, Screen};
+use protocol::tablet::{InputFilter, LandmarkSize};
+use tokio::net::TcpListener;
+use tokio_util::sync::CancellationToken;
+
+use crate::http::{self, Access, AppState, Limits};
+use crate::tablet::{HubError, TabletHub};
+
+/// What the daemon serves and how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// The landmarks the tablet shows, CSS px.
+    pub layout: Layout,
+    /// The tablet's panel: PPI and devicePixelRatio, for Δ in mm.
+    pub screen: Screen,
+    /// One CSS px (default) or one device px per landmark.
+    pub landmark_size: LandmarkSize,
+    /// Which pointer types count as contacts (pen only by default).
+    pub input: InputFilter,
+    /// Tokens (required on a non-loopback address) or open.
+    pub access: Access,
+    /// Size and connection limits.
+    pub limits: Limits,
+}
+
+impl Default for Config {
+    /// The paper's set-up: 3×3 grid, Surface Pro 7, one CSS px, pen only, open
+    /// (loopback), default limits.
+    fn default() -> Self {
+        Self {
+            layout: Layout::paper(),
+            screen: Screen::SURFACE_PRO_7,
+            landmark_size: LandmarkSize::CssPixel,
+            input: InputFilter::PEN_ONLY,
+            access: Access::Open,
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// Why the daemon could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// The configuration is unusable.
+    #[error("bad configuration: {0}")]
+    Config(#[from] HubError),
+    /// Serving a LAN address without tokens would let anyone on the network in.
+    #[error("refusing to serve {0} without access tokens: only loopback addresses may be open")]
+    OpenOnNetwork(SocketAddr),
+    /// The listener failed.
+    #[error("the HTTP server failed: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// A configured daemon, before it serves: tests and the simulated cell take its
+/// [`TabletHub`] first.
+#[derive(Debug)]
+pub struct Daemon {
+    state: AppState,
+}
+
+impl Daemon {
+    /// Builds the daemon's state; `shutdown` ends [`Daemon::serve`].
+    ///
+    /// # Errors
+    /// [`DaemonError::Config`] for a layout with duplicate ids.
+    pub fn new(config: Config, shutdown: CancellationToken) -> Result<Self, DaemonError> {
+        let hub = TabletHub::new(
+            config.layout,
+            config.screen,
+            config.landmark_size,
+            config.input,
+        )?;
+        Ok(Self {
+            state: AppState::new(hub, config.access, config.limits, shutdown),
+        })
+    }
+
+    /// The tablet hub (set the phase and landmark, subscribe to touches).
+    pub fn hub(&self) -> TabletHub {
+        self.state.hub.clone()
+    }
+
+    /// The handlers' shared state (to build a router with more routes).
+    pub fn state(&self) -> AppState {
+        self.state.clone()
+    }
+
+    /// Serves on `listener` until the shutdown token is cancelled; tablet
+    /// sessions get a Close frame, in-flight requests finish.
+    ///
+    /// # Errors
+    /// [`DaemonError::OpenOnNetwork`] for an open daemon on a non-loopback
+    /// address; [`DaemonError::Io`] when the listener fails.
+    pub async fn serve(self, listener: TcpListener) -> Result<(), DaemonError> {
+        let addr = listener.local_addr()?;
+        if !addr.ip().is_loopback() && *self.state.access == Access::Open {
+            return Err(DaemonError::OpenOnNetwork(addr));
+        }
+        let shutdown = self.state.shutdown.clone();
+        let app = http::router(self.state);
+        tracing::info!(%addr, "serving");
+        axum::serve(listener, app)
+            .with_graceful_shutdown(shutdown.cancelled_owned())
+            .await?;
+        Ok(())
+    }
+}
+
+/// Builds the daemon from `config` and serves on `listener` until `shutdown`.
+///
+/// # Errors
+/// As [`Daemon::new`] and [`Daemon::serve`].
+pub async fn run(
+    config: Config,
+    listener: TcpListener,
+    shutdown: CancellationToken,
+) -> Result<(), DaemonError> {
+    Daemon::new(config, shutdown)?.serve(listener).await
+}

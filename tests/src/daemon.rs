@@ -1,0 +1,56 @@
+//! A real daemon on 127.0.0.1 port 0 for a test: started from a `Config`, its
+//! hub exposed, shut down (and awaited) on drop of the handle's token.
+
+use std::net::SocketAddr;
+
+use tabletcal::daemon::{Config, Daemon};
+use tabletcal::tablet::TabletHub;
+use tokio::task::JoinHandle;
+use tokio_util::sync::CancellationToken;
+
+/// A running daemon.
+#[derive(Debug)]
+pub struct TestDaemon {
+    /// Where it listens.
+    pub addr: SocketAddr,
+    /// Its tablet hub.
+    pub hub: TabletHub,
+    /// Cancel to shut it down.
+    pub shutdown: CancellationToken,
+    /// The serving task; resolves once it has shut down.
+    pub task: JoinHandle<Result<(), tabletcal::daemon::DaemonError>>,
+}
+
+impl TestDaemon {
+    /// Binds 127.0.0.1:0 and serves `config` there.
+    pub async fn start(config: Config) -> anyhow::Result<Self> {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        let shutdown = CancellationToken::new();
+        let daemon = Daemon::new(config, shutdown.clone())?;
+        let hub = daemon.hub();
+        let task = tokio::spawn(daemon.serve(listener));
+        Ok(Self {
+            addr,
+            hub,
+            shutdown,
+            task,
+        })
+    }
+
+    /// `http://127.0.0.1:PORT{path}`.
+    pub fn http(&self, path: &str) -> String {
+        format!("http://{}{path}", self.addr)
+    }
+
+    /// `ws://127.0.0.1:PORT{path}`.
+    pub fn ws(&self, path: &str) -> String {
+        format!("ws://{}{path}", self.addr)
+    }
+}
+
+impl Drop for TestDaemon {
+    fn drop(&mut self) {
+        self.shutdown.cancel();
+    }
+}
