@@ -42,6 +42,11 @@
   }
 
   function draw() {
+    // What is on screen, for people debugging and for the browser test, which
+    // waits on it instead of sleeping.
+    const root = document.documentElement.dataset;
+    root.phase = show ? show.phase : "none";
+    root.canvas = canvas.width + "x" + canvas.height;
     ctx.setTransform(1, 0, 0, 1, 0, 0); // device px, no scaling
     ctx.imageSmoothingEnabled = false;
     ctx.fillStyle = "#fff";
@@ -165,6 +170,7 @@
     const coalesced = typeof e.getCoalescedEvents === "function" ? e.getCoalescedEvents().map(point) : [];
     seq += 1;
     send({ type: "contact", seq, pointer_type: e.pointerType, point: point(e), coalesced });
+    document.documentElement.dataset.sent = String(seq);
   });
   for (const type of ["contextmenu", "selectstart", "dragstart", "gesturestart", "dblclick"]) {
     document.addEventListener(type, (e) => e.preventDefault());

@@ -1,1 +1,185 @@
-//! placeholder
+//! The real tablet page (`web/tablet.*`, served by the daemon) in headless
+//! Chromium at devicePixelRatio 2: what it draws, device pixel by device pixel,
+//! and what it reports when a pen (or a mouse) comes down.
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use harness::browser::Browser;
+use harness::daemon::TestDaemon;
+use harness::within;
+use protocol::layout::Screen;
+use protocol::tablet::{LandmarkSize, Phase, PointerType};
+use serde_json::json;
+use tabletcal::daemon::Config;
+
+const LIMIT: Duration = Duration::from_secs(30);
+const WIDTH: u32 = 1368;
+const HEIGHT: u32 = 912;
+
+/// A pixel the camera's blob finder would call dark.
+fn is_dark(p: &image::Rgba<u8>) -> bool {
+    let [r, g, b, _] = p.0;
+    (u32::from(r) + u32::from(g) + u32::from(b)) / 3 < 128
+}
+
+/// Opens the tablet page of `d` at ratio 2 and waits until it shows `phase`.
+async fn open_page(d: &TestDaemon) -> Browser {
+    let mut b = within(LIMIT, "Chromium to start", Browser::launch())
+        .await
+        .expect("headless Chromium starts (see harness::browser for how to install it)");
+    b.call(
+        "Emulation.setDeviceMetricsOverride",
+        json!({ "width": WIDTH, "height": HEIGHT, "deviceScaleFactor": 2, "mobile": false }),
+    )
+    .await
+    .unwrap();
+    b.call("Page.enable", json!({})).await.unwrap();
+    let mut connected = d.hub.watch_connected();
+    b.call("Page.navigate", json!({ "url": d.http("/tablet") }))
+        .await
+        .unwrap();
+    within(
+        LIMIT,
+        "the page to connect",
+        connected.wait_for(|n| *n == 1),
+    )
+    .await
+    .unwrap();
+    b.wait_for(
+        &format!(
+            "document.documentElement.dataset.phase === 'capture' && \
+             document.documentElement.dataset.canvas === '{}x{}'",
+            WIDTH * 2,
+            HEIGHT * 2
+        ),
+        LIMIT,
+    )
+    .await
+    .unwrap();
+    b
+}
+
+/// The dark device pixels of a screenshot.
+fn dark_pixels(shot: &image::RgbaImage) -> BTreeSet<(u32, u32)> {
+    shot.enumerate_pixels()
+        .filter(|(_, _, p)| is_dark(p))
+        .map(|(x, y, _)| (x, y))
+        .collect()
+}
+
+#[tokio::test]
+async fn page_draws_each_landmark_as_one_css_pixel_and_nothing_else() {
+    let d = TestDaemon::start(Config::default()).await.unwrap();
+    let mut b = open_page(&d).await;
+
+    // The hello the page sent passed the daemon's strict decoder.
+    let status = d.hub.status();
+    let hello = &status.tablets[0].hello;
+    assert_eq!(hello.device_pixel_ratio, 2.0);
+    assert_eq!(
+        (hello.viewport.width, hello.viewport.height),
+        (1368.0, 912.0)
+    );
+    assert_eq!(hello.page_version, tabletcal::http::assets::PAGE_VERSION);
+
+    let shot = b.screenshot().await.unwrap();
+    assert_eq!(shot.dimensions(), (WIDTH * 2, HEIGHT * 2));
+    // Each landmark at CSS (x, y) is the 2×2 device-pixel square centred there:
+    // device columns 2x−1 and 2x, rows 2y−1 and 2y; every other pixel is white.
+    let mut expected = BTreeSet::new();
+    for l in &status.show.layout.landmarks {
+        let (x, y) = (l.x as u32 * 2, l.y as u32 * 2);
+        for (px, py) in [(x - 1, y - 1), (x, y - 1), (x - 1, y), (x, y)] {
+            assert_eq!(
+                shot.get_pixel(px, py).0,
+                [0, 0, 0, 255],
+                "landmark {} at ({px}, {py})",
+                l.id
+            );
+            expected.insert((px, py));
+        }
+    }
+    assert_eq!(dark_pixels(&shot), expected);
+    let not_white = shot
+        .enumerate_pixels()
+        .filter(|(x, y, p)| !expected.contains(&(*x, *y)) && p.0 != [255, 255, 255, 255])
+        .count();
+    assert_eq!(
+        not_white, 0,
+        "the capture phase shows the landmarks and nothing else"
+    );
+}
+
+#[tokio::test]
+async fn device_pixel_landmarks_are_one_device_pixel() {
+    let config = Config {
+        landmark_size: LandmarkSize::DevicePixel,
+        ..Config::default()
+    };
+    let d = TestDaemon::start(config).await.unwrap();
+    let mut b = open_page(&d).await;
+    let shot = b.screenshot().await.unwrap();
+    // A one-pixel square cannot be centred on the boundary at 2x: it starts at
+    // round(2x − 0.5) = 2x.
+    let expected: BTreeSet<(u32, u32)> = d
+        .hub
+        .show()
+        .layout
+        .landmarks
+        .iter()
+        .map(|l| (l.x as u32 * 2, l.y as u32 * 2))
+        .collect();
+    assert_eq!(dark_pixels(&shot), expected);
+}
+
+#[tokio::test]
+async fn pen_contacts_arrive_at_the_exact_css_position_and_mouse_clicks_are_ignored() {
+    let d = TestDaemon::start(Config::default()).await.unwrap();
+    let mut b = open_page(&d).await;
+    let mut touches = d.hub.subscribe();
+    d.hub.set_phase(Phase::Touch);
+    d.hub.set_active_landmark(Some(4)).unwrap();
+    b.wait_for("document.documentElement.dataset.phase === 'touch'", LIMIT)
+        .await
+        .unwrap();
+
+    let k = Screen::SURFACE_PRO_7.mm_per_css_px();
+    let mut sent = 0;
+    for (x, y) in [
+        (721.25, 348.5),
+        (720.0, 350.0),
+        (400.5, 150.75),
+        (1039.0, 551.0),
+    ] {
+        // A mouse click first: the page must not report it, so the next touch
+        // the daemon publishes is the pen's.
+        b.tap(x + 30.0, y + 30.0, "mouse").await.unwrap();
+        b.tap(x, y, "pen").await.unwrap();
+        sent += 1;
+        let touch = within(LIMIT, "the pen touch", touches.recv())
+            .await
+            .unwrap();
+        assert_eq!(touch.pointer_type, PointerType::Pen);
+        assert_eq!((touch.contact.x, touch.contact.y), (x, y), "contact {sent}");
+        assert!(touch.contact.pressure > 0.0, "{touch:?}");
+        let delta = touch.delta.expect("landmark 4 is active");
+        assert_eq!(
+            (delta.landmark_id, delta.dx, delta.dy),
+            (4, x - 720.0, y - 350.0)
+        );
+        assert_eq!(
+            (delta.dx_mm, delta.dy_mm),
+            ((x - 720.0) * k, (y - 350.0) * k)
+        );
+    }
+    // The page sent exactly the pen contacts, and the daemon counted exactly those.
+    b.wait_for(
+        &format!("document.documentElement.dataset.sent === '{sent}'"),
+        LIMIT,
+    )
+    .await
+    .unwrap();
+    assert_eq!(d.hub.status().tablets[0].contacts, sent);
+    assert!(touches.try_recv().is_err(), "no mouse click was reported");
+}

@@ -69,14 +69,15 @@ async fn a_pen_touch_comes_back_as_delta_in_px_and_mm_to_page_and_subscribers() 
     assert_eq!(touch.pointer_type, PointerType::Pen);
 
     t.close().await.unwrap();
-    within(LIMIT, "the hub to forget the tablet", async {
-        let mut show = d.hub.watch_show();
-        while !d.hub.status().tablets.is_empty() {
-            // Nudge: any show change or a short tick re-checks the status.
-            let _ = tokio::time::timeout(Duration::from_millis(20), show.changed()).await;
-        }
-    })
-    .await;
+    let mut connected = d.hub.watch_connected();
+    within(
+        LIMIT,
+        "the hub to forget the tablet",
+        connected.wait_for(|n| *n == 0),
+    )
+    .await
+    .unwrap();
+    assert!(d.hub.status().tablets.is_empty());
 }
 
 #[tokio::test]

@@ -1,1 +1,280 @@
-//! placeholder
+//! Headless Chromium driven over the DevTools protocol (CDP) with
+//! tokio-tungstenite: launch with a fresh profile, open a page in a tab, send
+//! commands, wait for page state. Every wait has a deadline; nothing sleeps.
+//!
+//! Chromium is looked up as `$TABLETCAL_CHROMIUM`, else `/usr/bin/chromium`, else
+//! `chromium` on PATH. If it is missing the test FAILS with a message saying how
+//! to install it (CI installs Debian's `chromium` in `.ci/run`).
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, anyhow, bail};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::net::TcpStream;
+use tokio::process::{Child, Command};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
+
+/// How long a single CDP command may take.
+const CALL_DEADLINE: Duration = Duration::from_secs(20);
+/// How long Chromium may take to start and print its DevTools address.
+const START_DEADLINE: Duration = Duration::from_secs(30);
+
+static PROFILE_COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// The Chromium binary to run.
+pub fn chromium_path() -> anyhow::Result<PathBuf> {
+    if let Some(p) = std::env::var_os("TABLETCAL_CHROMIUM") {
+        return Ok(PathBuf::from(p));
+    }
+    let debian = PathBuf::from("/usr/bin/chromium");
+    if debian.exists() {
+        return Ok(debian);
+    }
+    if let Some(path) = std::env::var_os("PATH") {
+        for dir in std::env::split_paths(&path) {
+            for name in ["chromium", "chromium-browser", "google-chrome"] {
+                let p = dir.join(name);
+                if p.exists() {
+                    return Ok(p);
+                }
+            }
+        }
+    }
+    bail!(
+        "headless Chromium is required for the browser tests but was not found \
+         (looked at $TABLETCAL_CHROMIUM, /usr/bin/chromium, PATH); install it with \
+         `apt-get install chromium chromium-driver` (.ci/run does this)"
+    )
+}
+
+/// A running headless Chromium with one tab attached.
+#[derive(Debug)]
+pub struct Browser {
+    child: Child,
+    profile: PathBuf,
+    ws: WebSocketStream<MaybeTlsStream<TcpStream>>,
+    session: String,
+    next_id: u64,
+    events: VecDeque<Value>,
+}
+
+impl Browser {
+    /// Launches Chromium headless with a fresh profile and opens a blank tab.
+    pub async fn launch() -> anyhow::Result<Self> {
+        let exe = chromium_path()?;
+        let n = PROFILE_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let profile =
+            std::env::temp_dir().join(format!("tabletcal-chromium-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&profile)
+            .with_context(|| format!("cannot create {}", profile.display()))?;
+        let mut child = Command::new(&exe)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--hide-scrollbars",
+                "--force-color-profile=srgb",
+                "--remote-debugging-port=0",
+            ])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .arg("about:blank")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| {
+                format!(
+                    "cannot start {} (install Debian's chromium: .ci/run does)",
+                    exe.display()
+                )
+            })?;
+        let stderr = child.stderr.take().expect("stderr is piped");
+        let mut lines = BufReader::new(stderr).lines();
+        let url = tokio::time::timeout(START_DEADLINE, async {
+            let mut seen = Vec::new();
+            while let Some(line) = lines.next_line().await? {
+                if let Some(rest) = line.split("DevTools listening on ").nth(1) {
+                    // Keep draining stderr so Chromium never blocks on a full pipe.
+                    tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+                    return anyhow::Ok(rest.trim().to_owned());
+                }
+                seen.push(line);
+            }
+            Err(anyhow!(
+                "Chromium exited before it printed its DevTools address:\n{}",
+                seen.join("\n")
+            ))
+        })
+        .await
+        .map_err(|_| anyhow!("Chromium did not start within {START_DEADLINE:?}"))??;
+        let (ws, _) = tokio_tungstenite::connect_async(&url)
+            .await
+            .with_context(|| format!("cannot connect to Chromium's DevTools at {url}"))?;
+        let mut browser = Self {
+            child,
+            profile,
+            ws,
+            session: String::new(),
+            next_id: 1,
+            events: VecDeque::new(),
+        };
+        let target = browser
+            .call_browser("Target.createTarget", json!({ "url": "about:blank" }))
+            .await?;
+        let target_id = target["targetId"]
+            .as_str()
+            .ok_or_else(|| anyhow!("no targetId in {target}"))?
+            .to_owned();
+        let attached = browser
+            .call_browser(
+                "Target.attachToTarget",
+                json!({ "targetId": target_id, "flatten": true }),
+            )
+            .await?;
+        browser.session = attached["sessionId"]
+            .as_str()
+            .ok_or_else(|| anyhow!("no sessionId in {attached}"))?
+            .to_owned();
+        Ok(browser)
+    }
+
+    /// A command to the browser itself.
+    async fn call_browser(&mut self, method: &str, params: Value) -> anyhow::Result<Value> {
+        self.send(method, params, None).await
+    }
+
+    /// A command to the attached tab.
+    pub async fn call(&mut self, method: &str, params: Value) -> anyhow::Result<Value> {
+        let session = self.session.clone();
+        self.send(method, params, Some(session)).await
+    }
+
+    async fn send(
+        &mut self,
+        method: &str,
+        params: Value,
+        session: Option<String>,
+    ) -> anyhow::Result<Value> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut msg = json!({ "id": id, "method": method, "params": params });
+        if let Some(s) = session {
+            msg["sessionId"] = Value::String(s);
+        }
+        self.ws.send(Message::Text(msg.to_string().into())).await?;
+        let reply = tokio::time::timeout(CALL_DEADLINE, async {
+            loop {
+                let v = self.read().await?;
+                if v["id"].as_u64() == Some(id) {
+                    return anyhow::Ok(v);
+                }
+                self.events.push_back(v);
+            }
+        })
+        .await
+        .map_err(|_| anyhow!("{method}: no answer within {CALL_DEADLINE:?}"))??;
+        if let Some(err) = reply.get("error") {
+            bail!("{method} failed: {err}");
+        }
+        Ok(reply["result"].clone())
+    }
+
+    async fn read(&mut self) -> anyhow::Result<Value> {
+        loop {
+            match self.ws.next().await {
+                None => bail!("Chromium closed the DevTools connection"),
+                Some(Err(e)) => return Err(e.into()),
+                Some(Ok(Message::Text(t))) => return Ok(serde_json::from_str(t.as_str())?),
+                Some(Ok(_)) => {}
+            }
+        }
+    }
+
+    /// Evaluates `expression` in the page (awaiting it if it is a promise) and
+    /// returns its value.
+    pub async fn eval(&mut self, expression: &str) -> anyhow::Result<Value> {
+        let r = self
+            .call(
+                "Runtime.evaluate",
+                json!({ "expression": expression, "awaitPromise": true, "returnByValue": true }),
+            )
+            .await?;
+        if let Some(ex) = r.get("exceptionDetails") {
+            bail!("page threw: {ex}");
+        }
+        Ok(r["result"]["value"].clone())
+    }
+
+    /// Waits (in the page, frame by frame) until the JavaScript `condition` is
+    /// true, for at most `limit`.
+    pub async fn wait_for(&mut self, condition: &str, limit: Duration) -> anyhow::Result<()> {
+        let ms = limit.as_millis();
+        let script = format!(
+            "new Promise((resolve) => {{
+               const start = performance.now();
+               const tick = () => {{
+                 let ok = false;
+                 try {{ ok = !!({condition}); }} catch (e) {{}}
+                 if (ok) return resolve(true);
+                 if (performance.now() - start > {ms}) return resolve(false);
+                 requestAnimationFrame(tick);
+               }};
+               tick();
+             }})"
+        );
+        if self.eval(&script).await? != Value::Bool(true) {
+            bail!("the page did not reach `{condition}` within {limit:?}");
+        }
+        Ok(())
+    }
+
+    /// A PNG screenshot of the viewport, decoded.
+    pub async fn screenshot(&mut self) -> anyhow::Result<image::RgbaImage> {
+        use base64::Engine;
+        let r = self
+            .call("Page.captureScreenshot", json!({ "format": "png" }))
+            .await?;
+        let data = r["data"]
+            .as_str()
+            .ok_or_else(|| anyhow!("no screenshot data"))?;
+        let png = base64::engine::general_purpose::STANDARD.decode(data)?;
+        Ok(image::load_from_memory_with_format(&png, image::ImageFormat::Png)?.to_rgba8())
+    }
+
+    /// A pointer press and release at (`x`, `y`) CSS px with `pointer_type`
+    /// ("pen" or "mouse").
+    pub async fn tap(&mut self, x: f64, y: f64, pointer_type: &str) -> anyhow::Result<()> {
+        for kind in ["mousePressed", "mouseReleased"] {
+            self.call(
+                "Input.dispatchMouseEvent",
+                json!({
+                    "type": kind, "x": x, "y": y, "button": "left", "buttons": 1,
+                    "clickCount": 1, "pointerType": pointer_type, "force": 0.5
+                }),
+            )
+            .await?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        // kill_on_drop ends Chromium; the profile is ours to remove.
+        let _ = self.child.start_kill();
+        let _ = std::fs::remove_dir_all(&self.profile);
+    }
+}

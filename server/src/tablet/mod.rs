@@ -94,6 +94,7 @@ struct Inner {
     tablets: Mutex<Tablets>,
     show: watch::Sender<Show>,
     touches: broadcast::Sender<Touch>,
+    connected: watch::Sender<usize>,
 }
 
 /// The tablet hub: cheap to clone, every clone is the same hub.
@@ -132,6 +133,7 @@ impl TabletHub {
                 }),
                 show: watch::Sender::new(show),
                 touches: broadcast::Sender::new(TOUCH_BACKLOG),
+                connected: watch::Sender::new(0),
             }),
         })
     }
@@ -212,6 +214,12 @@ impl TabletHub {
         self.inner.touches.subscribe()
     }
 
+    /// The number of connected tablets, updated on every connect and
+    /// disconnect ("tablet not connected" in the console; tests wait on it).
+    pub fn watch_connected(&self) -> watch::Receiver<usize> {
+        self.inner.connected.subscribe()
+    }
+
     /// Who is connected and what they show.
     pub fn status(&self) -> HubStatus {
         let tablets = self.lock().connected.values().cloned().collect::<Vec<_>>();
@@ -235,6 +243,7 @@ impl TabletHub {
                 contacts: 0,
             },
         );
+        self.inner.connected.send_replace(tablets.connected.len());
         id
     }
 
@@ -254,7 +263,9 @@ impl TabletHub {
 
     /// Forgets a tablet whose connection ended.
     pub fn disconnect(&self, id: TabletId) {
-        self.lock().connected.remove(&id);
+        let mut tablets = self.lock();
+        tablets.connected.remove(&id);
+        self.inner.connected.send_replace(tablets.connected.len());
     }
 
     /// Measures a contact against the active landmark, publishes the [`Touch`]
@@ -435,7 +446,9 @@ mod tests {
         let a = hub.connect(hello());
         let b = hub.connect(hello());
         assert_ne!(a, b);
+        assert_eq!(*hub.watch_connected().borrow(), 2);
         hub.disconnect(a);
+        assert_eq!(*hub.watch_connected().borrow(), 1);
         let ids: Vec<_> = hub.status().tablets.iter().map(|t| t.id).collect();
         assert_eq!(ids, vec![b]);
     }
