@@ -7,3 +7,7 @@ mod sim_cell;
 
 // b-CAP: the robot client against the simulated DENSO controller over loopback TCP.
 mod bcap;
+// The tablet protocol over real sockets: the daemon and the simulated tablet.
+mod tablet;
+// The real tablet page in headless Chromium (DevTools protocol).
+mod browser;

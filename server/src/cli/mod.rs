@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod serve;
 mod sim_cell;
 mod sim_robot;
 
@@ -36,6 +37,9 @@ pub enum Command {
     /// Run the simulated DENSO controller: a b-CAP server on TCP that any
     /// b-CAP client can drive (timed motion, keep-alives, busy replies).
     SimRobot(sim_robot::Args),
+    /// Run the daemon: the tablet page at /tablet and its WebSocket (the
+    /// operator console, robot and camera come later).
+    Serve(serve::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -43,6 +47,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
     let result = match cli.command {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
+        Command::Serve(args) => serve::run(&args, out),
     };
     match result {
         Ok(code) => code,

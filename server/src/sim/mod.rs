@@ -8,3 +8,7 @@
 
 pub mod cell;
 pub mod controller;
+//! - [`tablet`]: a simulated tablet page (WebSocket client) that reports pen touches.
+
+pub mod cell;
+pub mod tablet;
