@@ -20,11 +20,10 @@
 
 pub mod calibration;
 pub mod cli;
+pub mod daemon;
 pub mod dataset;
 pub mod geometry;
-pub mod robot;
-pub mod daemon;
-pub mod geometry;
 pub mod http;
+pub mod robot;
 pub mod sim;
 pub mod tablet;

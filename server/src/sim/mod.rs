@@ -5,10 +5,8 @@
 //! - [`cell`]: the ground-truth geometry (camera in hand, pen tip, tablet pose,
 //!   intrinsics, screen, layout) and the exact forward models on it.
 //! - [`controller`]: the simulated DENSO controller, a b-CAP server.
-
-pub mod cell;
-pub mod controller;
 //! - [`tablet`]: a simulated tablet page (WebSocket client) that reports pen touches.
 
 pub mod cell;
+pub mod controller;
 pub mod tablet;
