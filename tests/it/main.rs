@@ -4,3 +4,5 @@
 
 // The simulated cell's ground truth as the library exposes it.
 mod sim_cell;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;

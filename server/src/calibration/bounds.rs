@@ -250,3 +250,34 @@ pub fn from_data(problem: &Problem, kind: ModelKind) -> Option<Vec<[f64; 2]>> {
         }
     })
 }
+
+/// Starting points for the optimiser from the coarse estimate (six-DoF only):
+/// the estimated cell with zero camera tilts and both relative signs of the
+/// tablet tilts (α_t, β_t and their negatives are one and the same cell). Empty
+/// for DH (its parameters do not map simply from the estimate) or when the
+/// estimate fails.
+pub fn initial_guesses(problem: &Problem, kind: ModelKind) -> Vec<Vec<f64>> {
+    let (ModelKind::Htm, Some(c)) = (kind, coarse_cell(problem)) else {
+        return Vec::new();
+    };
+    let gc = wrap(c.camera_yaw - 180.0);
+    [1.0, -1.0]
+        .iter()
+        .map(|sign| {
+            vec![
+                c.camera_xy[0],
+                c.camera_xy[1],
+                0.0,
+                0.0,
+                gc,
+                c.pen[0],
+                c.pen[1],
+                c.tablet_tilt[0],
+                sign * c.tablet_tilt[1],
+                c.tablet_yaw,
+                c.tablet_origin[0],
+                c.tablet_origin[1],
+            ]
+        })
+        .collect()
+}

@@ -187,18 +187,23 @@ where
     let nm = |x0: &[f64], f0: f64, step: &[f64], max_evals: usize| {
         nelder_mead(f, x0, f0, step, bounds, max_evals)
     };
-    minimize_with_polish(f, bounds, s, &nm, progress)
+    minimize_with_polish(f, bounds, s, &[], &nm, progress)
 }
 
 /// A local polish: (start, its value, initial steps, evaluation budget) →
 /// (point, value, evaluations used). The point must lie inside the bounds.
 pub type Polish<'a> = dyn Fn(&[f64], f64, &[f64], usize) -> (Vec<f64>, f64, usize) + 'a;
 
-/// As [`minimize`], with a caller-supplied local polish instead of Nelder–Mead.
+/// As [`minimize`], with a caller-supplied local polish instead of Nelder–Mead
+/// and `initial` individuals (clamped into the bounds) replacing the first
+/// random ones of the initial population (for example a closed-form estimate).
+/// With polishing on, the best initial individual is polished before the first
+/// generation.
 pub fn minimize_with_polish<F>(
     f: &F,
     bounds: &[[f64; 2]],
     s: &DeSettings,
+    initial: &[Vec<f64>],
     polish: &Polish<'_>,
     progress: &mut dyn FnMut(&DeProgress) -> ControlFlow<()>,
 ) -> Result<DeOutcome, DeError>
@@ -234,6 +239,13 @@ where
             *v = b[0] + u * (b[1] - b[0]);
         }
     }
+    for (x, guess) in pop.chunks_mut(d).zip(initial) {
+        for ((v, g), b) in x.iter_mut().zip(guess).zip(bounds) {
+            if g.is_finite() {
+                *v = g.clamp(b[0], b[1]);
+            }
+        }
+    }
     let mut vals = vec![0.0; n];
     let eval_all = |xs: &[f64], out: &mut [f64]| {
         if parallel {
@@ -259,6 +271,9 @@ where
             .expect("population is not empty")
     };
     let mut best = best_of(&vals);
+    if s.polish_every > 0 {
+        evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, s.polish_evals);
+    }
     let mut stop = StopReason::Generations;
     let mut generation = 0;
 

@@ -71,32 +71,36 @@ pub struct FitSettings {
 }
 
 impl FitSettings {
-    /// The fast default: a small population with a Nelder–Mead polish of the best
-    /// every few generations, stopping when the population has converged.
+    /// The fast default: a small population (N = 12) seeded with the coarse
+    /// closed-form estimate of the cell (six-DoF), an IRLS–LM polish of the best
+    /// before the first generation and every 16 generations, and a stop once
+    /// every individual's F is within 10⁻⁴ mm of the best (at most 600 and 400
+    /// generations). The final polish makes the result precise well beyond that
+    /// tolerance.
     pub fn fast(model: Model, seed: u64) -> Self {
         FitSettings {
             model,
             stage1: DeSettings {
-                population: 32,
+                population: 12,
                 generations: 600,
                 cr: 0.9,
                 f: 0.5,
                 seed,
-                polish_every: 8,
+                polish_every: 16,
                 polish_evals: 400,
                 final_polish: true,
-                tol: Some(1e-9),
+                tol: Some(1e-4),
             },
             stage2: DeSettings {
-                population: 24,
+                population: 12,
                 generations: 400,
                 cr: 0.9,
                 f: 0.5,
                 seed,
-                polish_every: 8,
+                polish_every: 16,
                 polish_evals: 300,
                 final_polish: true,
-                tol: Some(1e-9),
+                tol: Some(1e-4),
             },
             bounds: None,
             stage2_bounds: bounds::STAGE2.to_vec(),
@@ -346,7 +350,8 @@ pub fn calibrate(
     let polish1 = |x0: &[f64], _f0: f64, _step: &[f64], budget: usize| {
         polish::irls_lm(&res1, 1.0 / n, x0, &b1, budget)
     };
-    let out1 = de::minimize_with_polish(&f, &b1, &settings.stage1, &polish1, &mut |d| {
+    let guesses = bounds::initial_guesses(problem, model.kind);
+    let out1 = de::minimize_with_polish(&f, &b1, &settings.stage1, &guesses, &polish1, &mut |d| {
         let r = progress(&Progress { stage: 1, de: *d });
         cancelled |= r.is_break();
         r
@@ -385,13 +390,16 @@ pub fn calibrate(
         let polish2 = |x0: &[f64], _f0: f64, _step: &[f64], budget: usize| {
             polish::irls_lm(&res2, 1.0 / n, x0, b2, budget)
         };
-        let out2 = de::minimize_with_polish(&g, b2, &settings.stage2, &polish2, &mut |d| {
-            progress(&Progress { stage: 2, de: *d })
-        })
-        .map_err(|source| FitError::De {
-            stage: "stage 2",
-            source,
-        })?;
+        // The identity correction is the natural start.
+        let identity = vec![vec![0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0]];
+        let out2 =
+            de::minimize_with_polish(&g, b2, &settings.stage2, &identity, &polish2, &mut |d| {
+                progress(&Progress { stage: 2, de: *d })
+            })
+            .map_err(|source| FitError::De {
+                stage: "stage 2",
+                source,
+            })?;
         let a1 = Affine::from_slice(&out2.best[0..5]);
         let a2 = Affine::from_slice(&out2.best[5..10]);
         Some(Stage2 {

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod calibrate;
 mod sim_cell;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
@@ -32,12 +33,17 @@ pub enum Command {
     /// Print the simulated cell's ground truth (camera in hand, pen tip, tablet
     /// pose, intrinsics, screen, layout) and where the camera sees each landmark.
     SimCell(sim_cell::Args),
+    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
+    /// affine corrections) and print the paper's tables, residuals and the
+    /// predicted touching error.
+    Calibrate(calibrate::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
 pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
     let result = match cli.command {
         Command::SimCell(args) => sim_cell::run(&args, out),
+        Command::Calibrate(args) => calibrate::run(&args, out),
     };
     match result {
         Ok(code) => code,

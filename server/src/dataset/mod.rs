@@ -442,3 +442,185 @@ impl Dataset {
         })
     }
 }
+
+/// One simulated touch: the hand yaw φ (degrees, the paper's Eq. 7) and where the
+/// pen lands relative to the landmark (CSS px).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimTouch {
+    /// Hand yaw φ, degrees (pose (180, 0, 180 − φ)).
+    pub phi: f64,
+    /// Touch offset x, CSS px.
+    pub dx: f64,
+    /// Touch offset y, CSS px.
+    pub dy: f64,
+}
+
+impl Dataset {
+    /// The noise-free dataset a simulated cell produces: every layout landmark as
+    /// the camera sees it from the capture pose (exact pixel and depth), touched
+    /// as `touches[i]` says (exact hand pose from [`Cell::hand_pose_touching`]).
+    /// `None` when a landmark is out of view or `touches` is shorter than the
+    /// layout. The simulators add noise on top of this.
+    ///
+    /// [`Cell::hand_pose_touching`]: crate::sim::cell::Cell::hand_pose_touching
+    pub fn simulated(cell: &crate::sim::cell::Cell, touches: &[SimTouch]) -> Option<Dataset> {
+        if touches.len() < cell.layout.len() {
+            return None;
+        }
+        let mut landmarks = Vec::new();
+        for (l, t) in cell.layout.landmarks.iter().zip(touches) {
+            let (u, v, depth) = cell.image_of_page_point(l.x, l.y)?;
+            if !cell.intrinsics.contains(u, v) {
+                return None;
+            }
+            let hand = cell.hand_pose_touching(l.x + t.dx, l.y + t.dy, t.phi, 0.0);
+            landmarks.push(LandmarkRecord {
+                id: l.id,
+                page: PagePoint { x: l.x, y: l.y },
+                image: ImagePoint { u, v },
+                depth_mm: depth,
+                blob: None,
+                touch: Touch {
+                    hand,
+                    delta: Delta { dx: t.dx, dy: t.dy },
+                },
+            });
+        }
+        Some(Dataset {
+            format: FORMAT.to_string(),
+            version: VERSION,
+            screen: cell.screen,
+            intrinsics: cell.intrinsics,
+            capture_pose: cell.capture_pose,
+            landmarks,
+            bounds: None,
+            meta: Some(serde_json::json!({ "source": "simulated cell (noise-free)" })),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = include_str!("../../../fixtures/sato2023.json");
+
+    fn edited(f: impl FnOnce(&mut serde_json::Value)) -> Result<Dataset, DatasetError> {
+        let mut v: serde_json::Value = serde_json::from_str(PAPER).unwrap();
+        f(&mut v);
+        Dataset::from_json(&v.to_string())
+    }
+
+    fn path_of(r: Result<Dataset, DatasetError>) -> String {
+        let e = r.expect_err("the edit makes the dataset invalid");
+        let msg = e.to_string();
+        assert!(msg.contains(e.path()), "{msg}");
+        e.path().to_string()
+    }
+
+    #[test]
+    fn the_paper_fixture_is_valid_and_round_trips() {
+        let ds = Dataset::from_json(PAPER).unwrap();
+        assert_eq!(ds.landmarks.len(), 9);
+        let again = Dataset::from_json(&ds.to_json()).unwrap();
+        assert_eq!(again, ds);
+        let p = ds.problem();
+        assert_eq!(p.centre, 4);
+        assert!((p.mm_per_css_px - 0.190_262_17).abs() < 1e-8);
+    }
+
+    #[test]
+    fn errors_name_the_json_path() {
+        type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+        let cases: Vec<(&str, Edit)> = vec![
+            (
+                "landmarks[2]",
+                Box::new(|v| {
+                    v["landmarks"][2]
+                        .as_object_mut()
+                        .unwrap()
+                        .remove("depth_mm");
+                }),
+            ),
+            (
+                "landmarks[2].depth_mm",
+                Box::new(|v| v["landmarks"][2]["depth_mm"] = "deep".into()),
+            ),
+            (
+                "landmarks[3].depth_mm",
+                Box::new(|v| v["landmarks"][3]["depth_mm"] = (-1.0).into()),
+            ),
+            (
+                "landmarks[5].id",
+                Box::new(|v| v["landmarks"][5]["id"] = 1.into()),
+            ),
+            (
+                "landmarks",
+                Box::new(|v| {
+                    v["landmarks"].as_array_mut().unwrap().truncate(3);
+                }),
+            ),
+            (
+                "bounds.htm.xc",
+                Box::new(|v| v["bounds"]["htm"]["xc"] = serde_json::json!([5, 5])),
+            ),
+            (
+                "bounds.htm.zz",
+                Box::new(|v| v["bounds"]["htm"]["zz"] = serde_json::json!([0, 1])),
+            ),
+            ("format", Box::new(|v| v["format"] = "something".into())),
+            ("version", Box::new(|v| v["version"] = 7.into())),
+            ("screen.ppi", Box::new(|v| v["screen"]["ppi"] = 0.into())),
+            (
+                "landmarks[0].touch.hand.rz",
+                Box::new(|v| v["landmarks"][0]["touch"]["hand"]["rz"] = "x".into()),
+            ),
+            (
+                "landmarks[1].image",
+                Box::new(|v| v["landmarks"][1]["image"]["u"] = 9000.into()),
+            ),
+            (
+                "landmarks[4].colour",
+                Box::new(|v| v["landmarks"][4]["colour"] = "red".into()),
+            ),
+        ];
+        for (want, edit) in cases {
+            assert_eq!(path_of(edited(edit)), want);
+        }
+    }
+
+    #[test]
+    fn a_nan_literal_is_a_parse_error_not_a_panic() {
+        let text = PAPER.replacen("168.2", "NaN", 1);
+        let e = Dataset::from_json(&text).unwrap_err();
+        assert!(matches!(e, DatasetError::Parse { .. }), "{e}");
+        assert!(e.path().starts_with("landmarks[0]"), "{e}");
+        assert!(Dataset::from_json("{").is_err());
+        assert!(Dataset::from_json("").is_err());
+    }
+
+    #[test]
+    fn dataset_bounds_override_the_derived_ones() {
+        let ds = Dataset::from_json(PAPER).unwrap();
+        let b = ds.stage1_bounds(ModelKind::Htm, false).unwrap();
+        assert_eq!(b, bounds::PAPER_HTM.to_vec());
+        let b = ds.stage1_bounds(ModelKind::Dh, false).unwrap();
+        assert_eq!(b, bounds::PAPER_DH.to_vec());
+        assert_eq!(ds.stage2_bounds(), bounds::STAGE2.to_vec());
+    }
+
+    #[test]
+    fn a_simulated_dataset_is_valid() {
+        let cell = crate::sim::cell::Cell::paper();
+        let touches: Vec<SimTouch> = (0..9)
+            .map(|m| SimTouch {
+                phi: 90.0 - 22.5 * m as f64,
+                dx: 1.0,
+                dy: -2.0,
+            })
+            .collect();
+        let ds = Dataset::simulated(&cell, &touches).unwrap();
+        Dataset::from_json(&ds.to_json()).unwrap();
+        assert!(Dataset::simulated(&cell, &touches[..3]).is_none());
+    }
+}

@@ -1,0 +1,175 @@
+//! Speed figures of the calibration engine, printed (no timed assertions):
+//! objective evaluations per second on 1 thread and on all threads, the default
+//! two-stage fit on sato2023 over 100 seeds (wall time and the fraction that
+//! reaches the optimum), and the paper's setting N = G = 10 000 (10⁸ evaluations).
+//!
+//! `cargo bench -p tabletcal --bench calibration` runs everything;
+//! `-- quick` skips the paper's setting; `-- tune` sweeps the default settings.
+
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+use rayon::prelude::*;
+use tabletcal::calibration::{FitSettings, Model, Problem, calibrate, de};
+use tabletcal::dataset::Dataset;
+
+fn paper() -> Dataset {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../fixtures/sato2023.json");
+    Dataset::load(std::path::Path::new(path)).expect("fixture")
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+}
+
+fn evals_per_second(problem: &Problem, threads: usize) -> f64 {
+    let b = tabletcal::calibration::bounds::PAPER_HTM;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let pop: Vec<[f64; 12]> = (0..10_000)
+        .map(|_| {
+            let mut x = [0.0; 12];
+            for (v, b) in x.iter_mut().zip(&b) {
+                *v = b[0] + (b[1] - b[0]) * (rng.next_u32() as f64 / u32::MAX as f64);
+            }
+            x
+        })
+        .collect();
+    let model = Model::HTM;
+    let rounds = 100;
+    let p = pool(threads);
+    let start = Instant::now();
+    let mut sink = 0.0;
+    for _ in 0..rounds {
+        sink += p.install(|| {
+            pop.par_iter()
+                .map(|x| problem.score(&model, x).total)
+                .sum::<f64>()
+        });
+    }
+    let t = start.elapsed().as_secs_f64();
+    assert!(sink.is_finite());
+    (rounds * pop.len()) as f64 / t
+}
+
+struct Sweep {
+    times: Vec<Duration>,
+    reached: usize,
+    evals: u64,
+}
+
+fn default_fits(
+    ds: &Dataset,
+    seeds: std::ops::RangeInclusive<u64>,
+    tweak: &dyn Fn(&mut FitSettings),
+) -> Sweep {
+    let problem = ds.problem();
+    let mut sweep = Sweep {
+        times: Vec::new(),
+        reached: 0,
+        evals: 0,
+    };
+    let one = pool(1);
+    for seed in seeds {
+        let mut s = FitSettings::fast(Model::HTM, seed);
+        s.bounds = ds.stage1_bounds(Model::HTM.kind, false);
+        s.stage2_bounds = ds.stage2_bounds();
+        tweak(&mut s);
+        let start = Instant::now();
+        let c = one
+            .install(|| {
+                calibrate(&problem, &ds.intrinsics, &s, &mut |_| {
+                    ControlFlow::Continue(())
+                })
+            })
+            .unwrap();
+        sweep.times.push(start.elapsed());
+        sweep.evals +=
+            c.stage1.run.evaluations + c.stage2.as_ref().map_or(0, |s| s.run.evaluations);
+        if c.stage1.score.total < 1.6745 && c.final_score().total <= 1.003 {
+            sweep.reached += 1;
+        }
+    }
+    sweep.times.sort();
+    sweep
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn report(label: &str, s: &Sweep) {
+    let n = s.times.len();
+    println!(
+        "{label}: {}/{} seeds reach the optimum; wall time median {:.3} ms, p90 {:.3} ms, max {:.3} ms; mean {:.0} evaluations",
+        s.reached,
+        n,
+        ms(s.times[n / 2]),
+        ms(s.times[n * 9 / 10]),
+        ms(s.times[n - 1]),
+        s.evals as f64 / n as f64
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "quick");
+    let ds = paper();
+    let problem = ds.problem();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+
+    if args.iter().any(|a| a == "tune") {
+        for n in [8, 12, 16] {
+            for every in [8, 16, 32] {
+                for tol in [1e-4, 1e-6] {
+                    let s = default_fits(&ds, 1..=300, &|s| {
+                        s.stage1.population = n;
+                        s.stage1.polish_every = every;
+                        s.stage1.tol = Some(tol);
+                        s.stage2.polish_every = every;
+                        s.stage2.tol = Some(tol);
+                    });
+                    report(&format!("N {n} polish every {every} tol {tol:e}"), &s);
+                }
+            }
+        }
+        return;
+    }
+
+    println!("objective: six-DoF stage-1 F1 on sato2023 (9 landmarks)");
+    println!(
+        "  1 thread:   {:.3e} evaluations/s",
+        evals_per_second(&problem, 1)
+    );
+    println!(
+        "  {cores} threads:  {:.3e} evaluations/s",
+        evals_per_second(&problem, cores)
+    );
+
+    let s = default_fits(&ds, 1..=100, &|_| {});
+    report("default two-stage fit, 1 thread, seeds 1-100", &s);
+
+    if quick {
+        return;
+    }
+    let mut s = de::DeSettings::paper(1);
+    s.seed = 1;
+    let b = ds.stage1_bounds(Model::HTM.kind, false).unwrap();
+    let model = Model::HTM;
+    let f = |x: &[f64]| problem.score(&model, x).total;
+    let start = Instant::now();
+    let out = pool(cores)
+        .install(|| de::minimize(&f, &b, &s, &mut |_| ControlFlow::Continue(())))
+        .unwrap();
+    let t = start.elapsed();
+    println!(
+        "paper setting N = G = 10000, stage 1, seed 1, {cores} threads: {:.2} s for {} evaluations, F1 = {:.5}",
+        t.as_secs_f64(),
+        out.evaluations,
+        out.value
+    );
+}

@@ -1,0 +1,374 @@
+//! `tabletcal calibrate`: fits a recorded dataset with the two-stage method and
+//! prints the paper's tables (one column per seed), the per-landmark residuals
+//! and the predicted touching error; `--json` writes the results for machines.
+//! Owns only argument handling and formatting; the fit is `calibration::calibrate`.
+
+use std::io::{IsTerminal, Write};
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use serde::Serialize;
+
+use crate::calibration::{Calibration, FitSettings, Model, ModelKind, Progress, calibrate};
+use crate::dataset::Dataset;
+
+use super::EXIT_BAD_INPUT;
+
+/// Where the stage-1 search bounds come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BoundsSource {
+    /// The dataset's `bounds` section where it has one, the data-derived
+    /// estimate for every parameter it leaves out.
+    Dataset,
+    /// Ignore the dataset's bounds: a coarse closed-form estimate of the cell
+    /// from the data, widened by a margin (works for any tablet placement).
+    Data,
+    /// The paper's Tables 5 and 6 (only sensible for the paper's cell).
+    Paper,
+}
+
+/// Arguments of `tabletcal calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The dataset file (JSON, format "tabletcal-dataset" version 1; see
+    /// docs/dataset.md).
+    pub dataset: PathBuf,
+    /// Stage-1 model: `htm` (six-DoF, the better fit) or `dh` (Denavit–Hartenberg).
+    #[arg(long, value_enum, default_value = "htm")]
+    pub model: ModelArg,
+    /// Seeds to run, comma-separated; one table column per seed.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5")]
+    pub seeds: Vec<u64>,
+    /// DE population N for both stages (default: 12, with a local polish).
+    #[arg(long)]
+    pub population: Option<usize>,
+    /// DE generation limit G for both stages (default: 600 and 400; the run stops
+    /// earlier once the population has converged).
+    #[arg(long)]
+    pub generations: Option<usize>,
+    /// The paper's own setting: plain DE with N = G = 10 000, every generation run
+    /// (10⁸ evaluations per stage and seed: seconds, not milliseconds).
+    #[arg(long)]
+    pub paper: bool,
+    /// DH only: subtract the tablet translation in the touch compensation as the
+    /// paper's code did (reproduces Table 8's F¹ = 7.10; off: Eq. 20 as written).
+    #[arg(long)]
+    pub dh_compat: bool,
+    /// Where the search bounds come from.
+    #[arg(long, value_enum, default_value = "dataset")]
+    pub bounds: BoundsSource,
+    /// Fit stage 1 only.
+    #[arg(long)]
+    pub stage1_only: bool,
+    /// Worker threads for the parallel evaluation (default: all cores). The
+    /// result does not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write the results as JSON to stdout instead of tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The `--model` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModelArg {
+    /// Six-DoF homogeneous transforms.
+    Htm,
+    /// Denavit–Hartenberg.
+    Dh,
+}
+
+/// The JSON output.
+#[derive(Debug, Serialize)]
+struct Output<'a> {
+    dataset: String,
+    model: &'static str,
+    runs: &'a [Calibration],
+}
+
+fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
+    eprintln!("tabletcal calibrate: error: {msg}");
+    Ok(ExitCode::from(EXIT_BAD_INPUT))
+}
+
+pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    let ds = match Dataset::load(&args.dataset) {
+        Ok(ds) => ds,
+        Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
+    };
+    let kind = match args.model {
+        ModelArg::Htm => ModelKind::Htm,
+        ModelArg::Dh => ModelKind::Dh,
+    };
+    if args.dh_compat && kind != ModelKind::Dh {
+        return bad_input("--dh-compat applies to --model dh only");
+    }
+    if args.seeds.is_empty() {
+        return bad_input("--seeds needs at least one seed");
+    }
+    let model = Model {
+        kind,
+        dh_compat: args.dh_compat,
+    };
+    let bounds = match args.bounds {
+        BoundsSource::Dataset => ds.stage1_bounds(kind, false),
+        BoundsSource::Data => crate::calibration::bounds::from_data(&ds.problem(), kind),
+        BoundsSource::Paper => Some(crate::calibration::bounds::paper(kind)),
+    };
+    let Some(bounds) = bounds else {
+        return bad_input(
+            "cannot derive search bounds from these data (degenerate geometry); add a `bounds` section",
+        );
+    };
+    let problem = ds.problem();
+    let pool = {
+        let mut b = rayon::ThreadPoolBuilder::new();
+        if let Some(t) = args.threads {
+            if t == 0 {
+                return bad_input("--threads must be at least 1");
+            }
+            b = b.num_threads(t);
+        }
+        b.build().context("starting the worker threads")?
+    };
+    let show_bar = !args.json && std::io::stderr().is_terminal();
+    let mut runs = Vec::new();
+    let mut times = Vec::new();
+    for &seed in &args.seeds {
+        let mut s = if args.paper {
+            FitSettings::paper(model, seed)
+        } else {
+            FitSettings::fast(model, seed)
+        };
+        if let Some(n) = args.population {
+            s.stage1.population = n;
+            s.stage2.population = n;
+        }
+        if let Some(g) = args.generations {
+            s.stage1.generations = g;
+            s.stage2.generations = g;
+        }
+        s.bounds = Some(bounds.clone());
+        s.stage2_bounds = ds.stage2_bounds();
+        s.run_stage2 = !args.stage1_only;
+        let start = Instant::now();
+        let mut last = Instant::now();
+        let mut bar = |p: &Progress| {
+            if show_bar && last.elapsed() > Duration::from_millis(100) {
+                last = Instant::now();
+                let frac = p.de.generation as f64 / p.de.generations.max(1) as f64;
+                let filled = (frac * 30.0) as usize;
+                eprint!(
+                    "\rseed {seed} stage {} [{}{}] gen {}/{} best {:.4}   ",
+                    p.stage,
+                    "#".repeat(filled),
+                    " ".repeat(30 - filled.min(30)),
+                    p.de.generation,
+                    p.de.generations,
+                    p.de.best
+                );
+            }
+            ControlFlow::Continue(())
+        };
+        let result = pool.install(|| calibrate(&problem, &ds.intrinsics, &s, &mut bar));
+        if show_bar {
+            eprint!("\r{:78}\r", "");
+        }
+        match result {
+            Ok(c) => runs.push(c),
+            Err(e) => return bad_input(e),
+        }
+        times.push(start.elapsed());
+    }
+    if args.json {
+        let o = Output {
+            dataset: args.dataset.display().to_string(),
+            model: kind.name(),
+            runs: &runs,
+        };
+        serde_json::to_writer_pretty(&mut *out, &o)?;
+        writeln!(out)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    print_tables(out, args, &ds, &runs, &times)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_tables(
+    out: &mut dyn Write,
+    args: &Args,
+    ds: &Dataset,
+    runs: &[Calibration],
+    times: &[Duration],
+) -> anyhow::Result<()> {
+    let first = &runs[0];
+    let model = first.settings.model;
+    let title = match model.kind {
+        ModelKind::Htm => "six-DoF (HTM) model",
+        ModelKind::Dh if model.dh_compat => "DH model, paper-compatible touch compensation",
+        ModelKind::Dh => "DH model",
+    };
+    writeln!(
+        out,
+        "{}: {} landmarks, {title}, {}",
+        args.dataset.display(),
+        ds.landmarks.len(),
+        if args.paper {
+            "paper setting N = G = 10000"
+        } else {
+            "fast setting (DE + polish)"
+        }
+    )?;
+    let header = |out: &mut dyn Write, what: &str| -> std::io::Result<()> {
+        write!(out, "{what:<10} {:<5}", "unit")?;
+        for r in runs {
+            write!(out, " {:>10}", format!("seed {}", r.seed))?;
+        }
+        writeln!(out)
+    };
+    let row = |out: &mut dyn Write, name: &str, unit: &str, vals: &mut dyn Iterator<Item = f64>| {
+        write!(out, "{name:<10} {unit:<5}")?;
+        for v in vals {
+            write!(out, " {v:>10.3}")?;
+        }
+        writeln!(out)
+    };
+    writeln!(out, "\nstage 1 (paper Tables 7/8)")?;
+    header(out, "parameter")?;
+    for (i, p) in model.params().iter().enumerate() {
+        row(
+            out,
+            p.name,
+            p.unit,
+            &mut runs.iter().map(|r| r.stage1.vector[i]),
+        )?;
+    }
+    if model.kind == ModelKind::Dh {
+        // Flat directions: only these sums are identifiable.
+        row(
+            out,
+            "t1c+gc",
+            "deg",
+            &mut runs.iter().map(|r| r.stage1.vector[0] + r.stage1.vector[4]),
+        )?;
+        row(
+            out,
+            "t1t+gt",
+            "deg",
+            &mut runs.iter().map(|r| r.stage1.vector[5] + r.stage1.vector[9]),
+        )?;
+    }
+    row(
+        out,
+        "F1st",
+        "mm",
+        &mut runs.iter().map(|r| r.stage1.score.total),
+    )?;
+    row(out, "f1", "mm", &mut runs.iter().map(|r| r.stage1.score.f1))?;
+    row(out, "f2", "mm", &mut runs.iter().map(|r| r.stage1.score.f2))?;
+    write!(out, "{:<10} {:<5}", "evals", "")?;
+    for r in runs {
+        write!(out, " {:>10}", r.stage1.run.evaluations)?;
+    }
+    writeln!(out)?;
+    if model.kind == ModelKind::Dh {
+        writeln!(
+            out,
+            "(only t1c+gc and t1t+gt are identifiable; the split between them is arbitrary)"
+        )?;
+    }
+    if first.stage2.is_some() {
+        writeln!(out, "\nstage 2 (paper Tables 10/11)")?;
+        header(out, "parameter")?;
+        for (i, (name, unit)) in crate::calibration::stage2::STAGE2_PARAMS.iter().enumerate() {
+            row(
+                out,
+                name,
+                unit,
+                &mut runs
+                    .iter()
+                    .filter_map(|r| r.stage2.as_ref().map(|s| s.parameters[i].value)),
+            )?;
+        }
+        row(
+            out,
+            "F2nd",
+            "mm",
+            &mut runs
+                .iter()
+                .filter_map(|r| r.stage2.as_ref().map(|s| s.score.total)),
+        )?;
+        row(
+            out,
+            "f1",
+            "mm",
+            &mut runs
+                .iter()
+                .filter_map(|r| r.stage2.as_ref().map(|s| s.score.f1)),
+        )?;
+        row(
+            out,
+            "f2",
+            "mm",
+            &mut runs
+                .iter()
+                .filter_map(|r| r.stage2.as_ref().map(|s| s.score.f2)),
+        )?;
+    }
+    write!(out, "{:<10} {:<5}", "time", "ms")?;
+    for t in times {
+        write!(out, " {:>10.2}", t.as_secs_f64() * 1e3)?;
+    }
+    writeln!(out)?;
+
+    let k = first.mm_per_css_px;
+    writeln!(
+        out,
+        "\nper-landmark residuals (seed {}), mm [tablet px]",
+        first.seed
+    )?;
+    write!(out, "{:>4} {:>18} {:>18}", "id", "camera-tablet", "touch")?;
+    if first.stage2.is_some() {
+        write!(out, " {:>18} {:>18}", "camera-tablet 2", "touch 2")?;
+    }
+    writeln!(out)?;
+    for (i, r) in first.stage1.residuals.iter().enumerate() {
+        let cell = |mm: f64| format!("{mm:.3} [{:.2}]", mm / k);
+        write!(
+            out,
+            "{:>4} {:>18} {:>18}",
+            r.id,
+            cell(r.camera_tablet_mm),
+            cell(r.hand_mm)
+        )?;
+        if let Some(s2) = &first.stage2 {
+            let q = &s2.residuals[i];
+            write!(
+                out,
+                " {:>18} {:>18}",
+                cell(q.camera_tablet_mm),
+                cell(q.hand_mm)
+            )?;
+        }
+        writeln!(out)?;
+    }
+    writeln!(
+        out,
+        "\npredicted touching error (mean f2 on the fitting landmarks)"
+    )?;
+    for r in runs {
+        write!(
+            out,
+            "  seed {}: stage 1 {:.2} px = {:.3} mm",
+            r.seed, r.touch_error_stage1.px, r.touch_error_stage1.mm
+        )?;
+        if let Some(t) = r.touch_error_stage2 {
+            write!(out, ", stage 2 {:.2} px = {:.3} mm", t.px, t.mm)?;
+        }
+        writeln!(out)?;
+    }
+    Ok(())
+}
