@@ -11,3 +11,5 @@ mod bcap;
 mod tablet;
 // The real tablet page in headless Chromium (DevTools protocol).
 mod browser;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod serve;
+mod calibrate;
 mod sim_cell;
 mod sim_robot;
 
@@ -40,6 +41,10 @@ pub enum Command {
     /// Run the daemon: the tablet page at /tablet and its WebSocket (the
     /// operator console, robot and camera come later).
     Serve(serve::Args),
+    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
+    /// affine corrections) and print the paper's tables, residuals and the
+    /// predicted touching error.
+    Calibrate(calibrate::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -48,6 +53,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
+        Command::Calibrate(args) => calibrate::run(&args, out),
     };
     match result {
         Ok(code) => code,
