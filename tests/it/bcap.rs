@@ -508,3 +508,26 @@ async fn connecting_to_nothing_fails_with_a_clear_error_in_bounded_time() {
         "{text}"
     );
 }
+
+#[test]
+fn sim_robot_command_rejects_a_bad_speed_with_exit_status_2() {
+    use clap::Parser;
+    let cli = tabletcal::cli::Cli::try_parse_from([
+        "tabletcal",
+        "sim-robot",
+        "--listen",
+        "127.0.0.1:0",
+        "--max-speed",
+        "0",
+    ])
+    .unwrap();
+    let code = tabletcal::cli::run(cli, &mut Vec::new());
+    assert_eq!(
+        code,
+        std::process::ExitCode::from(tabletcal::cli::EXIT_BAD_INPUT)
+    );
+    let help = tabletcal::cli::Cli::try_parse_from(["tabletcal", "sim-robot", "--help"])
+        .unwrap_err()
+        .to_string();
+    assert!(help.contains("--listen") && help.contains("5007"), "{help}");
+}

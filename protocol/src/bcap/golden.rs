@@ -101,3 +101,25 @@ fn the_error_reply_is_e_invalidarg_as_the_python_client_reported() {
     assert_eq!(r.hresult.0, -2147024809);
     assert_eq!(r.hresult.name(), Some("E_INVALIDARG"));
 }
+
+#[test]
+fn the_captured_poses_read_as_the_same_literal_pose() {
+    use super::{MovePose, Pass, PoseKind};
+    let fixtures: Value = serde_json::from_str(PACKETS).unwrap();
+    let pose_of = |name: &str| {
+        let bytes = unhex(fixtures[name]["hex"].as_str().unwrap());
+        let p = packet::decode(&mut BytesMut::from(bytes.as_slice()))
+            .unwrap()
+            .unwrap();
+        match Request::from_packet(&p).unwrap() {
+            Request::RobotMove { pose, .. } => MovePose::from_variant(&pose).unwrap(),
+            other => panic!("{other:?}"),
+        }
+    };
+    let s = pose_of("Robot_Move");
+    let v = pose_of("Robot_Move_VariantPose");
+    assert_eq!(s.kind, PoseKind::P);
+    assert_eq!(s.values, vec![300.0, 0.0, 300.0, 180.0, 0.0, 180.0, -1.0]);
+    assert_eq!(s.pass, Pass::Pass);
+    assert_eq!(v.values, s.values);
+}

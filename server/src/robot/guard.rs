@@ -149,30 +149,6 @@ impl<R: Robot> Robot for MotionGuard<R> {
     }
 }
 
-impl<R: Robot + ?Sized> Robot for std::sync::Arc<R> {
-    fn current_pose(&self) -> BoxFuture<'_, Result<DensoPose, RobotError>> {
-        (**self).current_pose()
-    }
-    fn start_move(&self, target: DensoPose, speed: Speed) -> BoxFuture<'_, Result<(), RobotError>> {
-        (**self).start_move(target, speed)
-    }
-    fn wait_idle(&self) -> BoxFuture<'_, Result<(), RobotError>> {
-        (**self).wait_idle()
-    }
-    fn halt(&self) -> BoxFuture<'_, Result<(), RobotError>> {
-        (**self).halt()
-    }
-    fn take_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
-        (**self).take_arm()
-    }
-    fn give_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
-        (**self).give_arm()
-    }
-    fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>> {
-        (**self).set_motor(on)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
