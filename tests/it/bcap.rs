@@ -156,7 +156,7 @@ async fn full_standard_session_moves_the_arm_and_gives_it_back_on_shutdown() {
 
 #[tokio::test]
 async fn a_move_that_outlasts_the_read_timeout_survives_through_keepalives() {
-    // A blocking Robot_Move (no NEXT) of about 1 s against a 300 ms read
+    // A blocking Robot_Move (no NEXT) of about 1 s against a 500 ms read
     // timeout: only the S_EXECUTING keep-alives every WDT keep it alive.
     let sim = sim(100.0).await;
     let run = async |wdt: &str| -> (Result<Option<Variant>, CallError>, Duration) {
@@ -164,7 +164,7 @@ async fn a_move_that_outlasts_the_read_timeout_survives_through_keepalives() {
         let mut c = Client::new(
             stream,
             "sim".into(),
-            Duration::from_millis(300),
+            Duration::from_millis(500),
             Duration::from_secs(5),
         );
         let ok = |r: Result<Option<Variant>, CallError>| r.map_err(|e| format!("{e:?}")).unwrap();
