@@ -531,3 +531,40 @@ fn sim_robot_command_rejects_a_bad_speed_with_exit_status_2() {
         .to_string();
     assert!(help.contains("--listen") && help.contains("5007"), "{help}");
 }
+
+#[tokio::test]
+async fn a_halt_jumps_the_queue_of_waiting_requests() {
+    let sim = sim(100.0).await;
+    let r = armed(&sim).await;
+    r.start_move(DensoPose { z: 100.0, ..HOME }, slow())
+        .await
+        .unwrap();
+    // Ten queries queued behind one another, 50 ms each.
+    sim.set_reply_delay(Duration::from_millis(50));
+    let before = sim.requests_received(fid::ROBOT_EXECUTE);
+    let queued: Vec<_> = (0..10)
+        .map(|_| {
+            let r = r.clone();
+            tokio::spawn(async move { r.current_pose().await })
+        })
+        .collect();
+    within(LIMIT, "the first query in flight", async {
+        while sim.requests_received(fid::ROBOT_EXECUTE) == before {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    })
+    .await;
+    let t = Instant::now();
+    r.halt().await.unwrap();
+    let latency = t.elapsed();
+    assert!(!sim.is_moving());
+    // Behind the queue it would take 10 × 50 ms; ahead of it, two replies.
+    assert!(
+        latency < Duration::from_millis(400),
+        "halt took {latency:?}"
+    );
+    assert!(sim.requests_received(fid::ROBOT_EXECUTE) - before < 10);
+    for q in queued {
+        q.await.unwrap().unwrap();
+    }
+}

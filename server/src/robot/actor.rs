@@ -91,6 +91,8 @@ enum Msg {
 #[derive(Debug, Clone)]
 pub struct BcapRobot {
     tx: mpsc::Sender<Msg>,
+    /// Halts jump the queue: the actor serves this channel first.
+    halt_tx: mpsc::Sender<Msg>,
     poll_interval: Duration,
     motion_timeout: Duration,
 }
@@ -106,9 +108,11 @@ impl BcapRobot {
         };
         actor.ensure_session().await?;
         let (tx, rx) = mpsc::channel(32);
-        tokio::spawn(actor.run(rx));
+        let (halt_tx, halt_rx) = mpsc::channel(4);
+        tokio::spawn(actor.run(rx, halt_rx));
         Ok(Self {
             tx,
+            halt_tx,
             poll_interval: config.poll_interval,
             motion_timeout: config.motion_timeout,
         })
@@ -116,7 +120,12 @@ impl BcapRobot {
 
     async fn op(&self, op: Op) -> Result<Option<Variant>, RobotError> {
         let (tx, rx) = oneshot::channel();
-        self.tx
+        let queue = if matches!(op, Op::Halt) {
+            &self.halt_tx
+        } else {
+            &self.tx
+        };
+        queue
             .send(Msg::Op(op, tx))
             .await
             .map_err(|_| RobotError::Stopped)?;
@@ -217,8 +226,18 @@ struct Actor {
 }
 
 impl Actor {
-    async fn run(mut self, mut rx: mpsc::Receiver<Msg>) {
-        while let Some(msg) = rx.recv().await {
+    async fn run(mut self, mut rx: mpsc::Receiver<Msg>, mut halt_rx: mpsc::Receiver<Msg>) {
+        loop {
+            // `biased`: a queued halt goes out before any queued query or
+            // move, so it waits for at most the one request in flight.
+            let msg = tokio::select! {
+                biased;
+                Some(m) = halt_rx.recv() => m,
+                m = rx.recv() => match m {
+                    Some(m) => m,
+                    None => break,
+                },
+            };
             match msg {
                 Msg::Op(op, reply) => {
                     let result = self.run_op(op).await;

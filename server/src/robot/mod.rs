@@ -16,7 +16,8 @@
 //! has *accepted* the motion ([`Robot::start_move`]), and the connection stays
 //! free. [`Robot::wait_idle`] then polls the robot variable `@BUSY_STATUS`
 //! until the motion has *finished*; a [`Robot::halt`] from any caller goes out
-//! between two polls, i.e. within one round trip. (`@BUSY_STATUS` is the RC8
+//! between two polls, i.e. within one round trip: halts travel on their own
+//! channel that the connection task serves before anything else queued. (`@BUSY_STATUS` is the RC8
 //! robot variable for "motion in progress"; the simulator implements it, and it
 //! should be checked once on real hardware.)
 //!
