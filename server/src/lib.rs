@@ -3,6 +3,8 @@
 //!
 //! # Layout
 //! - [`geometry`]: rotations in degrees, DENSO poses ↔ transforms, the pinhole camera.
+//! - [`camera`]: RGB-D frames and their sources (files, simulated, RealSense).
+//! - [`vision`]: landmark blobs → (u, v, depth) per landmark id, pure.
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
@@ -10,6 +12,8 @@
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
+pub mod camera;
 pub mod cli;
 pub mod geometry;
 pub mod sim;
+pub mod vision;

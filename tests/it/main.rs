@@ -4,3 +4,6 @@
 
 // The simulated cell's ground truth as the library exposes it.
 mod sim_cell;
+
+// Camera frames, the simulated camera and landmark detection.
+mod vision;

@@ -4,5 +4,7 @@
 //!
 //! - [`cell`]: the ground-truth geometry (camera in hand, pen tip, tablet pose,
 //!   intrinsics, screen, layout) and the exact forward models on it.
+//! - [`camera`]: what the hand camera sees of the cell, rendered (a frame source).
 
+pub mod camera;
 pub mod cell;

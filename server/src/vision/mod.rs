@@ -1,0 +1,571 @@
+//! Landmark detection, pure: a camera [`Frame`] and the [`Layout`] the page drew
+//! in, one (u, v, depth) per landmark id out, or an error that names the
+//! landmark and what was wrong with it.
+//!
+//! The pipeline:
+//! 1. [`blobs`]: grey image → local background (tile medians, so uneven
+//!    illumination and vignetting cancel) → relative darkness → threshold from
+//!    the measured noise → connected components (imageproc) → rejection by area
+//!    and shape → intensity-weighted sub-pixel centroid; the median depth of the
+//!    valid depth pixels around each centre.
+//! 2. [`assign`]: blobs ↔ landmark ids without the camera calibration: a
+//!    similarity hypothesised from neighbouring pairs under an orientation prior,
+//!    grown and refined into a homography from page to image, verified by its
+//!    reprojection residual.
+//! 3. [`overlay`]: the detection drawn on the colour image for a person to check.
+//!
+//! No I/O, no logging, no clocks: inputs in, values out.
+
+use protocol::layout::Layout;
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Frame;
+
+pub mod assign;
+pub mod blobs;
+pub mod overlay;
+
+pub use assign::Orientation;
+pub use blobs::{Blob, Rejection};
+
+/// Tuning of the detector. The defaults suit the paper's set-up (single CSS-px
+/// landmarks on a white screen at ~17 cm, an SR300 at 640×480) and larger
+/// landmarks as well.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Side of the square tiles whose median grey is the local background, px.
+    pub tile_px: u32,
+    /// A pixel is dark when its darkness exceeds this many noise sigmas …
+    pub threshold_sigmas: f64,
+    /// … and at least this fraction of the local background (0..1).
+    pub min_contrast: f64,
+    /// The darkness floor of the centroid weights, in noise sigmas (removes the
+    /// noise pedestal that would pull the centre towards the window's middle).
+    pub centroid_floor_sigmas: f64,
+    /// Margin around a component's box over which the centroid is taken, px.
+    pub centroid_margin_px: u32,
+    /// Components smaller than this many px are rejected.
+    pub min_area_px: u32,
+    /// Components larger than this many px are rejected (a pen, a shadow).
+    pub max_area_px: u32,
+    /// Components of at least 6 px longer than this ratio of their axes are
+    /// rejected (two merged blobs, an edge, a scratch).
+    pub max_elongation: f64,
+    /// Below this background grey level (0–255) there is no lit screen in view.
+    pub min_screen_level: f64,
+    /// More accepted blobs than this is not a landmark page (texture, noise).
+    pub max_blobs: usize,
+    /// How the page's axes appear in the image (the camera's mounting).
+    pub orientation: Orientation,
+    /// Largest rotation away from `orientation` that the assignment tries, degrees.
+    pub max_rotation_deg: f64,
+    /// Match radius as a fraction of the smallest landmark spacing in the image.
+    pub match_tolerance: f64,
+    /// Largest accepted distance between a blob and where the fitted grid puts
+    /// its landmark, px.
+    pub max_residual_px: f64,
+    /// Another dark blob this close to a landmark's place makes it ambiguous, px.
+    pub ambiguity_radius_px: f64,
+    /// Half-side of the window of depth pixels around a centre, px.
+    pub depth_radius_px: u32,
+    /// Fewest valid depth pixels in that window for a depth.
+    pub min_depth_pixels: usize,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            tile_px: 32,
+            threshold_sigmas: 5.0,
+            min_contrast: 0.04,
+            centroid_floor_sigmas: 1.0,
+            centroid_margin_px: 2,
+            min_area_px: 1,
+            max_area_px: 400,
+            max_elongation: 3.0,
+            min_screen_level: 30.0,
+            max_blobs: 1000,
+            orientation: Orientation::Deg0,
+            max_rotation_deg: 30.0,
+            match_tolerance: 0.3,
+            max_residual_px: 1.5,
+            ambiguity_radius_px: 6.0,
+            depth_radius_px: 3,
+            min_depth_pixels: 5,
+        }
+    }
+}
+
+/// Per-blob quality figures that go into the dataset with each landmark.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BlobQuality {
+    /// Pixels above the threshold.
+    pub area_px: u32,
+    /// Peak darkness relative to the local background, 0..1.
+    pub contrast: f64,
+    /// Robust spread (1.4826 × median absolute deviation) of the valid depth
+    /// pixels the depth was taken from, mm.
+    pub depth_spread_mm: f64,
+}
+
+/// One landmark as the camera saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LandmarkObservation {
+    /// The landmark's id in the layout.
+    pub id: u32,
+    /// Sub-pixel centre, px (pixel centres at integers).
+    pub u: f64,
+    /// Sub-pixel centre, px.
+    pub v: f64,
+    /// Depth at the centre along the optical axis, mm.
+    pub depth_mm: f64,
+    /// How good the blob was.
+    pub quality: BlobQuality,
+}
+
+/// The outcome of a successful detection: every landmark of the layout, in
+/// layout order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// One observation per landmark, in the layout's order.
+    pub landmarks: Vec<LandmarkObservation>,
+    /// Accepted dark blobs far from every landmark (harmless, shown in the overlay).
+    pub unassigned: Vec<Blob>,
+    /// RMS distance between the blobs and the fitted grid, px.
+    pub fit_residual_px: f64,
+}
+
+impl Detection {
+    /// The observation of landmark `id`.
+    pub fn get(&self, id: u32) -> Option<&LandmarkObservation> {
+        self.landmarks.iter().find(|l| l.id == id)
+    }
+}
+
+/// What is wrong with one landmark.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Problem {
+    /// No dark blob where the grid puts the landmark.
+    Missing {
+        /// Where the fitted grid puts it, px.
+        predicted: (f64, f64),
+    },
+    /// The grid puts the landmark outside the image.
+    OutOfView {
+        /// Where the fitted grid puts it, px.
+        predicted: (f64, f64),
+    },
+    /// A large dark region lies over the landmark (the pen, a hand, a shadow).
+    Covered {
+        /// Where the fitted grid puts it, px.
+        predicted: (f64, f64),
+        /// Size of the dark region, px.
+        area_px: u32,
+    },
+    /// The blob there was rejected.
+    Rejected {
+        /// Where the fitted grid puts it, px.
+        predicted: (f64, f64),
+        /// Why.
+        reason: Rejection,
+    },
+    /// More than one dark blob near the landmark (a reflection, a speck).
+    Ambiguous {
+        /// The chosen blob, px.
+        chosen: (f64, f64),
+        /// The other blobs close to it, px.
+        others: Vec<(f64, f64)>,
+    },
+    /// The blob is farther from the fitted grid than allowed.
+    Misplaced {
+        /// The blob, px.
+        at: (f64, f64),
+        /// Its distance from the grid, px.
+        residual_px: f64,
+    },
+    /// Too few valid depth pixels around the centre.
+    DepthHole {
+        /// The centre, px.
+        at: (f64, f64),
+        /// Valid depth pixels found in the window.
+        valid: usize,
+        /// Valid depth pixels needed.
+        needed: usize,
+    },
+}
+
+/// A problem with a named landmark.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("landmark {id}: {problem}")]
+pub struct LandmarkProblem {
+    /// The landmark's id.
+    pub id: u32,
+    /// What is wrong.
+    pub problem: Problem,
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p = |(u, v): (f64, f64)| format!("({u:.1}, {v:.1})");
+        match self {
+            Problem::Missing { predicted } => write!(
+                f,
+                "missing: no dark blob near {} where the other landmarks put it",
+                p(*predicted)
+            ),
+            Problem::OutOfView { predicted } => write!(
+                f,
+                "out of view: the other landmarks put it at {}, off the image",
+                p(*predicted)
+            ),
+            Problem::Covered { predicted, area_px } => write!(
+                f,
+                "covered: a dark region of {area_px} px lies over {} (the pen? move it out of view)",
+                p(*predicted)
+            ),
+            Problem::Rejected { predicted, reason } => {
+                write!(f, "the blob at {} was rejected: {reason}", p(*predicted))
+            }
+            Problem::Ambiguous { chosen, others } => {
+                let others: Vec<String> = others.iter().map(|&o| p(o)).collect();
+                write!(
+                    f,
+                    "ambiguous: besides the blob at {} there is another dark blob at {} (a reflection or a speck?)",
+                    p(*chosen),
+                    others.join(", ")
+                )
+            }
+            Problem::Misplaced { at, residual_px } => write!(
+                f,
+                "misplaced: the blob at {} is {residual_px:.2} px from where the other landmarks put it",
+                p(*at)
+            ),
+            Problem::DepthHole { at, valid, needed } => write!(
+                f,
+                "depth hole: {valid} valid depth pixels around {} (need {needed})",
+                p(*at)
+            ),
+        }
+    }
+}
+
+/// Why a frame gave no detection.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum VisionError {
+    /// The frame's parts disagree.
+    #[error("invalid frame: {0}")]
+    InvalidFrame(String),
+    /// The layout has no landmarks.
+    #[error("the layout has no landmarks")]
+    EmptyLayout,
+    /// The layout uses an id twice.
+    #[error("the layout uses landmark id {0} twice")]
+    DuplicateId(u32),
+    /// The image is too dark to contain a lit screen.
+    #[error(
+        "no lit screen in view: the image's background grey level is {level:.0} (need {needed:.0}); is the tablet on and in view, the lens uncovered?"
+    )]
+    NoScreen {
+        /// Median background grey level, 0–255.
+        level: f64,
+        /// The configured minimum.
+        needed: f64,
+    },
+    /// Not a single dark blob passed.
+    #[error(
+        "landmarks {} missing: no dark blob in the image (is the page showing the landmarks?)",
+        ids_text(.ids)
+    )]
+    NoBlobs {
+        /// Every landmark id of the layout.
+        ids: Vec<u32>,
+    },
+    /// Far more blobs than a landmark page has.
+    #[error("{found} dark blobs in the image (at most {limit}): this is not a landmark page")]
+    TooManyBlobs {
+        /// Accepted blobs found.
+        found: usize,
+        /// The configured limit.
+        limit: usize,
+    },
+    /// No arrangement of the blobs matches the layout.
+    #[error(
+        "the {blobs} dark blobs do not match the layout of {landmarks} landmarks (landmarks {} not found); check the camera orientation setting",
+        ids_text(.ids)
+    )]
+    NoMatch {
+        /// Accepted blobs found.
+        blobs: usize,
+        /// Landmarks in the layout.
+        landmarks: usize,
+        /// Every landmark id of the layout.
+        ids: Vec<u32>,
+    },
+    /// Some landmarks have problems: each is named.
+    #[error("{}", problems_text(.0))]
+    Landmarks(Vec<LandmarkProblem>),
+}
+
+fn ids_text(ids: &[u32]) -> String {
+    let ids: Vec<String> = ids.iter().map(u32::to_string).collect();
+    ids.join(", ")
+}
+
+fn problems_text(problems: &[LandmarkProblem]) -> String {
+    let lines: Vec<String> = problems.iter().map(ToString::to_string).collect();
+    lines.join("; ")
+}
+
+/// What became of one landmark of the layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LandmarkReport {
+    /// The landmark's id.
+    pub id: u32,
+    /// Where the fitted grid puts it, px (`None` without a fit).
+    pub predicted: Option<(f64, f64)>,
+    /// The observation, when the landmark was found with a depth.
+    pub observation: Option<LandmarkObservation>,
+    /// What is wrong with it, if anything.
+    pub problem: Option<Problem>,
+}
+
+/// Everything the detector found in a frame, good and bad: what the overlay
+/// draws and what [`Analysis::detection`] turns into a result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Analysis {
+    /// Every dark component, accepted or rejected.
+    pub blobs: Vec<Blob>,
+    /// One report per landmark, in layout order (empty after a fatal error).
+    pub landmarks: Vec<LandmarkReport>,
+    /// Indices into `blobs` of accepted blobs no landmark claimed.
+    pub unassigned: Vec<usize>,
+    /// RMS distance between the matched blobs and the fitted grid, px.
+    pub fit_residual_px: Option<f64>,
+    /// A failure that stopped the analysis before per-landmark results.
+    pub fatal: Option<VisionError>,
+}
+
+impl Analysis {
+    fn failed(blobs: Vec<Blob>, error: VisionError) -> Self {
+        Self {
+            blobs,
+            landmarks: Vec::new(),
+            unassigned: Vec::new(),
+            fit_residual_px: None,
+            fatal: Some(error),
+        }
+    }
+
+    /// The detection, or the error naming every landmark that failed.
+    ///
+    /// # Errors
+    /// The fatal error, or [`VisionError::Landmarks`] with each problem.
+    pub fn detection(&self) -> Result<Detection, VisionError> {
+        if let Some(e) = &self.fatal {
+            return Err(e.clone());
+        }
+        let problems: Vec<LandmarkProblem> = self
+            .landmarks
+            .iter()
+            .filter_map(|l| {
+                l.problem
+                    .clone()
+                    .map(|problem| LandmarkProblem { id: l.id, problem })
+            })
+            .collect();
+        if !problems.is_empty() {
+            return Err(VisionError::Landmarks(problems));
+        }
+        let landmarks = self
+            .landmarks
+            .iter()
+            .map(|l| {
+                l.observation
+                    .expect("a landmark without a problem has an observation")
+            })
+            .collect();
+        Ok(Detection {
+            landmarks,
+            unassigned: self.unassigned.iter().map(|&i| self.blobs[i]).collect(),
+            fit_residual_px: self.fit_residual_px.unwrap_or(0.0),
+        })
+    }
+}
+
+/// Detects the layout's landmarks in a frame.
+///
+/// # Errors
+/// See [`VisionError`]: every per-landmark failure names the landmark id.
+pub fn detect(
+    frame: &Frame,
+    layout: &Layout,
+    config: &DetectorConfig,
+) -> Result<Detection, VisionError> {
+    analyse(frame, layout, config).detection()
+}
+
+/// Runs the whole pipeline and keeps everything it found, for the overlay and
+/// for [`Analysis::detection`]. Never panics on any frame.
+pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analysis {
+    if let Err(e) = frame.validate() {
+        return Analysis::failed(Vec::new(), VisionError::InvalidFrame(e.to_string()));
+    }
+    if layout.is_empty() {
+        return Analysis::failed(Vec::new(), VisionError::EmptyLayout);
+    }
+    if let Some(id) = layout.duplicate_id() {
+        return Analysis::failed(Vec::new(), VisionError::DuplicateId(id));
+    }
+    let ids: Vec<u32> = layout.landmarks.iter().map(|l| l.id).collect();
+    let found = match blobs::find(&frame.colour, config) {
+        Ok(found) => found,
+        Err(e) => return Analysis::failed(Vec::new(), e),
+    };
+    let all = found.blobs;
+    let accepted: Vec<usize> = (0..all.len())
+        .filter(|&i| all[i].rejected.is_none())
+        .collect();
+    if accepted.is_empty() {
+        return Analysis::failed(all, VisionError::NoBlobs { ids });
+    }
+    if accepted.len() > config.max_blobs {
+        let found = accepted.len();
+        return Analysis::failed(
+            all,
+            VisionError::TooManyBlobs {
+                found,
+                limit: config.max_blobs,
+            },
+        );
+    }
+    let page: Vec<(f64, f64)> = layout.landmarks.iter().map(|l| (l.x, l.y)).collect();
+    let centres: Vec<(f64, f64)> = accepted.iter().map(|&i| (all[i].u, all[i].v)).collect();
+    let Some(fit) = assign::assign(&page, &centres, config) else {
+        return Analysis::failed(
+            all,
+            VisionError::NoMatch {
+                blobs: accepted.len(),
+                landmarks: layout.len(),
+                ids,
+            },
+        );
+    };
+
+    let (w, h) = frame.colour.dimensions();
+    let mut claimed = vec![false; accepted.len()];
+    for m in fit.matches.iter().flatten() {
+        claimed[*m] = true;
+    }
+    let mut reports = Vec::with_capacity(layout.len());
+    for (k, landmark) in layout.landmarks.iter().enumerate() {
+        let predicted = assign::apply(&fit.model, page[k]);
+        let mut report = LandmarkReport {
+            id: landmark.id,
+            predicted,
+            observation: None,
+            problem: None,
+        };
+        let Some(pred) = predicted else {
+            report.problem = Some(Problem::OutOfView {
+                predicted: (f64::NAN, f64::NAN),
+            });
+            reports.push(report);
+            continue;
+        };
+        match fit.matches[k] {
+            Some(m) => {
+                let blob = &all[accepted[m]];
+                let at = (blob.u, blob.v);
+                let residual = (at.0 - pred.0).hypot(at.1 - pred.1);
+                let others: Vec<(f64, f64)> = centres
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, c)| {
+                        j != m && (c.0 - pred.0).hypot(c.1 - pred.1) <= config.ambiguity_radius_px
+                    })
+                    .map(|(_, &c)| c)
+                    .collect();
+                let depth = blobs::depth_at(frame, at, config.depth_radius_px);
+                if !others.is_empty() {
+                    report.problem = Some(Problem::Ambiguous { chosen: at, others });
+                } else if residual > config.max_residual_px {
+                    report.problem = Some(Problem::Misplaced {
+                        at,
+                        residual_px: residual,
+                    });
+                } else if depth.valid < config.min_depth_pixels {
+                    report.problem = Some(Problem::DepthHole {
+                        at,
+                        valid: depth.valid,
+                        needed: config.min_depth_pixels,
+                    });
+                } else {
+                    report.observation = Some(LandmarkObservation {
+                        id: landmark.id,
+                        u: at.0,
+                        v: at.1,
+                        depth_mm: depth.median_mm,
+                        quality: BlobQuality {
+                            area_px: blob.area_px,
+                            contrast: blob.contrast,
+                            depth_spread_mm: depth.spread_mm,
+                        },
+                    });
+                }
+            }
+            None => {
+                report.problem = Some(explain_missing(&all, pred, (w, h), config));
+            }
+        }
+        reports.push(report);
+    }
+    let unassigned = accepted
+        .iter()
+        .enumerate()
+        .filter(|&(j, _)| !claimed[j])
+        .map(|(_, &i)| i)
+        .collect();
+    Analysis {
+        blobs: all,
+        landmarks: reports,
+        unassigned,
+        fit_residual_px: Some(fit.residual_rms),
+        fatal: None,
+    }
+}
+
+/// Why no accepted blob sits where the grid puts a landmark.
+fn explain_missing(
+    all: &[Blob],
+    pred: (f64, f64),
+    (w, h): (u32, u32),
+    config: &DetectorConfig,
+) -> Problem {
+    if !(pred.0 >= -0.5 && pred.1 >= -0.5 && pred.0 < w as f64 - 0.5 && pred.1 < h as f64 - 0.5) {
+        return Problem::OutOfView { predicted: pred };
+    }
+    let near = config.ambiguity_radius_px;
+    let hit = all.iter().filter(|b| b.rejected.is_some()).find(|b| {
+        let [x0, y0, x1, y1] = b.bbox;
+        pred.0 >= x0 as f64 - near
+            && pred.0 <= x1 as f64 + near
+            && pred.1 >= y0 as f64 - near
+            && pred.1 <= y1 as f64 + near
+    });
+    match hit {
+        Some(b) => match b.rejected {
+            Some(Rejection::TooLarge { area_px, .. }) => Problem::Covered {
+                predicted: pred,
+                area_px,
+            },
+            Some(reason) => Problem::Rejected {
+                predicted: pred,
+                reason,
+            },
+            None => Problem::Missing { predicted: pred },
+        },
+        None => Problem::Missing { predicted: pred },
+    }
+}
