@@ -65,6 +65,8 @@ pub fn apply(model: &Matrix3<f64>, p: (f64, f64)) -> Option<(f64, f64)> {
 }
 
 const PAGE_NEIGHBOURS: usize = 3;
+/// Landmarks whose neighbour pairs seed hypotheses.
+const ANCHORS: usize = 8;
 const BLOB_NEIGHBOURS: usize = 4;
 
 /// Matches landmarks at `page` (CSS px) to blob centres (px).
@@ -107,8 +109,11 @@ pub fn assign(
     // Every hypothesis is scored; the best few are refined, because a
     // similarity from one neighbouring pair extrapolates poorly across a tilted
     // grid, so the right one may start with fewer matches than a shifted one.
+    // A few anchor landmarks spread through the layout are enough: any one of
+    // them seen with a neighbour gives the right hypothesis.
+    let step = page.len().div_ceil(ANCHORS).max(1);
     let mut hypotheses: Vec<(usize, f64, Matrix3<f64>, f64)> = Vec::new();
-    for (i, js) in page_nn.iter().enumerate() {
+    for (i, js) in page_nn.iter().enumerate().step_by(step) {
         for &j in js {
             let dp = (page[j].0 - page[i].0, page[j].1 - page[i].1);
             let page_len = dp.0.hypot(dp.1);
@@ -153,6 +158,11 @@ pub fn assign(
             .is_none_or(|(c, r, ..)| count > *c || (count == *c && rms < *r));
         if better {
             best = Some((count, rms, model, matches));
+        }
+        // Every landmark matched, well inside the residual limit: no other
+        // hypothesis can do better.
+        if count == page.len() && rms <= config.max_residual_px / 4.0 {
+            break;
         }
     }
     let (_, residual_rms, model, matches) = best?;

@@ -235,9 +235,10 @@ fn median_of_histogram(hist: &[u32; 256], n: u32) -> f32 {
     255.0
 }
 
-/// 1.4826 × the median absolute deviation of a sample of `values` (every 7th).
+/// 1.4826 × the median absolute deviation of a sample of `values` (every 31st:
+/// ~10 000 pixels of a 640×480 frame, plenty for a robust spread).
 fn robust_sigma(values: &[f32]) -> f64 {
-    let mut sample: Vec<f32> = values.iter().step_by(7).copied().collect();
+    let mut sample: Vec<f32> = values.iter().step_by(31).copied().collect();
     if sample.is_empty() {
         return 0.0;
     }
