@@ -104,25 +104,18 @@ const MIN_AREA_FOR_SHAPE: u32 = 6;
 pub fn find(colour: &RgbImage, config: &DetectorConfig) -> Result<Found, VisionError> {
     let (w, h) = colour.dimensions();
     let grey: Vec<u8> = colour
-        .pixels()
-        .map(|p| {
-            let [r, g, b] = p.0;
-            ((77 * u32::from(r) + 150 * u32::from(g) + 29 * u32::from(b)) >> 8) as u8
-        })
+        .as_raw()
+        .chunks_exact(3)
+        .map(|p| ((77 * u32::from(p[0]) + 150 * u32::from(p[1]) + 29 * u32::from(p[2])) >> 8) as u8)
         .collect();
     let tile = config.tile_px.max(4);
-    let (background, screen_level) = background(&grey, w, h, tile);
+    let (dark, screen_level) = darkness(&grey, w, h, tile);
     if screen_level < config.min_screen_level {
         return Err(VisionError::NoScreen {
             level: screen_level,
             needed: config.min_screen_level,
         });
     }
-    let dark: Vec<f32> = grey
-        .iter()
-        .zip(&background)
-        .map(|(&g, &b)| (b - f32::from(g)) / b.max(1.0))
-        .collect();
     let noise_sigma = robust_sigma(&dark);
     let threshold = (config.threshold_sigmas * noise_sigma).max(config.min_contrast) as f32;
 
@@ -136,18 +129,7 @@ pub fn find(colour: &RgbImage, config: &DetectorConfig) -> Result<Found, VisionE
     }
     let mut blobs = Vec::new();
     if any {
-        let labels = connected_components(&mask, Connectivity::Eight, Luma([0u8]));
-        let mut stats: Vec<Stats> = Vec::new();
-        for (x, y, l) in labels.enumerate_pixels() {
-            let l = l.0[0] as usize;
-            if l == 0 {
-                continue;
-            }
-            if stats.len() < l {
-                stats.resize(l, Stats::default());
-            }
-            stats[l - 1].add(x, y, dark[(y * w + x) as usize]);
-        }
+        let stats = label(&mask, &dark);
         // A landmark page has a few dozen dots; a frame of noise has thousands of
         // components and is refused before the per-blob work.
         if stats.len() > config.max_blobs.saturating_mul(20).max(5000) {
@@ -169,9 +151,68 @@ pub fn find(colour: &RgbImage, config: &DetectorConfig) -> Result<Found, VisionE
     })
 }
 
-/// Per-pixel background (bilinear between tile medians) and the median of the
-/// tile medians.
-fn background(grey: &[u8], w: u32, h: u32, tile: u32) -> (Vec<f32>, f64) {
+/// Side of the blocks that group dark pixels before labelling.
+const BLOCK: u32 = 16;
+
+/// Connected components of `mask` (8-connected, imageproc) with their
+/// statistics. Labelling the whole frame costs more than everything else
+/// together, and the mask is sparse: so the occupied 16×16 blocks are grouped
+/// first (imageproc again, on the block grid; blocks that do not touch hold no
+/// touching pixels) and each group's box is labelled on its own, with pixels of
+/// other groups masked out.
+fn label(mask: &GrayImage, dark: &[f32]) -> Vec<Stats> {
+    let (w, h) = mask.dimensions();
+    let mut occupied = GrayImage::new(w.div_ceil(BLOCK), h.div_ceil(BLOCK));
+    for (i, _) in mask.as_raw().iter().enumerate().filter(|(_, m)| **m != 0) {
+        let (x, y) = (i as u32 % w, i as u32 / w);
+        occupied.put_pixel(x / BLOCK, y / BLOCK, Luma([255]));
+    }
+    let groups = connected_components(&occupied, Connectivity::Eight, Luma([0u8]));
+    let mut boxes: Vec<[u32; 4]> = Vec::new();
+    for (bx, by, g) in groups.enumerate_pixels() {
+        let g = g.0[0] as usize;
+        if g == 0 {
+            continue;
+        }
+        if boxes.len() < g {
+            boxes.resize(g, [u32::MAX, u32::MAX, 0, 0]);
+        }
+        let b = &mut boxes[g - 1];
+        *b = [b[0].min(bx), b[1].min(by), b[2].max(bx), b[3].max(by)];
+    }
+    let mut stats: Vec<Stats> = Vec::new();
+    for (gi, b) in boxes.iter().enumerate() {
+        let (x0, y0) = (b[0] * BLOCK, b[1] * BLOCK);
+        let (x1, y1) = (((b[2] + 1) * BLOCK).min(w), ((b[3] + 1) * BLOCK).min(h));
+        let crop = GrayImage::from_fn(x1 - x0, y1 - y0, |cx, cy| {
+            let (x, y) = (x0 + cx, y0 + cy);
+            if groups.get_pixel(x / BLOCK, y / BLOCK).0[0] as usize == gi + 1 {
+                *mask.get_pixel(x, y)
+            } else {
+                Luma([0])
+            }
+        });
+        let labels = connected_components(&crop, Connectivity::Eight, Luma([0u8]));
+        let base = stats.len();
+        for (cx, cy, l) in labels.enumerate_pixels() {
+            let l = l.0[0] as usize;
+            if l == 0 {
+                continue;
+            }
+            if stats.len() < base + l {
+                stats.resize(base + l, Stats::default());
+            }
+            let (x, y) = (x0 + cx, y0 + cy);
+            stats[base + l - 1].add(x, y, dark[(y * w + x) as usize]);
+        }
+    }
+    stats
+}
+
+/// Relative darkness (background − grey) / background per pixel, the
+/// background bilinear between tile medians; and the median of the tile
+/// medians (the screen's level).
+fn darkness(grey: &[u8], w: u32, h: u32, tile: u32) -> (Vec<f32>, f64) {
     let nx = w.div_ceil(tile) as usize;
     let ny = h.div_ceil(tile) as usize;
     let mut medians = vec![0f32; nx * ny];
@@ -213,11 +254,14 @@ fn background(grey: &[u8], w: u32, h: u32, tile: u32) -> (Vec<f32>, f64) {
     let xs = axis(w, nx);
     let ys = axis(h, ny);
     let mut out = Vec::with_capacity((w * h) as usize);
+    let mut g = grey.iter();
     for &(j0, j1, ty) in &ys {
         for &(i0, i1, tx) in &xs {
             let top = medians[j0 * nx + i0] * (1.0 - tx) + medians[j0 * nx + i1] * tx;
             let bottom = medians[j1 * nx + i0] * (1.0 - tx) + medians[j1 * nx + i1] * tx;
-            out.push((top * (1.0 - ty) + bottom * ty).max(0.0));
+            let b = (top * (1.0 - ty) + bottom * ty).max(1.0);
+            let v = f32::from(*g.next().expect("one grey value per pixel"));
+            out.push((b - v) / b);
         }
     }
     (out, level)
