@@ -13,3 +13,5 @@ mod tablet;
 mod browser;
 // The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
 mod calibration;
+// Camera frames, the simulated camera and landmark detection.
+mod vision;
