@@ -328,3 +328,104 @@ async fn a_repeated_hello_updates_the_tablets_metrics() {
     );
     assert_eq!(info.contacts, 1);
 }
+
+mod serve_flags {
+    use clap::Parser;
+    use protocol::layout::{GridOrder, Layout, Screen};
+    use protocol::tablet::{InputFilter, LandmarkSize};
+    use tabletcal::cli::serve::Args;
+    use tabletcal::cli::{Cli, Command, run};
+
+    fn args(flags: &[&str]) -> Args {
+        let cli = Cli::try_parse_from(["tabletcal", "serve"].iter().chain(flags)).unwrap();
+        match cli.command {
+            Command::Serve(a) => a,
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn defaults_are_the_papers_setup_on_loopback() {
+        let a = args(&[]);
+        assert_eq!(a.listen, "127.0.0.1:8080".parse().unwrap());
+        let c = a.to_config().unwrap();
+        assert_eq!(c, tabletcal::daemon::Config::default());
+    }
+
+    #[test]
+    fn grid_screen_and_input_flags_reach_the_config() {
+        let c = args(&[
+            "--grid-x",
+            "100,300,500,700",
+            "--grid-y",
+            "50,250",
+            "--grid-order",
+            "row-major",
+            "--tablet-ppi",
+            "96",
+            "--tablet-dpr",
+            "1",
+            "--device-pixel-landmarks",
+            "--accept-mouse",
+            "--max-tablets",
+            "2",
+        ])
+        .to_config()
+        .unwrap();
+        assert_eq!(
+            c.layout,
+            Layout::grid(
+                &[100.0, 300.0, 500.0, 700.0],
+                &[50.0, 250.0],
+                GridOrder::RowMajor
+            )
+        );
+        assert_eq!(
+            c.screen,
+            Screen {
+                ppi: 96.0,
+                device_pixel_ratio: 1.0
+            }
+        );
+        assert_eq!(c.landmark_size, LandmarkSize::DevicePixel);
+        assert_eq!(
+            c.input,
+            InputFilter {
+                pen: true,
+                touch: false,
+                mouse: true
+            }
+        );
+        assert_eq!(c.limits.max_tablets, 2);
+    }
+
+    #[test]
+    fn a_layout_file_is_read() {
+        let path = harness::fixture("tablet/layout-paper.json");
+        let c = args(&["--layout", path.to_str().unwrap()])
+            .to_config()
+            .unwrap();
+        assert_eq!(c.layout, Layout::paper());
+    }
+
+    #[test]
+    fn bad_flags_and_files_exit_with_status_2() {
+        let missing = harness::fixture("tablet/no-such-layout.json");
+        let broken = harness::fixture("tablet/hello.json");
+        for flags in [
+            vec!["--tablet-ppi", "0"],
+            vec!["--tablet-dpr=-2"],
+            vec!["--grid-x", "100", "--grid-y=-5"],
+            vec!["--layout", missing.to_str().unwrap()],
+            vec!["--layout", broken.to_str().unwrap()],
+        ] {
+            let cli = Cli::try_parse_from(["tabletcal", "serve"].iter().chain(&flags)).unwrap();
+            let mut out = Vec::new();
+            assert_eq!(
+                run(cli, &mut out),
+                std::process::ExitCode::from(tabletcal::cli::EXIT_BAD_INPUT),
+                "{flags:?}"
+            );
+        }
+    }
+}
