@@ -35,6 +35,8 @@ async fn open_page(d: &TestDaemon) -> Browser {
     .await
     .unwrap();
     b.call("Page.enable", json!({})).await.unwrap();
+    // Network events carry the page's WebSocket frames, checked against the goldens.
+    b.call("Network.enable", json!({})).await.unwrap();
     let mut connected = d.hub.watch_connected();
     b.call("Page.navigate", json!({ "url": d.http("/tablet") }))
         .await
@@ -182,4 +184,81 @@ async fn pen_contacts_arrive_at_the_exact_css_position_and_mouse_clicks_are_igno
     .unwrap();
     assert_eq!(d.hub.status().tablets[0].contacts, sent);
     assert!(touches.try_recv().is_err(), "no mouse click was reported");
+
+    // Touch phase: the marker ring and the Δ text are light, so the landmarks
+    // are still the only dark pixels (the camera's blob finder sees nothing new).
+    let shot = b.screenshot().await.unwrap();
+    if let Some(dir) = std::env::var_os("TABLETCAL_SAVE_SCREENSHOTS") {
+        shot.save(std::path::Path::new(&dir).join("tablet-touch-phase.png"))
+            .unwrap();
+    }
+    let expected: BTreeSet<(u32, u32)> = d
+        .hub
+        .show()
+        .layout
+        .landmarks
+        .iter()
+        .flat_map(|l| {
+            let (x, y) = (l.x as u32 * 2, l.y as u32 * 2);
+            [(x - 1, y - 1), (x, y - 1), (x - 1, y), (x, y)]
+        })
+        .collect();
+    assert_eq!(dark_pixels(&shot), expected);
+    let marked = shot
+        .enumerate_pixels()
+        .filter(|(_, _, p)| p.0 != [0, 0, 0, 255] && p.0 != [255, 255, 255, 255])
+        .count();
+    assert!(
+        marked > 0,
+        "the touch phase marks the active landmark and shows the Δ"
+    );
+
+    // Every frame the page sent has exactly the shape of a golden example.
+    let frames = b.take_events("Network.webSocketFrameSent");
+    let sent_kinds: Vec<String> = frames
+        .iter()
+        .map(|f| {
+            let text = f["params"]["response"]["payloadData"].as_str().unwrap();
+            let msg: serde_json::Value = serde_json::from_str(text).unwrap();
+            let kind = msg["type"].as_str().unwrap().to_owned();
+            let golden = match kind.as_str() {
+                "hello" => include_str!("../../fixtures/tablet/hello.json"),
+                "contact" => include_str!("../../fixtures/tablet/contact.json"),
+                other => panic!("the page sent an unexpected {other:?}"),
+            };
+            let golden: serde_json::Value = serde_json::from_str(golden).unwrap();
+            assert!(
+                same_shape(&msg, &golden),
+                "{text}\ndoes not have the shape of\n{golden}"
+            );
+            kind
+        })
+        .collect();
+    assert_eq!(sent_kinds.first().map(String::as_str), Some("hello"));
+    assert_eq!(
+        sent_kinds.iter().filter(|k| *k == "contact").count() as u64,
+        sent
+    );
+}
+
+/// Whether `actual` has the structure of `golden`: the same object keys,
+/// recursively; array elements shaped like the golden's first element (an
+/// empty array fits any); the same JSON type at the leaves.
+fn same_shape(actual: &serde_json::Value, golden: &serde_json::Value) -> bool {
+    use serde_json::Value;
+    match (actual, golden) {
+        (Value::Object(a), Value::Object(g)) => {
+            a.len() == g.len()
+                && a.iter()
+                    .all(|(k, v)| g.get(k).is_some_and(|gv| same_shape(v, gv)))
+        }
+        (Value::Array(a), Value::Array(g)) => a
+            .iter()
+            .all(|v| g.first().is_some_and(|gv| same_shape(v, gv))),
+        (Value::Number(_), Value::Number(_))
+        | (Value::String(_), Value::String(_))
+        | (Value::Bool(_), Value::Bool(_))
+        | (Value::Null, Value::Null) => true,
+        _ => false,
+    }
 }

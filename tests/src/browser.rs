@@ -151,6 +151,16 @@ impl Browser {
         Ok(browser)
     }
 
+    /// Takes the DevTools events named `method` received so far, oldest first
+    /// (events arrive while commands wait for their replies).
+    pub fn take_events(&mut self, method: &str) -> Vec<Value> {
+        let (taken, kept) = std::mem::take(&mut self.events)
+            .into_iter()
+            .partition(|e| e["method"] == method);
+        self.events = kept;
+        taken.into()
+    }
+
     /// A command to the browser itself.
     async fn call_browser(&mut self, method: &str, params: Value) -> anyhow::Result<Value> {
         self.send(method, params, None).await
