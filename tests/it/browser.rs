@@ -262,3 +262,42 @@ fn same_shape(actual: &serde_json::Value, golden: &serde_json::Value) -> bool {
         _ => false,
     }
 }
+
+#[tokio::test]
+async fn the_page_says_why_it_lost_the_daemon_and_reconnects_by_itself() {
+    let mut first = TestDaemon::start(Config::default()).await.unwrap();
+    let addr = first.addr;
+    let mut b = open_page(&first).await;
+    first.shutdown.cancel();
+    within(LIMIT, "the first daemon to stop", &mut first.task)
+        .await
+        .unwrap()
+        .unwrap();
+    b.wait_for(
+        "!document.getElementById('status').hidden && \
+         document.getElementById('status').textContent.includes('shutting down')",
+        LIMIT,
+    )
+    .await
+    .unwrap();
+
+    // A daemon on the same address again: the page comes back without a reload.
+    let second = TestDaemon::start_on(addr, Config::default()).await.unwrap();
+    let mut connected = second.hub.watch_connected();
+    within(
+        LIMIT,
+        "the page to reconnect",
+        connected.wait_for(|n| *n == 1),
+    )
+    .await
+    .unwrap();
+    b.wait_for("document.getElementById('status').hidden", LIMIT)
+        .await
+        .unwrap();
+    let mut touches = second.hub.subscribe();
+    b.tap(400.0, 150.0, "pen").await.unwrap();
+    let touch = within(LIMIT, "a touch after reconnecting", touches.recv())
+        .await
+        .unwrap();
+    assert_eq!((touch.contact.x, touch.contact.y), (400.0, 150.0));
+}

@@ -24,7 +24,12 @@ pub struct TestDaemon {
 impl TestDaemon {
     /// Binds 127.0.0.1:0 and serves `config` there.
     pub async fn start(config: Config) -> anyhow::Result<Self> {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        Self::start_on("127.0.0.1:0".parse()?, config).await
+    }
+
+    /// Serves `config` on `addr` (a restarted daemon on the port a page knows).
+    pub async fn start_on(addr: SocketAddr, config: Config) -> anyhow::Result<Self> {
+        let listener = tokio::net::TcpListener::bind(addr).await?;
         let addr = listener.local_addr()?;
         let shutdown = CancellationToken::new();
         let daemon = Daemon::new(config, shutdown.clone())?;
