@@ -7,7 +7,10 @@ use axum::Extension;
 use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 
-use super::auth::Presented;
+use axum::extract::State;
+
+use super::AppState;
+use super::auth::{Access, Presented};
 
 /// `web/tablet.html`, with `{{QUERY}}` and `{{VERSION}}` placeholders.
 pub const TABLET_HTML: &str = include_str!("../../../web/tablet.html");
@@ -51,9 +54,16 @@ pub(super) async fn tablet_css() -> Response {
         .into_response()
 }
 
-/// A placeholder at `/` until the operator console (issue 6) lands there.
-pub(super) async fn index(Extension(presented): Extension<Presented>) -> Response {
-    let q = presented.query();
+/// A placeholder at `/` until the operator console (issue 6) lands there. The
+/// link to the tablet page carries the tablet's token, never the operator's.
+pub(super) async fn index(
+    State(state): State<AppState>,
+    Extension(presented): Extension<Presented>,
+) -> Response {
+    let q = match &*state.access {
+        Access::Tokens(tokens) => Presented(Some(tokens.tablet().to_owned())).query(),
+        Access::Open => presented.query(),
+    };
     (
         [NO_STORE],
         Html(format!(

@@ -206,6 +206,14 @@ mod tests {
         );
         let (s, _, _) = get(app.clone(), "/api/status", Some("op-secret")).await;
         assert_eq!(s, StatusCode::OK);
+        // The placeholder index links the tablet page with the tablet's token.
+        let (s, _, body) = get(app, "/?token=op-secret", None).await;
+        assert_eq!(s, StatusCode::OK);
+        assert!(
+            body.contains(r#"href="/tablet?token=tab-secret""#),
+            "{body}"
+        );
+        assert!(!body.contains("op-secret"), "{body}");
     }
 
     #[tokio::test]

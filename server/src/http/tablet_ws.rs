@@ -60,6 +60,7 @@ impl Session {
         let Some(hello) = self.await_hello().await else {
             return;
         };
+        warn_on_ratio_mismatch(hub, &hello);
         let id = hub.connect(hello.clone());
         tracing::info!(
             tablet = id,
@@ -239,6 +240,7 @@ fn handle(hub: &TabletHub, id: TabletId, text: &str) -> Option<DaemonMessage> {
             None,
         ),
         Ok(PageMessage::Hello(hello)) => {
+            warn_on_ratio_mismatch(hub, &hello);
             // Registered tablets are never removed while their session runs.
             if let Err(err) = hub.update(id, hello) {
                 return error(ErrorCode::Malformed, err.to_string(), None);
@@ -260,5 +262,19 @@ fn handle(hub: &TabletHub, id: TabletId, text: &str) -> Option<DaemonMessage> {
             tracing::debug!(tablet = id, cause = %err, "unusable tablet message");
             error(err.code(), err.to_string(), None)
         }
+    }
+}
+
+/// Δ in mm uses the configured ratio; a page reporting another one (browser
+/// zoom, other display scaling) would make every mm figure wrong.
+fn warn_on_ratio_mismatch(hub: &TabletHub, hello: &Hello) {
+    let configured = hub.screen().device_pixel_ratio;
+    if (hello.device_pixel_ratio - configured).abs() > 1e-9 {
+        tracing::warn!(
+            page = hello.device_pixel_ratio,
+            configured,
+            "the tablet reports another devicePixelRatio than --tablet-dpr: \
+             check the browser zoom (100 %) and the display scaling"
+        );
     }
 }
