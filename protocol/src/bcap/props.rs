@@ -184,3 +184,53 @@ fn a_fixed_stream_split_at_every_position_decodes_identically() {
         assert_eq!(got.iter().flat_map(bytes_of).collect::<Vec<_>>(), stream);
     }
 }
+
+/// The 56 captured packets, as bytes (parsed once).
+fn captured() -> &'static [Vec<u8>] {
+    static CAPTURED: std::sync::OnceLock<Vec<Vec<u8>>> = std::sync::OnceLock::new();
+    CAPTURED.get_or_init(parse_captured)
+}
+
+fn parse_captured() -> Vec<Vec<u8>> {
+    let all: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(include_str!("../../../fixtures/bcap/packets.json"))
+            .expect("fixture JSON");
+    all.values()
+        .map(|v| {
+            let h = v["hex"].as_str().expect("hex");
+            (0..h.len())
+                .step_by(2)
+                .map(|i| u8::from_str_radix(&h[i..i + 2], 16).expect("hex digit"))
+                .collect()
+        })
+        .collect()
+}
+
+proptest! {
+    // Real packets with bytes overwritten, inserted or removed: the decoder
+    // and the typed layer must answer, never panic.
+    #[test]
+    fn mutated_captured_packets_never_panic(
+        which in any::<prop::sample::Index>(),
+        edits in proptest::collection::vec((0u8..3, any::<prop::sample::Index>(), any::<u8>()), 1..5),
+    ) {
+        let all = captured();
+        let mut bytes = all[which.index(all.len())].clone();
+        for (kind, at, b) in edits {
+            let i = at.index(bytes.len() + 1);
+            match kind {
+                0 if i < bytes.len() => bytes[i] = b,
+                1 => bytes.insert(i, b),
+                _ if i < bytes.len() => { bytes.remove(i); }
+                _ => {}
+            }
+        }
+        let mut buf = BytesMut::from(bytes.as_slice());
+        while let Ok(Some(p)) = packet::decode(&mut buf) {
+            if let Ok(Request::RobotMove { pose, .. }) = Request::from_packet(&p) {
+                let _ = super::MovePose::from_variant(&pose);
+            }
+            let _ = Response::from_packet(p);
+        }
+    }
+}
