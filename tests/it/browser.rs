@@ -111,6 +111,7 @@ async fn page_draws_each_landmark_as_one_css_pixel_and_nothing_else() {
         not_white, 0,
         "the capture phase shows the landmarks and nothing else"
     );
+    b.close().await.unwrap();
 }
 
 #[tokio::test]
@@ -133,6 +134,7 @@ async fn device_pixel_landmarks_are_one_device_pixel() {
         .map(|l| (l.x as u32 * 2, l.y as u32 * 2))
         .collect();
     assert_eq!(dark_pixels(&shot), expected);
+    b.close().await.unwrap();
 }
 
 #[tokio::test]
@@ -239,6 +241,7 @@ async fn pen_contacts_arrive_at_the_exact_css_position_and_mouse_clicks_are_igno
         sent_kinds.iter().filter(|k| *k == "contact").count() as u64,
         sent
     );
+    b.close().await.unwrap();
 }
 
 /// Whether `actual` has the structure of `golden`: the same object keys,
@@ -300,4 +303,5 @@ async fn the_page_says_why_it_lost_the_daemon_and_reconnects_by_itself() {
         .await
         .unwrap();
     assert_eq!((touch.contact.x, touch.contact.y), (400.0, 150.0));
+    b.close().await.unwrap();
 }

@@ -57,7 +57,8 @@ pub fn chromium_path() -> anyhow::Result<PathBuf> {
 /// A running headless Chromium with one tab attached.
 #[derive(Debug)]
 pub struct Browser {
-    child: Child,
+    // `None` once closed.
+    child: Option<Child>,
     profile: PathBuf,
     ws: WebSocketStream<MaybeTlsStream<TcpStream>>,
     session: String,
@@ -124,7 +125,7 @@ impl Browser {
             .await
             .with_context(|| format!("cannot connect to Chromium's DevTools at {url}"))?;
         let mut browser = Self {
-            child,
+            child: Some(child),
             profile,
             ws,
             session: String::new(),
@@ -281,10 +282,51 @@ impl Browser {
     }
 }
 
+impl Browser {
+    /// Asks Chromium to quit (so it ends its helper processes itself), waits
+    /// for it to exit and removes its profile.
+    pub async fn close(mut self) -> anyhow::Result<()> {
+        // The reply may never come: Chromium closes the connection as it quits.
+        let _ = tokio::time::timeout(
+            Duration::from_secs(5),
+            self.call_browser("Browser.close", json!({})),
+        )
+        .await;
+        if let Some(mut child) = self.child.take() {
+            if tokio::time::timeout(CALL_DEADLINE, child.wait())
+                .await
+                .is_err()
+            {
+                child.start_kill()?;
+                child.wait().await?;
+            }
+        }
+        // Chromium's helper processes may still be finishing their last writes
+        // into the profile after the main process exits: a few bounded tries.
+        // This is clean-up, not a wait for the test's result.
+        let mut last = None;
+        for _ in 0..20 {
+            match std::fs::remove_dir_all(&self.profile) {
+                Ok(()) => return Ok(()),
+                Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+                Err(err) => last = Some(err),
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        if let Some(err) = last {
+            eprintln!("note: cannot remove {}: {err}", self.profile.display());
+        }
+        Ok(())
+    }
+}
+
 impl Drop for Browser {
     fn drop(&mut self) {
-        // kill_on_drop ends Chromium; the profile is ours to remove.
-        let _ = self.child.start_kill();
-        let _ = std::fs::remove_dir_all(&self.profile);
+        // A test that failed before `close`: end Chromium (kill_on_drop would
+        // too) and remove what of the profile it is no longer writing.
+        if let Some(child) = &mut self.child {
+            let _ = child.start_kill();
+            let _ = std::fs::remove_dir_all(&self.profile);
+        }
     }
 }
