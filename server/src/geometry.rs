@@ -3,8 +3,8 @@
 //! the pinhole camera. Pure functions of their inputs.
 //!
 //! Units: millimetres and degrees everywhere (the robot's and the paper's units),
-//! image coordinates in px. Rotations follow `../shared/spec/model.md`:
-//! Rx(a) = [[1,0,0],[0,c,−s],[0,s,c]] and likewise for Ry, Rz, and a DENSO pose's
+//! image coordinates in px. Rotations follow the paper's conventions (Sato 2023):
+//! `Rx(a) = [[1,0,0],[0,c,−s],[0,s,c]]` and likewise for Ry, Rz, and a DENSO pose's
 //! orientation is R = Rz(RZ)·Ry(RY)·Rx(RX).
 
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
