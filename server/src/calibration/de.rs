@@ -59,7 +59,8 @@ pub struct DeSettings {
     pub polish_every: usize,
     /// Evaluations allowed per polish.
     pub polish_evals: usize,
-    /// Polish the final best.
+    /// Polish the final best (with twice `polish_evals`, or 40·d² evaluations
+    /// when `polish_evals` is 0).
     pub final_polish: bool,
     /// Stop when the population's fitness spread is at most this (None: never).
     pub tol: Option<f64>,
@@ -364,7 +365,12 @@ where
         }
     }
     if s.final_polish && stop != StopReason::Cancelled {
-        evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, 40 * d * d);
+        let budget = if s.polish_evals > 0 {
+            2 * s.polish_evals
+        } else {
+            40 * d * d
+        };
+        evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, budget);
     }
     Ok(DeOutcome {
         best: pop[best * d..(best + 1) * d].to_vec(),

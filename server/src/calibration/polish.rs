@@ -220,7 +220,7 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
                 std::mem::swap(&mut r, &mut rh);
                 fx = ft;
                 lambda = (lambda * 0.3).max(1e-12);
-                improved = gain > 1e-15 * fx.max(1e-300);
+                improved = gain > 1e-12 * fx.max(1e-300);
                 break;
             }
             lambda *= 10.0;
