@@ -290,6 +290,10 @@ pub struct Residual {
     pub camera_tablet_mm: f64,
     /// |x^bi' − x^r'|, mm (f2's term: the predicted touching error).
     pub hand_mm: f64,
+    /// `camera_tablet_mm` in tablet CSS px.
+    pub camera_tablet_px: f64,
+    /// `hand_mm` in tablet CSS px.
+    pub hand_px: f64,
 }
 
 #[inline(always)]
@@ -354,14 +358,18 @@ impl Problem {
                 let bt = k.page_to_base(o.page_mm);
                 let r = k.compensated_hand(o.hand_xy, o.delta_mm);
                 let h = k.hand_target(o.camera_point, &o.hand_rotation);
+                let camera_tablet_mm = norm2(bi[0] - bt[0], bi[1] - bt[1]);
+                let hand_mm = norm2(h[0] - r[0], h[1] - r[1]);
                 Residual {
                     id: o.id,
                     camera_xy: bi,
                     tablet_xy: bt,
                     predicted_hand_xy: h,
                     compensated_hand_xy: r,
-                    camera_tablet_mm: norm2(bi[0] - bt[0], bi[1] - bt[1]),
-                    hand_mm: norm2(h[0] - r[0], h[1] - r[1]),
+                    camera_tablet_mm,
+                    hand_mm,
+                    camera_tablet_px: camera_tablet_mm / self.mm_per_css_px,
+                    hand_px: hand_mm / self.mm_per_css_px,
                 }
             })
             .collect()

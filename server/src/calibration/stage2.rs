@@ -98,6 +98,8 @@ pub struct Stage2Problem {
     pub hand: Vec<[f64; 2]>,
     /// The centre landmark's index.
     pub centre: usize,
+    /// mm per tablet CSS px (for residuals in px).
+    pub mm_per_css_px: f64,
 }
 
 /// Per-landmark stage-2 detail.
@@ -109,6 +111,10 @@ pub struct Stage2Residual {
     pub hand_mm: f64,
     /// A2(A1(x^bi) − x'): the hand position predicted to touch, mm.
     pub predicted_hand_xy: [f64; 2],
+    /// `camera_tablet_mm` in tablet CSS px.
+    pub camera_tablet_px: f64,
+    /// `hand_mm` in tablet CSS px.
+    pub hand_px: f64,
 }
 
 impl Stage2Problem {
@@ -128,6 +134,7 @@ impl Stage2Problem {
                 .map(|o| k.compensated_hand(o.hand_xy, o.delta_mm))
                 .collect(),
             centre: problem.centre,
+            mm_per_css_px: problem.mm_per_css_px,
         }
     }
 
@@ -197,10 +204,14 @@ impl Stage2Problem {
                 let b = self.tablet[i];
                 let h = a2.apply(c2, [a[0] - self.pen[i][0], a[1] - self.pen[i][1]]);
                 let r = self.hand[i];
+                let camera_tablet_mm = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+                let hand_mm = ((h[0] - r[0]).powi(2) + (h[1] - r[1]).powi(2)).sqrt();
                 Stage2Residual {
-                    camera_tablet_mm: ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt(),
-                    hand_mm: ((h[0] - r[0]).powi(2) + (h[1] - r[1]).powi(2)).sqrt(),
+                    camera_tablet_mm,
+                    hand_mm,
                     predicted_hand_xy: h,
+                    camera_tablet_px: camera_tablet_mm / self.mm_per_css_px,
+                    hand_px: hand_mm / self.mm_per_css_px,
                 }
             })
             .collect()
