@@ -153,6 +153,18 @@ fn main() {
     let s = default_fits(&ds, 1..=100, &|_| {});
     report("default two-stage fit, 1 thread, seeds 1-100", &s);
 
+    // DE alone, without the closed-form start, for comparison.
+    let s = default_fits(&ds, 1..=100, &|s| {
+        s.start_from_estimate = false;
+    });
+    report("same without the closed-form start (DE alone, N 12)", &s);
+    let s = default_fits(&ds, 1..=100, &|s| {
+        s.start_from_estimate = false;
+        s.stage1.population = 48;
+        s.stage1.polish_every = 4;
+    });
+    report("DE alone, N 48, polish every 4", &s);
+
     if quick {
         return;
     }

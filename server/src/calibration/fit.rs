@@ -68,6 +68,9 @@ pub struct FitSettings {
     pub stage2_bounds: Vec<[f64; 2]>,
     /// Run stage 2.
     pub run_stage2: bool,
+    /// Put the coarse closed-form estimate of the cell (six-DoF) into DE's
+    /// initial population. Off: DE alone, from a uniform random population.
+    pub start_from_estimate: bool,
 }
 
 impl FitSettings {
@@ -105,6 +108,7 @@ impl FitSettings {
             bounds: None,
             stage2_bounds: bounds::STAGE2.to_vec(),
             run_stage2: true,
+            start_from_estimate: true,
         }
     }
 
@@ -117,6 +121,7 @@ impl FitSettings {
             bounds: None,
             stage2_bounds: bounds::STAGE2.to_vec(),
             run_stage2: true,
+            start_from_estimate: true,
         }
     }
 }
@@ -350,7 +355,11 @@ pub fn calibrate(
     let polish1 = |x0: &[f64], _f0: f64, _step: &[f64], budget: usize| {
         polish::irls_lm(&res1, 1.0 / n, x0, &b1, budget)
     };
-    let guesses = bounds::initial_guesses(problem, model.kind);
+    let guesses = if settings.start_from_estimate {
+        bounds::initial_guesses(problem, model.kind)
+    } else {
+        Vec::new()
+    };
     let out1 = de::minimize_with_polish(&f, &b1, &settings.stage1, &guesses, &polish1, &mut |d| {
         let r = progress(&Progress { stage: 1, de: *d });
         cancelled |= r.is_break();
