@@ -436,3 +436,63 @@ fn blob_quality_serialises_as_the_dataset_expects() {
     // The simulated depth noise is 0.5 mm and the 12° tilt adds a little.
     assert!(q.depth_spread_mm > 0.1 && q.depth_spread_mm < 1.5, "{q:?}");
 }
+
+/// The committed capture `fixtures/camera/paper-sim` (written by
+/// `tabletcal sim-capture fixtures/camera/paper-sim --seed 4`) detects as its
+/// `expected.json` says. `REGENERATE=1` rewrites expected.json on purpose.
+#[test]
+fn the_fixture_capture_detects_as_recorded() {
+    let dir = harness::fixture("camera/paper-sim");
+    let frame = FileSource::new(vec![dir.clone()])
+        .unwrap()
+        .capture()
+        .unwrap();
+    let detection = detect(&frame, &Layout::paper(), &DetectorConfig::default()).unwrap();
+    let expected_path = dir.join("expected.json");
+    if std::env::var_os("REGENERATE").is_some() {
+        let json = serde_json::to_string_pretty(&detection.landmarks).unwrap();
+        std::fs::write(&expected_path, json + "\n").unwrap();
+    }
+    let expected: Vec<vision::LandmarkObservation> =
+        serde_json::from_slice(&std::fs::read(&expected_path).unwrap()).unwrap();
+    assert_eq!(expected.len(), detection.landmarks.len());
+    for (e, got) in expected.iter().zip(&detection.landmarks) {
+        assert_eq!(e.id, got.id);
+        assert!(
+            (e.u - got.u).abs() < 1e-9 && (e.v - got.v).abs() < 1e-9,
+            "{e:?} vs {got:?}"
+        );
+        assert!((e.depth_mm - got.depth_mm).abs() < 1e-9, "{e:?} vs {got:?}");
+        assert_eq!(e.quality.area_px, got.quality.area_px);
+    }
+    // And it is close to the simulated cell's truth.
+    let cell = Cell::paper();
+    for (id, centre, depth) in errors(&cell, &detection) {
+        assert!(
+            centre < 0.4 && depth.abs() < 0.5,
+            "landmark {id}: {centre} px, {depth} mm"
+        );
+    }
+}
+
+#[test]
+fn the_detect_command_reports_landmarks_and_bad_input() {
+    use clap::Parser;
+    use tabletcal::cli::{Cli, run};
+    let dir = harness::fixture("camera/paper-sim");
+    let cli = Cli::try_parse_from(["tabletcal", "detect", dir.to_str().unwrap(), "--no-overlay"])
+        .unwrap();
+    let mut out = Vec::new();
+    assert_eq!(run(cli, &mut out), std::process::ExitCode::SUCCESS);
+    let text = String::from_utf8(out).unwrap();
+    assert_eq!(text.lines().count(), 11, "{text}");
+    assert!(text.contains("grid fit residual"), "{text}");
+
+    let missing = scratch_dir("cli-missing").join("nothing-here");
+    let cli = Cli::try_parse_from(["tabletcal", "detect", missing.to_str().unwrap()]).unwrap();
+    let mut out = Vec::new();
+    assert_eq!(
+        run(cli, &mut out),
+        std::process::ExitCode::from(tabletcal::cli::EXIT_BAD_INPUT)
+    );
+}

@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod detect;
+mod sim_capture;
 mod sim_cell;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
@@ -32,12 +34,20 @@ pub enum Command {
     /// Print the simulated cell's ground truth (camera in hand, pen tip, tablet
     /// pose, intrinsics, screen, layout) and where the camera sees each landmark.
     SimCell(sim_cell::Args),
+    /// Detect the landmarks in a saved capture folder (colour.png, depth.png,
+    /// camera.json): one (u, v, depth) per landmark id, or what went wrong with
+    /// which landmark; writes overlay.png beside the capture.
+    Detect(detect::Args),
+    /// Save the simulated camera's capture frame as a capture folder.
+    SimCapture(sim_capture::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
 pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
     let result = match cli.command {
         Command::SimCell(args) => sim_cell::run(&args, out),
+        Command::Detect(args) => detect::run(&args, out),
+        Command::SimCapture(args) => sim_capture::run(&args, out),
     };
     match result {
         Ok(code) => code,
