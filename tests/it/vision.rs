@@ -496,3 +496,26 @@ fn the_detect_command_reports_landmarks_and_bad_input() {
         std::process::ExitCode::from(tabletcal::cli::EXIT_BAD_INPUT)
     );
 }
+
+#[test]
+fn a_landmark_drawn_off_its_place_is_named_misplaced() {
+    // The page drew landmark 3 eight CSS px (≈ 5 camera px) right of where the
+    // layout says: matched, but the grid fit exposes it.
+    let cell = Cell::paper();
+    let mut drawn = cell.clone();
+    for l in &mut drawn.layout.landmarks {
+        if l.id == 3 {
+            l.x += 8.0;
+        }
+    }
+    let frame = render(&drawn, &SimCameraConfig::default(), 9);
+    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
+    let text = err.to_string();
+    let p = problems(err);
+    assert_eq!(p.len(), 1, "{text}");
+    assert_eq!(p[0].id, 3, "{text}");
+    let Problem::Misplaced { residual_px, .. } = p[0].problem else {
+        panic!("{text}");
+    };
+    assert!(residual_px > 4.0, "{text}");
+}

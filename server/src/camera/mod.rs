@@ -2,7 +2,7 @@
 //! aligned to colour with its scale, intrinsics, time of capture) and the
 //! [`FrameSource`] trait with its implementations.
 //!
-//! - [`file`]: a frame saved as three files (colour PNG, 16-bit depth PNG,
+//! - [`file`](mod@file): a frame saved as three files (colour PNG, 16-bit depth PNG,
 //!   `camera.json`), the same files the daemon saves for every capture, so any
 //!   capture can be re-run offline.
 //! - `crate::sim::camera`: renders what the camera sees from the simulated cell.

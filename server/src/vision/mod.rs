@@ -453,6 +453,7 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
         );
     };
 
+    let model = robust_model(&fit, &page, &centres, config.max_residual_px);
     let (w, h) = frame.colour.dimensions();
     let mut claimed = vec![false; accepted.len()];
     for m in fit.matches.iter().flatten() {
@@ -460,7 +461,7 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
     }
     let mut reports = Vec::with_capacity(layout.len());
     for (k, landmark) in layout.landmarks.iter().enumerate() {
-        let predicted = assign::apply(&fit.model, page[k]);
+        let predicted = assign::apply(&model, page[k]);
         let mut report = LandmarkReport {
             id: landmark.id,
             predicted,
@@ -533,6 +534,52 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
         unassigned,
         fit_residual_px: Some(fit.residual_rms),
         fatal: None,
+    }
+}
+
+/// The page → image model that judges each blob: the assignment's fit, refit
+/// without the worst blob while one is off by more than `limit` (and at least 5
+/// others remain), so that one misplaced blob is named alone instead of
+/// dragging its neighbours' residuals over the limit.
+fn robust_model(
+    fit: &assign::Assignment,
+    page: &[(f64, f64)],
+    centres: &[(f64, f64)],
+    limit: f64,
+) -> nalgebra::Matrix3<f64> {
+    let mut model = fit.model;
+    let mut excluded: Vec<usize> = Vec::new();
+    loop {
+        let worst = fit
+            .matches
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| !excluded.contains(k))
+            .filter_map(|(k, m)| {
+                let c = centres[(*m)?];
+                let p = assign::apply(&model, page[k])?;
+                Some((k, (c.0 - p.0).hypot(c.1 - p.1)))
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        let Some((k, residual)) = worst else {
+            return model;
+        };
+        let kept = fit.matches.iter().flatten().count() - excluded.len() - 1;
+        if residual <= limit || kept < 5 {
+            return model;
+        }
+        excluded.push(k);
+        let (src, dst): (Vec<_>, Vec<_>) = fit
+            .matches
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| !excluded.contains(k))
+            .filter_map(|(k, m)| m.map(|m| (page[k], centres[m])))
+            .unzip();
+        match assign::fit(&src, &dst) {
+            Some(refit) => model = refit,
+            None => return model,
+        }
     }
 }
 
