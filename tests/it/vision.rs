@@ -519,3 +519,32 @@ fn a_landmark_drawn_off_its_place_is_named_misplaced() {
     };
     assert!(residual_px > 4.0, "{text}");
 }
+
+#[test]
+fn a_camera_mounted_upside_down_needs_the_orientation_setting() {
+    // Turn the camera half a turn about its optical axis.
+    let mut cell = Cell::paper();
+    let turn = nalgebra::Isometry3::rotation(nalgebra::Vector3::z() * std::f64::consts::PI);
+    cell.hand_to_camera =
+        tabletcal::geometry::DensoPose::from_isometry(&(cell.hand_to_camera.to_isometry() * turn));
+    let frame = render(&cell, &SimCameraConfig::default(), 21);
+    let upside_down = DetectorConfig {
+        orientation: vision::Orientation::Deg180,
+        ..DetectorConfig::default()
+    };
+    let detection = detect(&frame, &cell.layout, &upside_down).unwrap();
+    for (id, centre, _) in errors(&cell, &detection) {
+        assert!(centre < 0.5, "landmark {id}: {centre} px");
+    }
+    // With the default prior the grid cannot be matched the right way round.
+    match detect(&frame, &cell.layout, &DetectorConfig::default()) {
+        Err(_) => {}
+        Ok(wrong) => {
+            let worst = errors(&cell, &wrong)
+                .iter()
+                .map(|e| e.1)
+                .fold(0.0, f64::max);
+            assert!(worst > 50.0, "a 180° camera matched under the 0° prior");
+        }
+    }
+}
