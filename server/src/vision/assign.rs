@@ -110,11 +110,22 @@ pub fn assign(
     // similarity from one neighbouring pair extrapolates poorly across a tilted
     // grid, so the right one may start with fewer matches than a shifted one.
     // A few anchor landmarks spread through the layout are enough: any one of
-    // them seen with a neighbour gives the right hypothesis.
+    // them seen with a neighbour gives the right hypothesis. The most central
+    // go first (they extrapolate least across a tilted grid), and once some
+    // hypothesis puts every landmark next to a blob no more anchors are tried.
     let step = page.len().div_ceil(ANCHORS).max(1);
+    let n = page.len() as f64;
+    let centroid = page
+        .iter()
+        .fold((0.0, 0.0), |c, p| (c.0 + p.0 / n, c.1 + p.1 / n));
+    let mut anchors: Vec<usize> = (0..page.len()).step_by(step).collect();
+    anchors.sort_by(|&a, &b| dist(page[a], centroid).total_cmp(&dist(page[b], centroid)));
     let mut hypotheses: Vec<(usize, f64, Matrix3<f64>, f64)> = Vec::new();
-    for (i, js) in page_nn.iter().enumerate().step_by(step) {
-        for &j in js {
+    for &i in &anchors {
+        if hypotheses.iter().any(|h| h.0 == page.len()) {
+            break;
+        }
+        for &j in &page_nn[i] {
             let dp = (page[j].0 - page[i].0, page[j].1 - page[i].1);
             let page_len = dp.0.hypot(dp.1);
             let page_angle = dp.1.atan2(dp.0) + prior;
