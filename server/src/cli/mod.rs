@@ -9,6 +9,8 @@ use clap::{Parser, Subcommand};
 
 mod calibrate;
 pub mod serve;
+mod detect;
+mod sim_capture;
 mod sim_cell;
 mod sim_robot;
 
@@ -45,6 +47,12 @@ pub enum Command {
     /// affine corrections) and print the paper's tables, residuals and the
     /// predicted touching error.
     Calibrate(calibrate::Args),
+    /// Detect the landmarks in a saved capture folder (colour.png, depth.png,
+    /// camera.json): one (u, v, depth) per landmark id, or what went wrong with
+    /// which landmark; writes overlay.png beside the capture.
+    Detect(detect::Args),
+    /// Save the simulated camera's capture frame as a capture folder.
+    SimCapture(sim_capture::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -54,6 +62,8 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
         Command::Calibrate(args) => calibrate::run(&args, out),
+        Command::Detect(args) => detect::run(&args, out),
+        Command::SimCapture(args) => sim_capture::run(&args, out),
     };
     match result {
         Ok(code) => code,
