@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod calibrate;
-pub mod serve;
 mod detect;
+pub mod serve;
 mod sim_capture;
 mod sim_cell;
 mod sim_robot;
