@@ -102,6 +102,28 @@ fn truth(cell: &Cell, id: u32) -> (f64, f64) {
     (u, v)
 }
 
+/// The default camera with a pen-like dark bar lying over landmark `id`.
+fn pen_over(cell: &Cell, id: u32) -> SimCameraConfig {
+    let (u, v) = truth(cell, id);
+    SimCameraConfig {
+        bars: vec![DarkBar {
+            from: [u - 20.0, v - 15.0],
+            to: [u + 90.0, v + 60.0],
+            width_px: 9.0,
+            darkness: 0.85,
+        }],
+        ..SimCameraConfig::default()
+    }
+}
+
+/// The largest centre error (px) of a detection against the cell.
+fn worst_centre(cell: &Cell, detection: &Detection) -> f64 {
+    errors(cell, detection)
+        .iter()
+        .map(|e| e.1)
+        .fold(0.0, f64::max)
+}
+
 #[test]
 fn any_ids_in_any_order_are_assigned() {
     // A 5×5 grid listed in a scrambled order with ids that are not indices.
@@ -147,10 +169,7 @@ fn uneven_light_and_larger_landmarks_still_work() {
     ] {
         let frame = render(&cell, &config, 3);
         let detection = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap();
-        let worst = errors(&cell, &detection)
-            .iter()
-            .map(|e| e.1)
-            .fold(0.0, f64::max);
+        let worst = worst_centre(&cell, &detection);
         assert!(worst < 0.4, "{config:?}: worst {worst}");
     }
 }
@@ -222,16 +241,7 @@ fn a_speck_far_from_every_landmark_is_reported_but_harmless() {
 #[test]
 fn a_landmark_under_the_pen_is_named_covered() {
     let cell = Cell::paper();
-    let (u, v) = truth(&cell, 7);
-    let config = SimCameraConfig {
-        bars: vec![DarkBar {
-            from: [u - 20.0, v - 15.0],
-            to: [u + 90.0, v + 60.0],
-            width_px: 9.0,
-            darkness: 0.85,
-        }],
-        ..SimCameraConfig::default()
-    };
+    let config = pen_over(&cell, 7);
     let frame = render(&cell, &config, 5);
     let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
     let text = err.to_string();
@@ -382,16 +392,7 @@ fn broken_capture_files_name_the_file() {
 #[test]
 fn the_overlay_marks_found_and_covered_landmarks() {
     let cell = Cell::paper();
-    let (u, v) = truth(&cell, 7);
-    let config = SimCameraConfig {
-        bars: vec![DarkBar {
-            from: [u - 20.0, v - 15.0],
-            to: [u + 90.0, v + 60.0],
-            width_px: 9.0,
-            darkness: 0.85,
-        }],
-        ..SimCameraConfig::default()
-    };
+    let config = pen_over(&cell, 7);
     let frame = render(&cell, &config, 5);
     let analysis = analyse(&frame, &cell.layout, &DetectorConfig::default());
     let image = vision::overlay::overlay(&frame.colour, &analysis);
@@ -540,10 +541,7 @@ fn a_camera_mounted_upside_down_needs_the_orientation_setting() {
     match detect(&frame, &cell.layout, &DetectorConfig::default()) {
         Err(_) => {}
         Ok(wrong) => {
-            let worst = errors(&cell, &wrong)
-                .iter()
-                .map(|e| e.1)
-                .fold(0.0, f64::max);
+            let worst = worst_centre(&cell, &wrong);
             assert!(worst > 50.0, "a 180° camera matched under the 0° prior");
         }
     }
