@@ -445,24 +445,24 @@ fn blur(src: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
         .collect();
     let sum: f32 = kernel.iter().sum();
     let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
-    let mut tmp = vec![0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (k, kv) in kernel.iter().enumerate() {
-                let xx = (x as i64 + k as i64 - r).clamp(0, w as i64 - 1) as usize;
-                acc += kv * src[y * w + xx];
-            }
-            tmp[y * w + x] = acc;
-        }
-    }
+    let rows = blur_pass(src, w, h, &kernel, r, true);
+    blur_pass(&rows, w, h, &kernel, r, false)
+}
+
+/// One pass of [`blur`]: along rows (`along_x`) or along columns.
+fn blur_pass(src: &[f32], w: usize, h: usize, kernel: &[f32], r: i64, along_x: bool) -> Vec<f32> {
     let mut out = vec![0f32; w * h];
     for y in 0..h {
         for x in 0..w {
             let mut acc = 0.0;
             for (k, kv) in kernel.iter().enumerate() {
-                let yy = (y as i64 + k as i64 - r).clamp(0, h as i64 - 1) as usize;
-                acc += kv * tmp[yy * w + x];
+                let offset = k as i64 - r;
+                let at = if along_x {
+                    y * w + (x as i64 + offset).clamp(0, w as i64 - 1) as usize
+                } else {
+                    (y as i64 + offset).clamp(0, h as i64 - 1) as usize * w + x
+                };
+                acc += kv * src[at];
             }
             out[y * w + x] = acc;
         }
