@@ -37,17 +37,10 @@ async fn open_page(d: &TestDaemon) -> Browser {
     b.call("Page.enable", json!({})).await.unwrap();
     // Network events carry the page's WebSocket frames, checked against the goldens.
     b.call("Network.enable", json!({})).await.unwrap();
-    let mut connected = d.hub.watch_connected();
     b.call("Page.navigate", json!({ "url": d.http("/tablet") }))
         .await
         .unwrap();
-    within(
-        LIMIT,
-        "the page to connect",
-        connected.wait_for(|n| *n == 1),
-    )
-    .await
-    .unwrap();
+    d.wait_for_tablets(1, LIMIT, "the page to connect").await;
     b.wait_for(
         &format!(
             "document.documentElement.dataset.phase === 'capture' && \
@@ -286,14 +279,9 @@ async fn the_page_says_why_it_lost_the_daemon_and_reconnects_by_itself() {
 
     // A daemon on the same address again: the page comes back without a reload.
     let second = TestDaemon::start_on(addr, Config::default()).await.unwrap();
-    let mut connected = second.hub.watch_connected();
-    within(
-        LIMIT,
-        "the page to reconnect",
-        connected.wait_for(|n| *n == 1),
-    )
-    .await
-    .unwrap();
+    second
+        .wait_for_tablets(1, LIMIT, "the page to reconnect")
+        .await;
     b.wait_for("document.getElementById('status').hidden", LIMIT)
         .await
         .unwrap();

@@ -69,14 +69,8 @@ async fn a_pen_touch_comes_back_as_delta_in_px_and_mm_to_page_and_subscribers() 
     assert_eq!(touch.pointer_type, PointerType::Pen);
 
     t.close().await.unwrap();
-    let mut connected = d.hub.watch_connected();
-    within(
-        LIMIT,
-        "the hub to forget the tablet",
-        connected.wait_for(|n| *n == 0),
-    )
-    .await
-    .unwrap();
+    d.wait_for_tablets(0, LIMIT, "the hub to forget the tablet")
+        .await;
     assert!(d.hub.status().tablets.is_empty());
 }
 

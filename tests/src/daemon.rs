@@ -2,6 +2,7 @@
 //! hub exposed, shut down (and awaited) on drop of the handle's token.
 
 use std::net::SocketAddr;
+use std::time::Duration;
 
 use tabletcal::daemon::{Config, Daemon};
 use tabletcal::tablet::TabletHub;
@@ -51,6 +52,15 @@ impl TestDaemon {
     /// `ws://127.0.0.1:PORT{path}`.
     pub fn ws(&self, path: &str) -> String {
         format!("ws://{}{path}", self.addr)
+    }
+
+    /// Waits (at most `limit`, failing the test as `what`) until exactly `n`
+    /// tablets are connected to the hub.
+    pub async fn wait_for_tablets(&self, n: usize, limit: Duration, what: &str) {
+        let mut connected = self.hub.watch_connected();
+        crate::within(limit, what, connected.wait_for(|c| *c == n))
+            .await
+            .expect("the hub outlives the daemon handle");
     }
 }
 
