@@ -129,6 +129,23 @@ async fn unknown_and_malformed_messages_get_typed_errors_and_the_connection_stay
     assert_eq!(ack.delta, None);
 }
 
+/// Connects with `hello` and expects the daemon to refuse: an error frame with
+/// `code`, or a close frame whose reason mentions `reason`.
+async fn assert_refused(d: &TestDaemon, hello: Hello, code: ErrorCode, reason: &str) {
+    let err = within(
+        LIMIT,
+        "the refusal",
+        SimTablet::connect(&d.ws("/ws/tablet"), hello),
+    )
+    .await
+    .unwrap_err();
+    match err {
+        SimTabletError::Rejected(e) => assert_eq!(e.code, code),
+        SimTabletError::Closed(Some(r)) => assert!(r.contains(reason), "{r}"),
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
 #[tokio::test]
 async fn a_message_before_hello_or_a_wrong_version_is_refused_with_a_reason() {
     let d = TestDaemon::start(Config::default()).await.unwrap();
@@ -148,18 +165,7 @@ async fn a_message_before_hello_or_a_wrong_version_is_refused_with_a_reason() {
     // Another protocol version.
     let mut hello: Hello = SimTablet::surface_pro_7_hello();
     hello.protocol = PROTOCOL_VERSION + 1;
-    let err = within(
-        LIMIT,
-        "the refusal",
-        SimTablet::connect(&d.ws("/ws/tablet"), hello),
-    )
-    .await
-    .unwrap_err();
-    match err {
-        SimTabletError::Rejected(e) => assert_eq!(e.code, ErrorCode::UnsupportedVersion),
-        SimTabletError::Closed(Some(reason)) => assert!(reason.contains("version"), "{reason}"),
-        other => panic!("unexpected {other:?}"),
-    }
+    assert_refused(&d, hello, ErrorCode::UnsupportedVersion, "version").await;
     assert!(d.hub.status().tablets.is_empty());
 }
 
@@ -215,18 +221,13 @@ async fn tablets_beyond_the_limit_are_refused_with_a_reason() {
     };
     let d = TestDaemon::start(config).await.unwrap();
     let _first = tablet(&d).await;
-    let err = within(
-        LIMIT,
-        "the refusal",
-        SimTablet::connect(&d.ws("/ws/tablet"), SimTablet::surface_pro_7_hello()),
+    assert_refused(
+        &d,
+        SimTablet::surface_pro_7_hello(),
+        ErrorCode::TooManyTablets,
+        "too many",
     )
-    .await
-    .unwrap_err();
-    match err {
-        SimTabletError::Rejected(e) => assert_eq!(e.code, ErrorCode::TooManyTablets),
-        SimTabletError::Closed(Some(reason)) => assert!(reason.contains("too many"), "{reason}"),
-        other => panic!("unexpected {other:?}"),
-    }
+    .await;
 }
 
 #[tokio::test]
