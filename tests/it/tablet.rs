@@ -150,9 +150,13 @@ async fn assert_refused(d: &TestDaemon, hello: Hello, code: ErrorCode, reason: &
 async fn a_message_before_hello_or_a_wrong_version_is_refused_with_a_reason() {
     let d = TestDaemon::start(Config::default()).await.unwrap();
     // A contact first.
-    let (mut ws, _) = tokio_tungstenite::connect_async(d.ws("/ws/tablet"))
-        .await
-        .unwrap();
+    let (mut ws, _) = within(
+        LIMIT,
+        "the WebSocket",
+        tokio_tungstenite::connect_async(d.ws("/ws/tablet")),
+    )
+    .await
+    .unwrap();
     ws.send(Message::Text(
         include_str!("../../fixtures/tablet/contact.json").into(),
     ))
@@ -237,7 +241,8 @@ async fn lan_mode_refuses_requests_and_websockets_without_the_token() {
         ..Config::default()
     };
     let d = TestDaemon::start(config).await.unwrap();
-    let client = reqwest::Client::new();
+    // Every request has a deadline.
+    let client = reqwest::Client::builder().timeout(LIMIT).build().unwrap();
     for path in ["/", "/tablet", "/tablet.js", "/api/status"] {
         let res = client.get(d.http(path)).send().await.unwrap();
         assert_eq!(res.status(), reqwest::StatusCode::UNAUTHORIZED, "{path}");
@@ -249,11 +254,18 @@ async fn lan_mode_refuses_requests_and_websockets_without_the_token() {
         .unwrap();
     assert_eq!(res.status(), reqwest::StatusCode::OK);
 
-    match tokio_tungstenite::connect_async(d.ws("/ws/tablet")).await {
+    let refusal = |url: String| {
+        within(
+            LIMIT,
+            "the WebSocket refusal",
+            tokio_tungstenite::connect_async(url),
+        )
+    };
+    match refusal(d.ws("/ws/tablet")).await {
         Err(tungstenite::Error::Http(res)) => assert_eq!(res.status(), 401),
         other => panic!("a websocket without a token was not refused: {other:?}"),
     }
-    match tokio_tungstenite::connect_async(d.ws("/ws/tablet?token=nope")).await {
+    match refusal(d.ws("/ws/tablet?token=nope")).await {
         Err(tungstenite::Error::Http(res)) => assert_eq!(res.status(), 401),
         other => panic!("a websocket with a wrong token was not refused: {other:?}"),
     }

@@ -164,20 +164,23 @@ impl Browser {
 
     /// A command to the browser itself.
     async fn call_browser(&mut self, method: &str, params: Value) -> anyhow::Result<Value> {
-        self.send(method, params, None).await
+        self.send(method, params, None, CALL_DEADLINE).await
     }
 
     /// A command to the attached tab.
     pub async fn call(&mut self, method: &str, params: Value) -> anyhow::Result<Value> {
         let session = self.session.clone();
-        self.send(method, params, Some(session)).await
+        self.send(method, params, Some(session), CALL_DEADLINE)
+            .await
     }
 
+    /// Sends one command and waits at most `deadline` for its reply.
     async fn send(
         &mut self,
         method: &str,
         params: Value,
         session: Option<String>,
+        deadline: Duration,
     ) -> anyhow::Result<Value> {
         let id = self.next_id;
         self.next_id += 1;
@@ -186,7 +189,7 @@ impl Browser {
             msg["sessionId"] = Value::String(s);
         }
         self.ws.send(Message::Text(msg.to_string().into())).await?;
-        let reply = tokio::time::timeout(CALL_DEADLINE, async {
+        let reply = tokio::time::timeout(deadline, async {
             loop {
                 let v = self.read().await?;
                 if v["id"].as_u64() == Some(id) {
@@ -196,7 +199,7 @@ impl Browser {
             }
         })
         .await
-        .map_err(|_| anyhow!("{method}: no answer within {CALL_DEADLINE:?}"))??;
+        .map_err(|_| anyhow!("{method}: no answer within {deadline:?}"))??;
         if let Some(err) = reply.get("error") {
             bail!("{method} failed: {err}");
         }
@@ -217,10 +220,18 @@ impl Browser {
     /// Evaluates `expression` in the page (awaiting it if it is a promise) and
     /// returns its value.
     pub async fn eval(&mut self, expression: &str) -> anyhow::Result<Value> {
+        self.eval_within(expression, CALL_DEADLINE).await
+    }
+
+    /// [`Browser::eval`] for an expression that may take up to `deadline`.
+    async fn eval_within(&mut self, expression: &str, deadline: Duration) -> anyhow::Result<Value> {
+        let session = self.session.clone();
         let r = self
-            .call(
+            .send(
                 "Runtime.evaluate",
                 json!({ "expression": expression, "awaitPromise": true, "returnByValue": true }),
+                Some(session),
+                deadline,
             )
             .await?;
         if let Some(ex) = r.get("exceptionDetails") {
@@ -246,7 +257,9 @@ impl Browser {
                tick();
              }})"
         );
-        if self.eval(&script).await? != Value::Bool(true) {
+        // The page gives up after `limit`; its answer then needs a moment more
+        // (a longer `limit` than CALL_DEADLINE must not fail as "no answer").
+        if self.eval_within(&script, limit + CALL_DEADLINE).await? != Value::Bool(true) {
             bail!("the page did not reach `{condition}` within {limit:?}");
         }
         Ok(())
