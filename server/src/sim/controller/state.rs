@@ -488,12 +488,15 @@ impl SimController {
             .iter()
             .map(|(a, b)| wrap_deg(a - b).abs())
             .fold(0.0, f64::max);
-        let secs = linear.max(angular) / rate;
+        // A finite but absurd target (1e300 mm) overflows the distance or the
+        // duration: refuse it rather than panic on a client's numbers.
+        let duration = Duration::try_from_secs_f64(linear.max(angular) / rate)
+            .map_err(|_| HResult::E_INVALIDARG)?;
         self.motion = Some(Motion {
             from,
             to,
             start: now,
-            duration: Duration::from_secs_f64(secs),
+            duration,
         });
         self.moves_accepted += 1;
         self.settle(now);
@@ -672,6 +675,30 @@ mod tests {
             pose: Variant::bstr(MovePose::p(target, Pass::Encoder).to_pac_string()),
             option: option.into(),
         }
+    }
+
+    #[test]
+    fn a_target_too_far_to_time_is_refused_not_a_panic() {
+        let mut c = SimController::new(SimConfig {
+            initial_pose: DensoPose::new(0.0, 0.0, 300.0, 180.0, 0.0, 180.0),
+            max_speed_mm_s: 200.0,
+            fig: 5.0,
+        });
+        let t0 = Instant::now();
+        let (conn, robot) = session(&mut c, t0);
+        exec(&mut c, conn, robot, "TakeArm", Variant::Empty, t0);
+        let on = Variant::Array(Array::I4(vec![1, 0]));
+        assert_eq!(exec(&mut c, conn, robot, "Motor", on, t0), empty());
+        for x in [1e300, 1e30] {
+            let r = c.handle(
+                conn,
+                &mv([x, 0.0, 300.0, 180.0, 0.0, 180.0], "NEXT", robot),
+                t0,
+            );
+            assert_eq!(r, Outcome::Reply(HResult::E_INVALIDARG, None), "x = {x}");
+        }
+        assert!(!c.is_moving(t0));
+        assert_eq!(c.moves_accepted(), 0);
     }
 
     #[test]
