@@ -169,7 +169,7 @@ impl Robot for BcapRobot {
                 Some(n) if n.len() >= 6 => Ok(DensoPose::new(n[0], n[1], n[2], n[3], n[4], n[5])),
                 _ => Err(RobotError::BadReply {
                     function: "Robot_Execute(CurPos)",
-                    reason: format!("expected 7 numbers, got {v:?}"),
+                    reason: format!("expected at least 6 numbers (X, Y, Z, RX, RY, RZ), got {v:?}"),
                 }),
             }
         })
