@@ -568,3 +568,59 @@ async fn a_halt_jumps_the_queue_of_waiting_requests() {
         q.await.unwrap().unwrap();
     }
 }
+
+#[tokio::test]
+async fn a_move_while_another_request_is_pending_fails_fast_as_busy() {
+    // House style B3: UI-driven motion must not queue behind other requests.
+    let sim = sim(100.0).await;
+    let r = armed(&sim).await;
+    sim.set_reply_delay(Duration::from_millis(300));
+    let before = sim.requests_received(fid::ROBOT_EXECUTE);
+    let query = tokio::spawn({
+        let r = r.clone();
+        async move { r.current_pose().await }
+    });
+    within(LIMIT, "the query in flight", async {
+        while sim.requests_received(fid::ROBOT_EXECUTE) == before {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    })
+    .await;
+    let err = r
+        .start_move(DensoPose { z: 300.0, ..HOME }, slow())
+        .await
+        .unwrap_err();
+    // Refused while the 300 ms reply ahead of it is still outstanding.
+    assert!(!query.is_finished(), "the move waited for the query");
+    assert!(matches!(err, RobotError::Busy { ahead: 1, .. }), "{err:?}");
+    assert!(err.to_string().starts_with("robot busy"), "{err}");
+    within(LIMIT, "the query", query).await.unwrap().unwrap();
+    assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 0);
+    assert!(!sim.is_moving());
+    // Once the query has been answered, a move is accepted again.
+    sim.set_reply_delay(Duration::ZERO);
+    within(
+        LIMIT,
+        "the move",
+        r.start_move(DensoPose { z: 398.0, ..HOME }, slow()),
+    )
+    .await
+    .unwrap();
+    assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 1);
+    within(LIMIT, "idle", r.wait_idle()).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_move_right_after_a_reply_is_never_busy() {
+    // A caller that has its reply no longer counts as pending, even when the
+    // connection task runs on another thread.
+    let sim = sim(1000.0).await;
+    let r = armed(&sim).await;
+    for i in 0..100 {
+        within(LIMIT, "a query", r.current_pose()).await.unwrap();
+        within(LIMIT, "a move", r.start_move(HOME, slow()))
+            .await
+            .unwrap_or_else(|e| panic!("move {i}: {e}"));
+    }
+    assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 100);
+}

@@ -9,7 +9,14 @@
 //! was held). A query that was lost with the link is sent again on the new
 //! link; a motion command never is ([`RobotError::MotionOutcomeUnknown`]).
 //! On shutdown the arm is given back and the session closed.
+//!
+//! Motion commands never queue (house style B3: a stale move is a safety
+//! problem): [`Robot::start_move`] fails at once with [`RobotError::Busy`] if
+//! any other request is queued or in flight, instead of waiting its turn.
+//! Queries and halts queue as before.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use protocol::bcap::message::name_of;
@@ -83,8 +90,41 @@ enum Op {
 
 #[derive(Debug)]
 enum Msg {
-    Op(Op, oneshot::Sender<Result<Option<Variant>, RobotError>>),
+    /// The [`Pending`] token lives as long as the request: the task drops it
+    /// just before sending the reply, or with the unread message when it
+    /// stops.
+    Op(
+        Op,
+        oneshot::Sender<Result<Option<Variant>, RobotError>>,
+        Pending,
+    ),
     Shutdown(oneshot::Sender<()>),
+}
+
+/// One request queued or in flight; counts itself in the shared total for as
+/// long as it lives.
+#[derive(Debug)]
+struct Pending(Arc<AtomicUsize>);
+
+impl Pending {
+    /// Counts a request that may wait behind others (queries, halts).
+    fn queue(count: &Arc<AtomicUsize>) -> Self {
+        count.fetch_add(1, Ordering::AcqRel);
+        Self(Arc::clone(count))
+    }
+
+    /// Counts a motion command, or returns how many requests are ahead of it
+    /// if there are any (it must not wait behind them).
+    fn alone(count: &Arc<AtomicUsize>) -> Result<Self, usize> {
+        count.compare_exchange(0, 1, Ordering::AcqRel, Ordering::Acquire)?;
+        Ok(Self(Arc::clone(count)))
+    }
+}
+
+impl Drop for Pending {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
 }
 
 /// A b-CAP robot: a cloneable handle to the connection task.
@@ -93,6 +133,8 @@ pub struct BcapRobot {
     tx: mpsc::Sender<Msg>,
     /// Halts jump the queue: the actor serves this channel first.
     halt_tx: mpsc::Sender<Msg>,
+    /// Requests queued or in flight, over all clones (see [`Pending`]).
+    pending: Arc<AtomicUsize>,
     poll_interval: Duration,
     motion_timeout: Duration,
 }
@@ -113,6 +155,7 @@ impl BcapRobot {
         Ok(Self {
             tx,
             halt_tx,
+            pending: Arc::new(AtomicUsize::new(0)),
             poll_interval: config.poll_interval,
             motion_timeout: config.motion_timeout,
         })
@@ -120,15 +163,31 @@ impl BcapRobot {
 
     async fn op(&self, op: Op) -> Result<Option<Variant>, RobotError> {
         let (tx, rx) = oneshot::channel();
-        let queue = if matches!(op, Op::Halt) {
-            &self.halt_tx
+        if let Op::StartMove(..) = op {
+            let busy = |ahead| RobotError::Busy {
+                function: "Robot_Move",
+                ahead,
+            };
+            let pending = Pending::alone(&self.pending).map_err(busy)?;
+            // Nothing else is queued, so the channel has room; `try_send`
+            // keeps the promise never to wait even if it had not.
+            self.tx
+                .try_send(Msg::Op(op, tx, pending))
+                .map_err(|e| match e {
+                    mpsc::error::TrySendError::Full(_) => busy(1),
+                    mpsc::error::TrySendError::Closed(_) => RobotError::Stopped,
+                })?;
         } else {
-            &self.tx
-        };
-        queue
-            .send(Msg::Op(op, tx))
-            .await
-            .map_err(|_| RobotError::Stopped)?;
+            let queue = if matches!(op, Op::Halt) {
+                &self.halt_tx
+            } else {
+                &self.tx
+            };
+            queue
+                .send(Msg::Op(op, tx, Pending::queue(&self.pending)))
+                .await
+                .map_err(|_| RobotError::Stopped)?;
+        }
         rx.await.map_err(|_| RobotError::Stopped)?
     }
 
@@ -239,8 +298,12 @@ impl Actor {
                 },
             };
             match msg {
-                Msg::Op(op, reply) => {
+                Msg::Op(op, reply, pending) => {
                     let result = self.run_op(op).await;
+                    // Uncount the request before its caller can see the
+                    // reply: a caller's next move must not find it still
+                    // pending and fail busy.
+                    drop(pending);
                     // The caller may have given up; the reply was read anyway.
                     let _ = reply.send(result);
                 }

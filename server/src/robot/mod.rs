@@ -5,7 +5,9 @@
 //! - [`client`]: request/response on one connection: serials, keep-alives,
 //!   timeouts, HRESULTs → [`RobotError::Remote`].
 //! - [`actor`]: [`BcapRobot`], the cloneable handle; one task owns the
-//!   connection, reconnects with backoff and never re-sends a motion command.
+//!   connection, reconnects with backoff and never re-sends a motion command;
+//!   a motion command never queues behind another request
+//!   ([`RobotError::Busy`]).
 //! - [`guard`]: [`MotionGuard`], a decorator that refuses targets outside a
 //!   workspace box and speeds above a cap before anything reaches the arm.
 //!
@@ -119,6 +121,18 @@ pub enum RobotError {
     /// The motion did not finish within the allowed time.
     #[error("motion still in progress after {0:?}")]
     MotionTimeout(Duration),
+    /// A motion command arrived while other requests were queued or in
+    /// flight; it was refused at once rather than queued (a stale move is a
+    /// safety problem). Nothing was sent. Retry once the robot is idle.
+    #[error(
+        "robot busy: {function} refused, {ahead} request(s) queued or in flight; nothing was sent"
+    )]
+    Busy {
+        /// The b-CAP function that was refused.
+        function: &'static str,
+        /// How many requests were ahead of it.
+        ahead: usize,
+    },
     /// The robot task has stopped (shutdown).
     #[error("robot task stopped")]
     Stopped,
@@ -136,7 +150,9 @@ pub trait Robot: Send + Sync + fmt::Debug {
     fn current_pose(&self) -> BoxFuture<'_, Result<DensoPose, RobotError>>;
 
     /// Starts a linear move to `target` at `speed`; returns when the
-    /// controller has accepted it ("accepted").
+    /// controller has accepted it ("accepted"). A move must not wait behind
+    /// other requests: an implementation that serialises them (as
+    /// [`BcapRobot`] does) fails at once with [`RobotError::Busy`] instead.
     fn start_move(&self, target: DensoPose, speed: Speed) -> BoxFuture<'_, Result<(), RobotError>>;
 
     /// Waits until the arm has stopped ("finished"), after a move or a halt.
