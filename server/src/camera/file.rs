@@ -79,9 +79,9 @@ impl Frame {
     /// Reads a frame saved by [`Frame::save`] from `dir`.
     ///
     /// # Errors
-    /// The file that is missing, not a PNG of the right kind (colour must be RGB
-    /// or RGBA 8-bit, depth 16-bit greyscale), truncated, or inconsistent with
-    /// `camera.json`.
+    /// The file that is missing, not a PNG of the right kind (colour must be
+    /// 8-bit RGB, RGBA or greyscale, depth 16-bit greyscale), truncated, or
+    /// inconsistent with `camera.json`.
     pub fn load(dir: &Path) -> Result<Frame, CameraError> {
         let camera = dir.join(CAMERA_FILE);
         let text = std::fs::read(&camera).map_err(|source| CameraError::Io {
@@ -101,7 +101,10 @@ impl Frame {
             other => {
                 return Err(CameraError::Image {
                     path: colour_path,
-                    what: format!("expected an 8-bit RGB PNG, found {:?}", other.color()),
+                    what: format!(
+                        "expected an 8-bit RGB, RGBA or greyscale PNG, found {:?}",
+                        other.color()
+                    ),
                 });
             }
         };
