@@ -668,6 +668,25 @@ mod tests {
         )
     }
 
+    /// A controller at (0, 0, 300) with `max_speed_mm_s`, a session that holds
+    /// the arm with the motor on, and the time it was set up.
+    fn armed(max_speed_mm_s: f64) -> (SimController, ConnId, i32, Instant) {
+        let mut c = SimController::new(SimConfig {
+            initial_pose: DensoPose::new(0.0, 0.0, 300.0, 180.0, 0.0, 180.0),
+            max_speed_mm_s,
+            fig: 5.0,
+        });
+        let t0 = Instant::now();
+        let (conn, robot) = session(&mut c, t0);
+        assert_eq!(
+            exec(&mut c, conn, robot, "TakeArm", Variant::Empty, t0),
+            empty()
+        );
+        let on = Variant::Array(Array::I4(vec![1, 0]));
+        assert_eq!(exec(&mut c, conn, robot, "Motor", on, t0), empty());
+        (c, conn, robot, t0)
+    }
+
     fn mv(target: [f64; 6], option: &str, robot: i32) -> Request {
         Request::RobotMove {
             robot,
@@ -679,16 +698,7 @@ mod tests {
 
     #[test]
     fn a_target_too_far_to_time_is_refused_not_a_panic() {
-        let mut c = SimController::new(SimConfig {
-            initial_pose: DensoPose::new(0.0, 0.0, 300.0, 180.0, 0.0, 180.0),
-            max_speed_mm_s: 200.0,
-            fig: 5.0,
-        });
-        let t0 = Instant::now();
-        let (conn, robot) = session(&mut c, t0);
-        exec(&mut c, conn, robot, "TakeArm", Variant::Empty, t0);
-        let on = Variant::Array(Array::I4(vec![1, 0]));
-        assert_eq!(exec(&mut c, conn, robot, "Motor", on, t0), empty());
+        let (mut c, conn, robot, t0) = armed(200.0);
         for x in [1e300, 1e30] {
             let r = c.handle(
                 conn,
@@ -749,15 +759,7 @@ mod tests {
 
     #[test]
     fn halt_stops_the_arm_where_it_is() {
-        let mut c = SimController::new(SimConfig {
-            initial_pose: DensoPose::new(0.0, 0.0, 300.0, 180.0, 0.0, 180.0),
-            max_speed_mm_s: 100.0,
-            fig: 5.0,
-        });
-        let t0 = Instant::now();
-        let (conn, robot) = session(&mut c, t0);
-        exec(&mut c, conn, robot, "TakeArm", Variant::Empty, t0);
-        exec(&mut c, conn, robot, "Motor", Variant::I4(1), t0);
+        let (mut c, conn, robot, t0) = armed(100.0);
         c.handle(
             conn,
             &mv([0.0, 0.0, 200.0, 180.0, 0.0, 180.0], "NEXT", robot),
