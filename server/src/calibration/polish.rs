@@ -153,61 +153,70 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
     bounds: &[[f64; 2]],
     max_evals: usize,
 ) -> (Vec<f64>, f64, usize) {
-    use nalgebra::{DMatrix, DVector};
     let d = x0.len();
-    let objective = |r: &[[f64; 2]]| scale * r.iter().map(|v| v[0].hypot(v[1])).sum::<f64>();
+    let norm = |v: &[f64; 2]| (v[0] * v[0] + v[1] * v[1]).sqrt();
+    let objective = |r: &[[f64; 2]]| scale * r.iter().map(norm).sum::<f64>();
     let mut x = x0.to_vec();
     let mut r = Vec::new();
     residuals(&x, &mut r);
     let mut fx = objective(&r);
     let mut evals = 1;
     let m = r.len();
-    let mut jac = vec![[0.0f64; 2]; m * d];
+    // Flat, allocation-free work space: the Jacobian row of residual i's
+    // component c is jac[(2i + c)·d ..][..d]; matrices are row-major d × d.
+    let mut jac = vec![0.0f64; 2 * m * d];
     let mut rh = Vec::with_capacity(m);
+    let mut xh = x.clone();
+    let mut a = vec![0.0f64; d * d];
+    let mut g = vec![0.0f64; d];
+    let mut damped = vec![0.0f64; d * d];
+    let mut step = vec![0.0f64; d];
     let mut lambda = 1e-3;
     let mut xt = vec![0.0; d];
     while evals + d < max_evals {
         // Forward-difference Jacobian.
         for j in 0..d {
             let h = 1e-7 * x[j].abs().max(1.0);
-            let mut xh = x.clone();
+            xh.copy_from_slice(&x);
             xh[j] += h;
             residuals(&xh, &mut rh);
             for i in 0..m {
-                jac[i * d + j] = [(rh[i][0] - r[i][0]) / h, (rh[i][1] - r[i][1]) / h];
+                jac[2 * i * d + j] = (rh[i][0] - r[i][0]) / h;
+                jac[(2 * i + 1) * d + j] = (rh[i][1] - r[i][1]) / h;
             }
         }
         evals += d;
-        // Weighted normal equations: w_i = 1 / |r_i|.
-        let mut a = DMatrix::<f64>::zeros(d, d);
-        let mut g = DVector::<f64>::zeros(d);
+        // Weighted normal equations (upper triangle): w_i = 1 / |r_i|.
+        a.fill(0.0);
+        g.fill(0.0);
         for i in 0..m {
-            let w = 1.0 / r[i][0].hypot(r[i][1]).max(1e-9);
+            let w = 1.0 / norm(&r[i]).max(1e-9);
             for c in 0..2 {
+                let row = &jac[(2 * i + c) * d..(2 * i + c + 1) * d];
+                let rc = r[i][c];
                 for p in 0..d {
-                    let jp = jac[i * d + p][c];
-                    g[p] -= w * jp * r[i][c];
+                    let wjp = w * row[p];
+                    g[p] -= wjp * rc;
+                    let ap = &mut a[p * d..(p + 1) * d];
                     for q in p..d {
-                        a[(p, q)] += w * jp * jac[i * d + q][c];
+                        ap[q] += wjp * row[q];
                     }
                 }
             }
         }
-        for p in 0..d {
-            for q in 0..p {
-                a[(p, q)] = a[(q, p)];
-            }
-        }
         let mut improved = false;
         while evals < max_evals && lambda < 1e12 {
-            let mut damped = a.clone();
             for p in 0..d {
-                damped[(p, p)] += lambda * a[(p, p)].max(1e-12);
+                for q in p..d {
+                    damped[p * d + q] = a[p * d + q];
+                }
+                damped[p * d + p] += lambda * a[p * d + p].max(1e-12);
             }
-            let Some(step) = damped.cholesky().map(|c| c.solve(&g)) else {
+            step.copy_from_slice(&g);
+            if !cholesky_solve(&mut damped, d, &mut step) {
                 lambda *= 10.0;
                 continue;
-            };
+            }
             for j in 0..d {
                 xt[j] = (x[j] + step[j]).clamp(bounds[j][0], bounds[j][1]);
             }
@@ -230,6 +239,46 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
         }
     }
     (x, fx, evals)
+}
+
+/// Solves A·x = b in place for a symmetric positive definite `a` (row-major
+/// d × d, only the upper triangle read; overwritten by the Cholesky factor
+/// Uᵀ·U = A in the upper triangle). False when A is not positive definite.
+fn cholesky_solve(a: &mut [f64], d: usize, b: &mut [f64]) -> bool {
+    for j in 0..d {
+        let mut s = a[j * d + j];
+        for k in 0..j {
+            s -= a[k * d + j] * a[k * d + j];
+        }
+        if !(s > 0.0 && s.is_finite()) {
+            return false;
+        }
+        let u = s.sqrt();
+        a[j * d + j] = u;
+        for i in j + 1..d {
+            let mut t = a[j * d + i];
+            for k in 0..j {
+                t -= a[k * d + j] * a[k * d + i];
+            }
+            a[j * d + i] = t / u;
+        }
+    }
+    // Uᵀ·y = b, then U·x = y.
+    for i in 0..d {
+        let mut t = b[i];
+        for k in 0..i {
+            t -= a[k * d + i] * b[k];
+        }
+        b[i] = t / a[i * d + i];
+    }
+    for i in (0..d).rev() {
+        let mut t = b[i];
+        for k in i + 1..d {
+            t -= a[i * d + k] * b[k];
+        }
+        b[i] = t / a[i * d + i];
+    }
+    b.iter().all(|v| v.is_finite())
 }
 
 #[cfg(test)]
@@ -270,6 +319,23 @@ mod tests {
         };
         let (x, v, _) = irls_lm(&res, 1.0, &[0.0, 0.0, 0.0], &[[-5.0, 5.0]; 3], 2000);
         assert!(v < 1e-6, "{x:?} {v}");
+    }
+
+    #[test]
+    fn cholesky_solves_a_small_spd_system() {
+        // A = [[4, 2, 0.4], [2, 5, 1], [0.4, 1, 3]], x = (1, −2, 0.5).
+        let full = [4.0, 2.0, 0.4, 2.0, 5.0, 1.0, 0.4, 1.0, 3.0];
+        let x = [1.0, -2.0, 0.5];
+        let mut b: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|j| full[i * 3 + j] * x[j]).sum())
+            .collect();
+        let mut a = full;
+        assert!(cholesky_solve(&mut a, 3, &mut b));
+        for (got, want) in b.iter().zip(x) {
+            assert!((got - want).abs() < 1e-12, "{b:?}");
+        }
+        let mut singular = [1.0, 1.0, 1.0, 1.0];
+        assert!(!cholesky_solve(&mut singular, 2, &mut [1.0, 2.0]));
     }
 
     #[test]

@@ -8,7 +8,10 @@
 /// (sin x, cos x) of `deg` degrees. Accurate for |deg| up to about 10⁹.
 #[inline(always)]
 pub fn sincos_deg(deg: f64) -> (f64, f64) {
-    let k = (deg * (1.0 / 90.0)).round();
+    // Round to the nearest integer without a libm call (`f64::round` is not
+    // inlined on the baseline x86-64 target): adding and subtracting 1.5·2⁵²
+    // rounds to nearest (ties to even) for |x| < 2⁵¹.
+    let k = round_nearest(deg * (1.0 / 90.0));
     // 90·k is exact and the subtraction loses nothing for moderate angles.
     let y = (deg - 90.0 * k) * (std::f64::consts::PI / 180.0);
     let y2 = y * y;
@@ -37,6 +40,13 @@ pub fn sincos_deg(deg: f64) -> (f64, f64) {
         2 => (-s, -c),
         _ => (-c, s),
     }
+}
+
+/// x rounded to the nearest integer (ties to even), for |x| < 2⁵¹.
+#[inline(always)]
+pub(crate) fn round_nearest(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²
+    (x + MAGIC) - MAGIC
 }
 
 #[cfg(test)]
