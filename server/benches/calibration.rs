@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
+use tabletcal::calibration::batch::Batch;
 use tabletcal::calibration::{FitSettings, Model, Problem, calibrate, de};
 use tabletcal::dataset::Dataset;
 
@@ -27,7 +28,7 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .unwrap()
 }
 
-fn evals_per_second(problem: &Problem, threads: usize) -> f64 {
+fn evals_per_second(problem: &Problem, threads: usize, batched: bool) -> f64 {
     let b = tabletcal::calibration::bounds::PAPER_HTM;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let pop: Vec<[f64; 12]> = (0..10_000)
@@ -44,11 +45,21 @@ fn evals_per_second(problem: &Problem, threads: usize) -> f64 {
     let p = pool(threads);
     let start = Instant::now();
     let mut sink = 0.0;
+    let batch = Batch::new(problem, &model).expect("six-DoF has a batch path");
+    let flat: Vec<f64> = pop.iter().flatten().copied().collect();
+    let mut out = vec![0.0; pop.len()];
     for _ in 0..rounds {
         sink += p.install(|| {
-            pop.par_iter()
-                .map(|x| problem.score(&model, x).total)
-                .sum::<f64>()
+            if batched {
+                out.par_chunks_mut(de::CHUNK)
+                    .zip(flat.par_chunks(de::CHUNK * 12))
+                    .for_each(|(v, x)| batch.eval(x, v));
+                out.iter().sum::<f64>()
+            } else {
+                pop.par_iter()
+                    .map(|x| problem.score(&model, x).total)
+                    .sum::<f64>()
+            }
         });
     }
     let t = start.elapsed().as_secs_f64();
@@ -141,14 +152,16 @@ fn main() {
     }
 
     println!("objective: six-DoF stage-1 F1 on sato2023 (9 landmarks)");
-    println!(
-        "  1 thread:   {:.3e} evaluations/s",
-        evals_per_second(&problem, 1)
-    );
-    println!(
-        "  {cores} threads:  {:.3e} evaluations/s",
-        evals_per_second(&problem, cores)
-    );
+    for (label, batched) in [("scalar", false), ("batch (SIMD over individuals)", true)] {
+        println!(
+            "  {label}, 1 thread:   {:.3e} evaluations/s",
+            evals_per_second(&problem, 1, batched)
+        );
+        println!(
+            "  {label}, {cores} threads:  {:.3e} evaluations/s",
+            evals_per_second(&problem, cores, batched)
+        );
+    }
 
     let s = default_fits(&ds, 1..=100, &|_| {});
     report("default two-stage fit, 1 thread, seeds 1-100", &s);
@@ -172,10 +185,12 @@ fn main() {
     s.seed = 1;
     let b = ds.stage1_bounds(Model::HTM.kind, false).unwrap();
     let model = Model::HTM;
-    let f = |x: &[f64]| problem.score(&model, x).total;
+    let batch = Batch::new(&problem, &model).expect("six-DoF has a batch path");
+    let f = |xs: &[f64], out: &mut [f64]| batch.eval(xs, out);
+    let none = |x0: &[f64], f0: f64, _: &[f64], _: usize| (x0.to_vec(), f0, 0);
     let start = Instant::now();
     let out = pool(cores)
-        .install(|| de::minimize(&f, &b, &s, &mut |_| ControlFlow::Continue(())))
+        .install(|| de::minimize_batch(&f, &b, &s, &[], &none, &mut |_| ControlFlow::Continue(())))
         .unwrap();
     let t = start.elapsed();
     println!(

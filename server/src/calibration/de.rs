@@ -38,6 +38,10 @@ use super::polish::nelder_mead;
 /// Trials per random-number chunk (and per parallel task).
 pub const CHUNK: usize = 64;
 
+/// Random words per trial that fit the per-chunk stack buffer (4 index draws
+/// plus one word per two dimensions: up to 24 dimensions).
+const WORDS_ON_STACK: usize = 16;
+
 /// Populations at least this large are evaluated in parallel (smaller ones are
 /// faster on one thread than the cost of handing work to rayon).
 pub const PARALLEL_FROM: usize = 256;
@@ -211,6 +215,31 @@ pub fn minimize_with_polish<F>(
 where
     F: Fn(&[f64]) -> f64 + Sync,
 {
+    let d = bounds.len();
+    let batch = |xs: &[f64], out: &mut [f64]| {
+        for (v, x) in out.iter_mut().zip(xs.chunks(d)) {
+            *v = f(x);
+        }
+    };
+    minimize_batch(&batch, bounds, s, initial, polish, progress)
+}
+
+/// As [`minimize_with_polish`], with an objective that evaluates many
+/// individuals at once: `f(xs, out)` writes the value of each of the
+/// `out.len()` parameter vectors stored row-major in `xs` (for example the SIMD
+/// batch of [`super::batch`]). Called on whole chunks of [`CHUNK`] individuals
+/// (fewer for the last), so a batch evaluator sees full SIMD groups.
+pub fn minimize_batch<F>(
+    f: &F,
+    bounds: &[[f64; 2]],
+    s: &DeSettings,
+    initial: &[Vec<f64>],
+    polish: &Polish<'_>,
+    progress: &mut dyn FnMut(&DeProgress) -> ControlFlow<()>,
+) -> Result<DeOutcome, DeError>
+where
+    F: Fn(&[f64], &mut [f64]) + Sync,
+{
     let n = s.population;
     let d = bounds.len();
     if n < 4 {
@@ -250,13 +279,11 @@ where
     let mut vals = vec![0.0; n];
     let eval_all = |xs: &[f64], out: &mut [f64]| {
         if parallel {
-            out.par_iter_mut()
-                .zip(xs.par_chunks(d))
-                .for_each(|(v, x)| *v = f(x));
+            out.par_chunks_mut(CHUNK)
+                .zip(xs.par_chunks(CHUNK * d))
+                .for_each(|(v, x)| f(x, v));
         } else {
-            for (v, x) in out.iter_mut().zip(xs.chunks(d)) {
-                *v = f(x);
-            }
+            f(xs, out);
         }
     };
     eval_all(&pop, &mut vals);
@@ -284,41 +311,52 @@ where
             let mut rng = key.clone();
             rng.set_stream(generation as u64);
             rng.set_word_pos((c * CHUNK * words_per_trial) as u128);
-            for (k, (trial, tv)) in tchunk.chunks_mut(d).zip(vchunk.iter_mut()).enumerate() {
+            // The chunk's words in one call (the same stream, in the same
+            // order, as word-by-word draws; far cheaper per word).
+            let mut bytes = [0u8; 4 * CHUNK * WORDS_ON_STACK];
+            let mut heap = Vec::new();
+            let need = 4 * vchunk.len() * words_per_trial;
+            let bytes = if need <= bytes.len() {
+                &mut bytes[..need]
+            } else {
+                heap.resize(need, 0);
+                &mut heap[..]
+            };
+            rng.fill_bytes(bytes);
+            let mut words = bytes
+                .chunks_exact(4)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+            let mut next = || words.next().expect("words_per_trial words per trial");
+            for (k, trial) in tchunk.chunks_mut(d).enumerate() {
                 let i = c * CHUNK + k;
-                let r1 = skip(below(rng.next_u32(), n - 1), &[i]);
+                let r1 = skip(below(next(), n - 1), &[i]);
                 let ex = if i < r1 { [i, r1] } else { [r1, i] };
-                let r2 = skip(below(rng.next_u32(), n - 2), &ex);
-                let r3 = skip(below(rng.next_u32(), n - 3), &sort3(i, r1, r2));
-                let jrand = below(rng.next_u32(), d);
-                let (x1, x2, x3) = (&pop[r1 * d..], &pop[r2 * d..], &pop[r3 * d..]);
+                let r2 = skip(below(next(), n - 2), &ex);
+                let r3 = skip(below(next(), n - 3), &sort3(i, r1, r2));
+                let jrand = below(next(), d);
+                let (x1, x2, x3) = (
+                    &pop[r1 * d..(r1 + 1) * d],
+                    &pop[r2 * d..(r2 + 1) * d],
+                    &pop[r3 * d..(r3 + 1) * d],
+                );
                 let target = &pop[i * d..(i + 1) * d];
                 let mut word = 0u32;
                 for j in 0..d {
                     if j % 2 == 0 {
-                        word = rng.next_u32();
+                        word = next();
                     }
-                    let u16_ = if j % 2 == 0 {
-                        word & 0xffff
-                    } else {
-                        word >> 16
-                    };
-                    trial[j] = if u16_ < cr16 || j == jrand {
-                        let v = x1[j] + s.f * (x2[j] - x3[j]);
-                        let [lo, hi] = bounds[j];
-                        if v < lo {
-                            0.5 * (lo + target[j])
-                        } else if v > hi {
-                            0.5 * (hi + target[j])
-                        } else {
-                            v
-                        }
-                    } else {
-                        target[j]
-                    };
+                    let u16_ = (word >> (16 * (j % 2))) & 0xffff;
+                    // Branch-free: the mutant component with the bound rule,
+                    // then the crossover choice (both as selects).
+                    let t = target[j];
+                    let [lo, hi] = bounds[j];
+                    let mut v = x1[j] + s.f * (x2[j] - x3[j]);
+                    v = if v < lo { 0.5 * (lo + t) } else { v };
+                    v = if v > hi { 0.5 * (hi + t) } else { v };
+                    trial[j] = if u16_ < cr16 || j == jrand { v } else { t };
                 }
-                *tv = f(trial);
             }
+            f(tchunk, vchunk);
         };
         if parallel {
             trials

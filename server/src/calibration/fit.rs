@@ -6,6 +6,7 @@ use std::ops::ControlFlow;
 
 use serde::{Deserialize, Serialize};
 
+use super::batch::Batch;
 use super::de::{self, DeOutcome, DeProgress, DeSettings, StopReason};
 use super::model::{Capture, Kinematics, Model, Problem, Residual, Score};
 use super::stage2::{Affine, STAGE2_PARAMS, Stage2Problem, Stage2Residual};
@@ -360,11 +361,21 @@ pub fn calibrate(
     } else {
         Vec::new()
     };
-    let out1 = de::minimize_with_polish(&f, &b1, &settings.stage1, &guesses, &polish1, &mut |d| {
+    let mut report1 = |d: &DeProgress| {
         let r = progress(&Progress { stage: 1, de: *d });
         cancelled |= r.is_break();
         r
-    })
+    };
+    // The SIMD batch objective where it covers the model, else the scalar one.
+    let out1 = match Batch::new(problem, &model) {
+        Some(batch) => {
+            let fb = |xs: &[f64], out: &mut [f64]| batch.eval(xs, out);
+            de::minimize_batch(&fb, &b1, &settings.stage1, &guesses, &polish1, &mut report1)
+        }
+        None => {
+            de::minimize_with_polish(&f, &b1, &settings.stage1, &guesses, &polish1, &mut report1)
+        }
+    }
     .map_err(|source| FitError::De {
         stage: "stage 1",
         source,

@@ -5,12 +5,15 @@
 //!
 //! - [`model`]: prepared observations ([`Problem`]), the models' parameters and
 //!   kinematics, F¹ and per-landmark residuals.
+//! - [`batch`]: F¹ of several six-DoF candidates at once (SIMD over
+//!   individuals), the optimiser's fast path.
 //! - [`stage2`]: the affine corrections and F².
 //! - [`de`]: DE/rand/1/bin, deterministic and parallel.
 //! - [`polish`]: bounded Nelder–Mead.
 //! - [`bounds`]: the paper's ranges and data-derived defaults.
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
 
+pub mod batch;
 pub mod bounds;
 pub mod de;
 pub mod fit;
