@@ -4,7 +4,8 @@
 //! reaches the optimum), and the paper's setting N = G = 10 000 (10⁸ evaluations).
 //!
 //! `cargo bench -p tabletcal --bench calibration` runs everything;
-//! `-- quick` skips the paper's setting; `-- tune` sweeps the default settings.
+//! `-- quick` skips the paper's setting, `-- paper` runs only it, `-- default`
+//! runs only the default fit (three rounds); `-- tune` sweeps the default settings.
 
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
@@ -151,6 +152,25 @@ fn main() {
         return;
     }
 
+    if args.iter().any(|a| a == "default") {
+        // The default fit alone, three times (the machine may be shared).
+        for round in 1..=3 {
+            let load = load_average();
+            let s = default_fits(&ds, 1..=100, &|_| {});
+            report(
+                &format!(
+                    "default two-stage fit, 1 thread, seeds 1-100, round {round} (load {load})"
+                ),
+                &s,
+            );
+        }
+        return;
+    }
+    if args.iter().any(|a| a == "paper") {
+        paper_setting(&ds, &problem, cores);
+        return;
+    }
+
     println!("objective: six-DoF stage-1 F1 on sato2023 (9 landmarks)");
     for (label, batched) in [("scalar", false), ("batch (SIMD over individuals)", true)] {
         println!(
@@ -181,20 +201,47 @@ fn main() {
     if quick {
         return;
     }
+    paper_setting(&ds, &problem, cores);
+}
+
+/// CPU time of this process so far (user + system, all threads), from
+/// /proc/self/stat; `None` where that is unavailable.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 of proc(5), counted after the command name.
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+fn paper_setting(ds: &Dataset, problem: &Problem, cores: usize) {
     let mut s = de::DeSettings::paper(1);
     s.seed = 1;
     let b = ds.stage1_bounds(Model::HTM.kind, false).unwrap();
     let model = Model::HTM;
-    let batch = Batch::new(&problem, &model).expect("six-DoF has a batch path");
+    let batch = Batch::new(problem, &model).expect("six-DoF has a batch path");
     let f = |xs: &[f64], out: &mut [f64]| batch.eval(xs, out);
     let none = |x0: &[f64], f0: f64, _: &[f64], _: usize| (x0.to_vec(), f0, 0);
+    let load = load_average();
+    let cpu0 = cpu_seconds();
     let start = Instant::now();
     let out = pool(cores)
         .install(|| de::minimize_batch(&f, &b, &s, &[], &none, &mut |_| ControlFlow::Continue(())))
         .unwrap();
     let t = start.elapsed();
+    let cpu = match (cpu0, cpu_seconds()) {
+        (Some(a), Some(b)) => format!("{:.2} s", b - a),
+        _ => "unknown".into(),
+    };
     println!(
-        "paper setting N = G = 10000, stage 1, seed 1, {cores} threads: {:.2} s for {} evaluations, F1 = {:.5}",
+        "paper setting N = G = 10000, stage 1, seed 1, {cores} threads: {:.2} s wall for {} evaluations, F1 = {:.5}; CPU time {cpu} (load average before: {load})",
         t.as_secs_f64(),
         out.evaluations,
         out.value

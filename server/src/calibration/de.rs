@@ -13,6 +13,14 @@
 //!   parallel step would also be deterministic but would make the sequential
 //!   random-number generation the bottleneck of the paper's 10⁸-trial setting.)
 //!   The initial population comes from stream 0.
+//! - **Cheap bookkeeping** (the paper's setting spends as long building trials
+//!   as evaluating them): a chunk draws all its random words with one
+//!   `fill_bytes` (the same words as drawing them one by one), first picks every
+//!   trial's donors and touches their rows so the random reads overlap, then
+//!   builds the trials four components at a time without branches, evaluates
+//!   the chunk in one call (a SIMD batch objective sees whole groups, see
+//!   [`minimize_batch`]) and selects in the same task: the trial buffer becomes
+//!   the next population, so no serial pass over the population is left.
 //! - **Bound handling**: a mutant component outside its bounds is replaced by
 //!   the midpoint between the bound and the target's component (no extra random
 //!   numbers, never sticks to the bound).
@@ -32,6 +40,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use wide::f64x4;
 
 use super::polish::nelder_mead;
 
@@ -170,6 +179,7 @@ fn skip(mut k: usize, excluded: &[usize]) -> usize {
     k
 }
 
+#[inline(always)]
 fn sort3(a: usize, b: usize, c: usize) -> [usize; 3] {
     let mut v = [a, b, c];
     v.sort_unstable();
@@ -290,6 +300,21 @@ where
     let mut evaluations = n as u64;
 
     let cr16 = (s.cr * 65536.0).round() as u32;
+    // Packed constants for the four-at-a-time crossover.
+    let (fv, half, crv) = (
+        f64x4::splat(s.f),
+        f64x4::splat(0.5),
+        f64x4::splat(cr16 as f64),
+    );
+    let wide_bounds: Vec<[f64x4; 2]> = bounds
+        .chunks_exact(4)
+        .map(|b| {
+            [
+                f64x4::new([b[0][0], b[1][0], b[2][0], b[3][0]]),
+                f64x4::new([b[0][1], b[1][1], b[2][1], b[3][1]]),
+            ]
+        })
+        .collect();
     let words_per_trial = 4 + d.div_ceil(2);
     let mut trials = vec![0.0; n * d];
     let mut tvals = vec![0.0; n];
@@ -323,29 +348,59 @@ where
                 &mut heap[..]
             };
             rng.fill_bytes(bytes);
-            let mut words = bytes
-                .chunks_exact(4)
-                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-            let mut next = || words.next().expect("words_per_trial words per trial");
+            let word = |w: usize| {
+                let b = &bytes[4 * w..4 * w + 4];
+                u32::from_le_bytes([b[0], b[1], b[2], b[3]])
+            };
+            // Pass 1: every trial's donors, touching both cache lines of each
+            // donor row so that the chunk's (independent, random) memory reads
+            // overlap instead of stalling one trial at a time (the population
+            // of the paper's setting is larger than a core's L2).
+            let mut donors = [[0usize; 4]; CHUNK];
+            let mut touch = 0.0;
+            for (k, dn) in donors.iter_mut().enumerate().take(vchunk.len()) {
+                let i = c * CHUNK + k;
+                let w = k * words_per_trial;
+                let r1 = skip(below(word(w), n - 1), &[i]);
+                let ex = if i < r1 { [i, r1] } else { [r1, i] };
+                let r2 = skip(below(word(w + 1), n - 2), &ex);
+                let r3 = skip(below(word(w + 2), n - 3), &sort3(i, r1, r2));
+                let jrand = below(word(w + 3), d);
+                for r in [r1, r2, r3] {
+                    touch += pop[r * d] + pop[r * d + d - 1];
+                }
+                *dn = [r1, r2, r3, jrand];
+            }
+            std::hint::black_box(touch);
+            // Pass 2: mutation and crossover.
             for (k, trial) in tchunk.chunks_mut(d).enumerate() {
                 let i = c * CHUNK + k;
-                let r1 = skip(below(next(), n - 1), &[i]);
-                let ex = if i < r1 { [i, r1] } else { [r1, i] };
-                let r2 = skip(below(next(), n - 2), &ex);
-                let r3 = skip(below(next(), n - 3), &sort3(i, r1, r2));
-                let jrand = below(next(), d);
+                let [r1, r2, r3, jrand] = donors[k];
                 let (x1, x2, x3) = (
                     &pop[r1 * d..(r1 + 1) * d],
                     &pop[r2 * d..(r2 + 1) * d],
                     &pop[r3 * d..(r3 + 1) * d],
                 );
                 let target = &pop[i * d..(i + 1) * d];
-                let mut word = 0u32;
-                for j in 0..d {
-                    if j % 2 == 0 {
-                        word = next();
-                    }
-                    let u16_ = (word >> (16 * (j % 2))) & 0xffff;
+                let cross = k * words_per_trial + 4;
+                let u16_of = |j: usize| (word(cross + j / 2) >> (16 * (j % 2))) & 0xffff;
+                // Four components at a time (the same operations as the scalar
+                // loop below, so the same bits), then the rest one by one.
+                let jr = f64x4::splat(jrand as f64);
+                for (g, [lo, hi]) in wide_bounds.iter().enumerate() {
+                    let j0 = 4 * g;
+                    let ld = |x: &[f64]| f64x4::new([x[j0], x[j0 + 1], x[j0 + 2], x[j0 + 3]]);
+                    let t = ld(target);
+                    let mut v = ld(x1) + fv * (ld(x2) - ld(x3));
+                    v = v.simd_lt(*lo).select(half * (*lo + t), v);
+                    v = v.simd_gt(*hi).select(half * (*hi + t), v);
+                    let u = f64x4::new(std::array::from_fn(|l| u16_of(j0 + l) as f64));
+                    let lanes = f64x4::new(std::array::from_fn(|l| (j0 + l) as f64));
+                    let take = u.simd_lt(crv) | lanes.simd_eq(jr);
+                    trial[j0..j0 + 4].copy_from_slice(&take.select(v, t).to_array());
+                }
+                for j in 4 * wide_bounds.len()..d {
+                    let u16_ = u16_of(j);
                     // Branch-free: the mutant component with the bound rule,
                     // then the crossover choice (both as selects).
                     let t = target[j];
@@ -357,6 +412,18 @@ where
                 }
             }
             f(tchunk, vchunk);
+            // Selection, in the same parallel task: the trial buffer becomes
+            // the next population (a losing trial's slot takes its target), so
+            // no serial pass over the population follows.
+            for (k, (trial, tv)) in tchunk.chunks_mut(d).zip(vchunk.iter_mut()).enumerate() {
+                let i = c * CHUNK + k;
+                // The trial wins when no worse (a NaN trial loses).
+                let wins = *tv <= vals[i];
+                if !wins {
+                    *tv = vals[i];
+                    trial.copy_from_slice(&pop[i * d..(i + 1) * d]);
+                }
+            }
         };
         if parallel {
             trials
@@ -374,12 +441,8 @@ where
             }
         }
         evaluations += n as u64;
-        for i in 0..n {
-            if tvals[i] <= vals[i] {
-                vals[i] = tvals[i];
-                pop[i * d..(i + 1) * d].copy_from_slice(&trials[i * d..(i + 1) * d]);
-            }
-        }
+        std::mem::swap(&mut pop, &mut trials);
+        std::mem::swap(&mut vals, &mut tvals);
         best = best_of(&vals);
         if s.polish_every > 0 && generation % s.polish_every == 0 {
             evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, s.polish_evals);
