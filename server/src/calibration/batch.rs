@@ -177,14 +177,15 @@ pub fn sincos_deg_v(deg: V) -> (V, V) {
     (s * y * sign, c * sign)
 }
 
-/// One landmark's constants, as in [`super::model::Observation`].
+/// One landmark's constants, as in [`super::model::Observation`], stored
+/// already broadcast to every lane (packed operands straight from memory).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Landmark {
-    t: [f64; 3],
-    page: [f64; 2],
-    delta: [f64; 2],
-    hand: [f64; 2],
-    rot: [[f64; 2]; 2],
+    t: [V; 3],
+    page: [V; 2],
+    delta: [V; 2],
+    hand: [V; 2],
+    rot: [[V; 2]; 2],
 }
 
 /// A problem prepared for batch evaluation of F¹.
@@ -209,12 +210,15 @@ impl Batch {
             landmarks: problem
                 .observations
                 .iter()
-                .map(|o| Landmark {
-                    t: o.camera_point,
-                    page: o.page_mm,
-                    delta: o.delta_mm,
-                    hand: o.hand_xy,
-                    rot: o.hand_rotation,
+                .map(|o| {
+                    let r = o.hand_rotation;
+                    Landmark {
+                        t: o.camera_point.map(V::splat),
+                        page: o.page_mm.map(V::splat),
+                        delta: o.delta_mm.map(V::splat),
+                        hand: o.hand_xy.map(V::splat),
+                        rot: [r[0].map(V::splat), r[1].map(V::splat)],
+                    }
                 })
                 .collect(),
         })
@@ -285,8 +289,8 @@ impl Batch {
             let bi1 = cam[1][0] * t[0] + cam[1][1] * t[1] + cam[1][2] * t[2] + co1;
             let bt0 = t00 * m.page[0] + t01 * m.page[1] + xt;
             let bt1 = t10 * m.page[0] + t11 * m.page[1] + yt;
-            let r0 = V::splat(m.hand[0]) - (t00 * m.delta[0] + t01 * m.delta[1]);
-            let r1 = V::splat(m.hand[1]) - (t10 * m.delta[0] + t11 * m.delta[1]);
+            let r0 = m.hand[0] - (t00 * m.delta[0] + t01 * m.delta[1]);
+            let r1 = m.hand[1] - (t10 * m.delta[0] + t11 * m.delta[1]);
             let pen0 = xp * m.rot[0][0] + yp * m.rot[0][1];
             let pen1 = xp * m.rot[1][0] + yp * m.rot[1][1];
             let (d0, d1) = (bi0 - bt0, bi1 - bt1);
