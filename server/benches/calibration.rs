@@ -4,7 +4,8 @@
 //! reaches the optimum), and the paper's setting N = G = 10 000 (10⁸ evaluations).
 //!
 //! `cargo bench -p tabletcal --bench calibration` runs everything;
-//! `-- quick` skips the paper's setting; `-- tune` sweeps the default settings.
+//! `-- quick` skips the paper's setting, `-- paper` runs only it, `-- default`
+//! runs only the default fit (three rounds); `-- tune` sweeps the default settings.
 
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
@@ -12,6 +13,7 @@ use std::time::{Duration, Instant};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
+use tabletcal::calibration::batch::Batch;
 use tabletcal::calibration::{FitSettings, Model, Problem, calibrate, de};
 use tabletcal::dataset::Dataset;
 
@@ -27,7 +29,7 @@ fn pool(threads: usize) -> rayon::ThreadPool {
         .unwrap()
 }
 
-fn evals_per_second(problem: &Problem, threads: usize) -> f64 {
+fn evals_per_second(problem: &Problem, threads: usize, batched: bool) -> f64 {
     let b = tabletcal::calibration::bounds::PAPER_HTM;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let pop: Vec<[f64; 12]> = (0..10_000)
@@ -44,11 +46,21 @@ fn evals_per_second(problem: &Problem, threads: usize) -> f64 {
     let p = pool(threads);
     let start = Instant::now();
     let mut sink = 0.0;
+    let batch = Batch::new(problem, &model).expect("six-DoF has a batch path");
+    let flat: Vec<f64> = pop.iter().flatten().copied().collect();
+    let mut out = vec![0.0; pop.len()];
     for _ in 0..rounds {
         sink += p.install(|| {
-            pop.par_iter()
-                .map(|x| problem.score(&model, x).total)
-                .sum::<f64>()
+            if batched {
+                out.par_chunks_mut(de::CHUNK)
+                    .zip(flat.par_chunks(de::CHUNK * 12))
+                    .for_each(|(v, x)| batch.eval(x, v));
+                out.iter().sum::<f64>()
+            } else {
+                pop.par_iter()
+                    .map(|x| problem.score(&model, x).total)
+                    .sum::<f64>()
+            }
         });
     }
     let t = start.elapsed().as_secs_f64();
@@ -140,15 +152,36 @@ fn main() {
         return;
     }
 
+    if args.iter().any(|a| a == "default") {
+        // The default fit alone, three times (the machine may be shared).
+        for round in 1..=3 {
+            let load = load_average();
+            let s = default_fits(&ds, 1..=100, &|_| {});
+            report(
+                &format!(
+                    "default two-stage fit, 1 thread, seeds 1-100, round {round} (load {load})"
+                ),
+                &s,
+            );
+        }
+        return;
+    }
+    if args.iter().any(|a| a == "paper") {
+        paper_setting(&ds, &problem, cores);
+        return;
+    }
+
     println!("objective: six-DoF stage-1 F1 on sato2023 (9 landmarks)");
-    println!(
-        "  1 thread:   {:.3e} evaluations/s",
-        evals_per_second(&problem, 1)
-    );
-    println!(
-        "  {cores} threads:  {:.3e} evaluations/s",
-        evals_per_second(&problem, cores)
-    );
+    for (label, batched) in [("scalar", false), ("batch (SIMD over individuals)", true)] {
+        println!(
+            "  {label}, 1 thread:   {:.3e} evaluations/s",
+            evals_per_second(&problem, 1, batched)
+        );
+        println!(
+            "  {label}, {cores} threads:  {:.3e} evaluations/s",
+            evals_per_second(&problem, cores, batched)
+        );
+    }
 
     let s = default_fits(&ds, 1..=100, &|_| {});
     report("default two-stage fit, 1 thread, seeds 1-100", &s);
@@ -168,18 +201,47 @@ fn main() {
     if quick {
         return;
     }
+    paper_setting(&ds, &problem, cores);
+}
+
+/// CPU time of this process so far (user + system, all threads), from
+/// /proc/self/stat; `None` where that is unavailable.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 of proc(5), counted after the command name.
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+fn paper_setting(ds: &Dataset, problem: &Problem, cores: usize) {
     let mut s = de::DeSettings::paper(1);
     s.seed = 1;
     let b = ds.stage1_bounds(Model::HTM.kind, false).unwrap();
     let model = Model::HTM;
-    let f = |x: &[f64]| problem.score(&model, x).total;
+    let batch = Batch::new(problem, &model).expect("six-DoF has a batch path");
+    let f = |xs: &[f64], out: &mut [f64]| batch.eval(xs, out);
+    let none = |x0: &[f64], f0: f64, _: &[f64], _: usize| (x0.to_vec(), f0, 0);
+    let load = load_average();
+    let cpu0 = cpu_seconds();
     let start = Instant::now();
     let out = pool(cores)
-        .install(|| de::minimize(&f, &b, &s, &mut |_| ControlFlow::Continue(())))
+        .install(|| de::minimize_batch(&f, &b, &s, &[], &none, &mut |_| ControlFlow::Continue(())))
         .unwrap();
     let t = start.elapsed();
+    let cpu = match (cpu0, cpu_seconds()) {
+        (Some(a), Some(b)) => format!("{:.2} s", b - a),
+        _ => "unknown".into(),
+    };
     println!(
-        "paper setting N = G = 10000, stage 1, seed 1, {cores} threads: {:.2} s for {} evaluations, F1 = {:.5}",
+        "paper setting N = G = 10000, stage 1, seed 1, {cores} threads: {:.2} s wall for {} evaluations, F1 = {:.5}; CPU time {cpu} (load average before: {load})",
         t.as_secs_f64(),
         out.evaluations,
         out.value
