@@ -72,7 +72,17 @@ pub fn paper(kind: ModelKind) -> Vec<[f64; 2]> {
     match kind {
         ModelKind::Htm => PAPER_HTM.to_vec(),
         ModelKind::Dh => PAPER_DH.to_vec(),
+        ModelKind::HtmDepth => with_depth_scale(PAPER_HTM.to_vec()),
     }
+}
+
+/// The depth scale's range for [`ModelKind::HtmDepth`]: ±10 % (the SR300's
+/// depth is typically off by a few percent).
+pub const DEPTH_SCALE: [f64; 2] = [0.9, 1.1];
+
+fn with_depth_scale(mut b: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    b.push(DEPTH_SCALE);
+    b
 }
 
 /// A coarse closed-form estimate of the cell (see the module doc).
@@ -212,6 +222,7 @@ pub fn from_data(problem: &Problem, kind: ModelKind) -> Option<Vec<[f64; 2]>> {
     };
     let gc = wrap(c.camera_yaw - 180.0);
     Some(match kind {
+        ModelKind::HtmDepth => with_depth_scale(from_data(problem, ModelKind::Htm)?),
         ModelKind::Htm => vec![
             around(c.camera_xy[0], 30.0),
             around(c.camera_xy[1], 30.0),

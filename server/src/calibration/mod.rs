@@ -10,12 +10,15 @@
 //! - [`polish`]: bounded Nelder–Mead.
 //! - [`bounds`]: the paper's ranges and data-derived defaults.
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
+//! - [`quality`]: held-out error, uncertainty, identifiability warnings and
+//!   model selection (issue 8).
 
 pub mod bounds;
 pub mod de;
 pub mod fit;
 pub mod model;
 pub mod polish;
+pub mod quality;
 pub mod stage2;
 mod trig;
 

@@ -23,6 +23,11 @@ pub enum ModelKind {
     Htm,
     /// The Denavit–Hartenberg variant (paper §3.3, Table 6).
     Dh,
+    /// The six-DoF model with a 13th parameter, a depth scale factor `ds` that
+    /// multiplies the deprojected camera point (the SR300's depth can be off by
+    /// a few percent). Not in the paper; added for model selection (issue 8).
+    #[serde(rename = "htm-depth")]
+    HtmDepth,
 }
 
 impl ModelKind {
@@ -31,6 +36,7 @@ impl ModelKind {
         match self {
             ModelKind::Htm => "htm",
             ModelKind::Dh => "dh",
+            ModelKind::HtmDepth => "htm-depth",
         }
     }
 }
@@ -75,6 +81,27 @@ pub const HTM_PARAMS: [ParamInfo; 12] = [
     p("gt", "deg", "tablet rotation about z"),
     p("xt", "mm", "tablet page origin x in the base frame"),
     p("yt", "mm", "tablet page origin y in the base frame"),
+];
+
+/// The extended six-DoF parameters: [`HTM_PARAMS`] then the depth scale `ds`.
+pub const HTM_DEPTH_PARAMS: [ParamInfo; 13] = [
+    HTM_PARAMS[0],
+    HTM_PARAMS[1],
+    HTM_PARAMS[2],
+    HTM_PARAMS[3],
+    HTM_PARAMS[4],
+    HTM_PARAMS[5],
+    HTM_PARAMS[6],
+    HTM_PARAMS[7],
+    HTM_PARAMS[8],
+    HTM_PARAMS[9],
+    HTM_PARAMS[10],
+    HTM_PARAMS[11],
+    p(
+        "ds",
+        "1",
+        "depth scale factor: the camera point (u, v, depth) is scaled by it",
+    ),
 ];
 
 /// The DH parameters, in the order of the parameter vector (Table 6, corrected).
@@ -122,6 +149,7 @@ impl Model {
         match self.kind {
             ModelKind::Htm => &HTM_PARAMS,
             ModelKind::Dh => &DH_PARAMS,
+            ModelKind::HtmDepth => &HTM_DEPTH_PARAMS,
         }
     }
 
@@ -137,6 +165,16 @@ impl Model {
         match self.kind {
             ModelKind::Htm => htm_kinematics(capture, p),
             ModelKind::Dh => dh_kinematics(capture, p, self.dh_compat),
+            ModelKind::HtmDepth => {
+                // A depth scale s multiplies t_i, so it scales the camera block.
+                let mut k = htm_kinematics(capture, p);
+                for row in &mut k.camera {
+                    for v in row.iter_mut() {
+                        *v *= p[12];
+                    }
+                }
+                k
+            }
         }
     }
 }

@@ -410,6 +410,11 @@ impl Dataset {
                 &crate::calibration::model::DH_PARAMS[..],
                 self.bounds.as_ref().map(|s| &s.dh),
             ),
+            // The extended six-DoF model takes the six-DoF section's entries.
+            ModelKind::HtmDepth => (
+                &crate::calibration::model::HTM_DEPTH_PARAMS[..],
+                self.bounds.as_ref().map(|s| &s.htm),
+            ),
         };
         if let Some(map) = section {
             for (i, p) in names.iter().enumerate() {
@@ -437,7 +442,7 @@ impl Dataset {
     /// True when the dataset carries bounds for `kind`.
     pub fn has_bounds(&self, kind: ModelKind) -> bool {
         self.bounds.as_ref().is_some_and(|b| match kind {
-            ModelKind::Htm => !b.htm.is_empty(),
+            ModelKind::Htm | ModelKind::HtmDepth => !b.htm.is_empty(),
             ModelKind::Dh => !b.dh.is_empty(),
         })
     }
