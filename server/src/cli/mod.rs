@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod quality;
 pub mod serve;
 mod sim_cell;
 mod sim_robot;
@@ -40,6 +41,10 @@ pub enum Command {
     /// Run the daemon: the tablet page at /tablet and its WebSocket (the
     /// operator console, robot and camera come later).
     Serve(serve::Args),
+    /// Judge a calibration: held-out (leave-one-out) touching error, parameter
+    /// standard errors, the predicted error map and identifiability warnings;
+    /// `--compare` ranks the models by held-out error and recommends one.
+    Quality(quality::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -48,6 +53,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
+        Command::Quality(args) => quality::run(&args, out),
     };
     match result {
         Ok(code) => code,

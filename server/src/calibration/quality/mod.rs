@@ -94,6 +94,8 @@ pub struct QualityReport {
     pub dh_compat: bool,
     /// Landmarks.
     pub landmarks: usize,
+    /// mm per tablet CSS px (k of Eq. 9), for converting the errors.
+    pub mm_per_css_px: f64,
     /// Stage-1 fitness on all landmarks (in-sample).
     pub stage1: Score,
     /// Stage-2 fitness on all landmarks (in-sample), when run.
@@ -179,6 +181,7 @@ pub fn assess_fitted(
         model: model.kind.name().to_string(),
         dh_compat: model.dh_compat,
         landmarks: problem.len(),
+        mm_per_css_px: problem.mm_per_css_px,
         stage1: full.stage1.score,
         stage2: full.stage2.as_ref().map(|s| s.score),
         hold_out: hold_out.clone(),

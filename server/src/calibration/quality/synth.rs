@@ -176,11 +176,10 @@ pub fn dataset(cell: &Cell, noise: &Noise, seed: u64) -> Dataset {
     }
 }
 
-/// `count` fresh check landmarks drawn uniformly over the layout's bounding
-/// box, each touched at a yaw drawn uniformly from [−90°, 90°], as prepared
-/// observations (same mm conventions as [`Dataset::problem`]).
-pub fn fresh_observations(cell: &Cell, noise: &Noise, count: usize, seed: u64) -> Vec<Observation> {
-    let mut g = Gaussian::new(seed);
+/// The page area a layout samples, CSS px ([x0, x1], [y0, y1]): the landmarks'
+/// bounding box widened on each side by half the typical spacing (span /
+/// (√M − 1) / 2), i.e. the cells a grid's landmarks are the centres of.
+pub fn layout_area(cell: &Cell) -> ([f64; 2], [f64; 2]) {
     let xs = cell.layout.landmarks.iter().map(|l| l.x);
     let ys = cell.layout.landmarks.iter().map(|l| l.y);
     let (x0, x1) = (
@@ -191,6 +190,24 @@ pub fn fresh_observations(cell: &Cell, noise: &Noise, count: usize, seed: u64) -
         ys.clone().fold(f64::MAX, f64::min),
         ys.fold(f64::MIN, f64::max),
     );
+    let per_side = ((cell.layout.len() as f64).sqrt() - 1.0).max(1.0);
+    let (mx, my) = ((x1 - x0) / per_side / 2.0, (y1 - y0) / per_side / 2.0);
+    ([x0 - mx, x1 + mx], [y0 - my, y1 + my])
+}
+
+/// `count` fresh check landmarks drawn uniformly over `area` (CSS px, see
+/// [`layout_area`]) where the capture view sees them, each touched at a yaw
+/// drawn uniformly from [−90°, 90°], as prepared observations (same mm
+/// conventions as [`Dataset::problem`]).
+pub fn fresh_observations(
+    cell: &Cell,
+    area: ([f64; 2], [f64; 2]),
+    noise: &Noise,
+    count: usize,
+    seed: u64,
+) -> Vec<Observation> {
+    let mut g = Gaussian::new(seed);
+    let ([x0, x1], [y0, y1]) = area;
     let k = cell.screen.mm_per_css_px();
     let mut out = Vec::with_capacity(count);
     let mut id = 0u32;

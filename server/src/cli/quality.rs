@@ -1,0 +1,346 @@
+//! `tabletcal quality`: how good is a calibration? Fits a dataset and reports
+//! the held-out (leave-one-out or k-fold) touching error, parameter standard
+//! errors and correlations, the predicted touching-error map and
+//! identifiability warnings; `--compare` fits every model and recommends one by
+//! held-out error. The same comparison is `tabletcal calibrate --compare`.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use super::EXIT_BAD_INPUT;
+use crate::calibration::quality::compare::{self, Comparison};
+use crate::calibration::quality::holdout::Scheme;
+use crate::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
+use crate::calibration::{FitSettings, Model, ModelKind};
+use crate::dataset::Dataset;
+
+/// Arguments of `tabletcal quality`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The dataset file (tabletcal-dataset JSON, e.g. fixtures/sato2023.json).
+    pub dataset: PathBuf,
+    /// The stage-1 model: htm (six-DoF, the paper's default), dh, or htm-depth
+    /// (six-DoF with a depth scale factor).
+    #[arg(long, default_value = "htm", value_parser = parse_model)]
+    pub model: ModelKind,
+    /// Fit every model (htm, dh, htm-depth, each with and without stage 2) and
+    /// rank them by held-out touching error, with a recommendation.
+    #[arg(long)]
+    pub compare: bool,
+    /// DH only: the paper's touch-compensation quirk (Table 8's F¹ = 7.10).
+    #[arg(long)]
+    pub dh_compat: bool,
+    /// DE seed of the first fit; each fit also tries the next seeds (--restarts).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Seeds per fit (the best is kept; guards the refits against local minima).
+    #[arg(long, default_value_t = DEFAULT_RESTARTS)]
+    pub restarts: usize,
+    /// Hold out folds of a k-fold split instead of one landmark at a time
+    /// (default: leave-one-out up to 16 landmarks, 8-fold above).
+    #[arg(long, value_name = "K")]
+    pub k_fold: Option<usize>,
+    /// Write the predicted touching-error map (stage 1) as SVG to this file
+    /// (with --compare: the recommended model's map).
+    #[arg(long, value_name = "FILE.svg")]
+    pub map: Option<PathBuf>,
+    /// Print the report as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_model(s: &str) -> Result<ModelKind, String> {
+    match s {
+        "htm" => Ok(ModelKind::Htm),
+        "dh" => Ok(ModelKind::Dh),
+        "htm-depth" => Ok(ModelKind::HtmDepth),
+        _ => Err(format!("unknown model {s:?}: use htm, dh or htm-depth")),
+    }
+}
+
+/// The options the arguments ask for.
+fn options(args: &Args) -> Result<Options, String> {
+    if args.restarts == 0 {
+        return Err("--restarts must be at least 1".into());
+    }
+    let scheme = match args.k_fold {
+        None => None,
+        Some(k) if k >= 2 => Some(Scheme::KFold { k, seed: args.seed }),
+        Some(k) => return Err(format!("--k-fold must be at least 2, got {k}")),
+    };
+    Ok(Options {
+        scheme,
+        restarts: args.restarts,
+        ..Options::default()
+    })
+}
+
+/// Runs `tabletcal quality` (and `calibrate --compare`).
+pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    let ds = match Dataset::load(&args.dataset) {
+        Ok(ds) => ds,
+        Err(err) => {
+            eprintln!("tabletcal: error: {}: {err}", args.dataset.display());
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    };
+    let opts = match options(args) {
+        Ok(o) => o,
+        Err(msg) => {
+            eprintln!("tabletcal: error: {msg}");
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    };
+    let problem = ds.problem();
+    let model = Model {
+        kind: args.model,
+        dh_compat: args.dh_compat,
+    };
+    let mut base = FitSettings::fast(model, args.seed);
+    base.stage2_bounds = ds.stage2_bounds();
+    let bounds_for = |kind: ModelKind| ds.stage1_bounds(kind, false);
+    let result = if args.compare {
+        let mut models = compare::default_models();
+        for m in &mut models {
+            m.dh_compat = m.kind == ModelKind::Dh && args.dh_compat;
+        }
+        compare::compare(&problem, &ds.intrinsics, &base, &models, &bounds_for, &opts)
+            .map(Output::Compare)
+    } else {
+        base.bounds = bounds_for(model.kind);
+        quality::assess(&problem, &ds.intrinsics, &base, &opts).map(|(_, r)| Output::One(r))
+    };
+    let output = match result {
+        Ok(o) => o,
+        Err(err) => {
+            eprintln!("tabletcal: error: {}: {err}", args.dataset.display());
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    };
+    if let Some(path) = &args.map {
+        let (report, title) = match &output {
+            Output::One(r) => (r, format!("{}: {}", args.dataset.display(), r.model)),
+            Output::Compare(c) => {
+                let name = &c.ranking[c.recommended].model;
+                let r = c
+                    .reports
+                    .iter()
+                    .find(|r| &r.model == name)
+                    .expect("the recommended model was fitted");
+                (
+                    r,
+                    format!("{}: {} (recommended)", args.dataset.display(), r.model),
+                )
+            }
+        };
+        if let Some(m) = &report.map {
+            std::fs::write(path, m.to_svg(&title))
+                .with_context(|| format!("cannot write the map to {}", path.display()))?;
+        }
+    }
+    match &output {
+        Output::One(r) if args.json => serde_json::to_writer_pretty(&mut *out, r)?,
+        Output::Compare(c) if args.json => serde_json::to_writer_pretty(&mut *out, c)?,
+        Output::One(r) => write_report(out, r)?,
+        Output::Compare(c) => write_comparison(out, c)?,
+    }
+    writeln!(out)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+enum Output {
+    One(QualityReport),
+    Compare(Comparison),
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or("-".into(), |v| format!("{v:.prec$}"))
+}
+
+/// The text report of one model.
+pub fn write_report(out: &mut dyn Write, r: &QualityReport) -> std::io::Result<()> {
+    let h = &r.hold_out;
+    writeln!(
+        out,
+        "calibration quality: model {}{}, {} landmarks",
+        r.model,
+        if r.dh_compat {
+            " (paper compatibility)"
+        } else {
+            ""
+        },
+        r.landmarks
+    )?;
+    writeln!(
+        out,
+        "fit on all landmarks (in-sample): F¹ {:.4} mm (f1 {:.4}, f2 {:.4}){}",
+        r.stage1.total,
+        r.stage1.f1,
+        r.stage1.f2,
+        r.stage2.map_or(String::new(), |s| format!(
+            "; stage 2 F² {:.4} mm (f1 {:.4}, f2 {:.4})",
+            s.total, s.f1, s.f2
+        ))
+    )?;
+    let scheme = match h.scheme {
+        Scheme::LeaveOneOut => "leave-one-out".to_string(),
+        Scheme::KFold { k, .. } => format!("{k}-fold"),
+    };
+    writeln!(
+        out,
+        "\nheld-out touching error ({scheme}: {} refits in {:.2} s; fit on all {:.3} s)",
+        h.folds, h.seconds, r.timings.fit
+    )?;
+    writeln!(
+        out,
+        "  {:>4}  {:>10} {:>8}  {:>12} {:>8}",
+        "id", "stage 1 mm", "px", "stage 1+2 mm", "px"
+    )?;
+    let k = r.mm_per_css_px;
+    for l in &h.landmarks {
+        writeln!(
+            out,
+            "  {:>4}  {:>10.3} {:>8.2}  {:>12} {:>8}",
+            l.id,
+            l.stage1_mm,
+            l.stage1_mm / k,
+            opt(l.stage2_mm, 3),
+            opt(l.stage2_mm.map(|e| e / k), 2)
+        )?;
+    }
+    writeln!(
+        out,
+        "  {:>4}  {:>10.3} {:>8.2}  {:>12} {:>8}   (± {:.3} mm standard error of the mean)",
+        "mean",
+        h.stage1.mm,
+        h.stage1.px,
+        opt(h.stage2.map(|s| s.mm), 3),
+        opt(h.stage2.map(|s| s.px), 2),
+        h.stage1.se_mm
+    )?;
+    writeln!(
+        out,
+        "  {:>4}  {:>10.3} {:>8.2}  {:>12} {:>8}   (in-sample f2: what the fit claims on its own landmarks)",
+        "fit",
+        h.in_sample_stage1_mm,
+        h.in_sample_stage1_mm / k,
+        opt(h.in_sample_stage2_mm, 3),
+        opt(h.in_sample_stage2_mm.map(|e| e / k), 2)
+    )?;
+    let u = &r.stage1_uncertainty;
+    writeln!(
+        out,
+        "\nstage-1 parameters, 1σ standard errors (Jacobian sandwich at the optimum)"
+    )?;
+    for p in &u.parameters {
+        writeln!(
+            out,
+            "  {:>4} {:>10.4} {:<3} ± {:>9}   bounds [{}, {}]{}",
+            p.name,
+            p.value,
+            p.unit,
+            opt(p.se, 4),
+            p.bounds[0],
+            p.bounds[1],
+            if p.at_bound { "  AT BOUND" } else { "" }
+        )?;
+    }
+    let mut strong = Vec::new();
+    for i in 0..u.parameters.len() {
+        for j in i + 1..u.parameters.len() {
+            let c = u.correlation[i][j];
+            if c.abs() > 0.9 {
+                strong.push(format!(
+                    "{}–{} {c:+.3}",
+                    u.parameters[i].name, u.parameters[j].name
+                ));
+            }
+        }
+    }
+    if !strong.is_empty() {
+        writeln!(
+            out,
+            "  strong correlations (|r| > 0.9): {}",
+            strong.join(", ")
+        )?;
+    }
+    writeln!(
+        out,
+        "  residual σ per axis: camera–tablet {:.3} mm, hand {:.3} mm; their correlation {:+.2}",
+        u.sigma_f1_mm, u.sigma_f2_mm, u.rho
+    )?;
+    if let Some(u2) = &r.stage2_uncertainty {
+        let s: Vec<String> = u2
+            .parameters
+            .iter()
+            .map(|p| format!("{} {:.4}±{}", p.name, p.value, opt(p.se, 4)))
+            .collect();
+        writeln!(out, "stage-2 parameters (stage 1 fixed): {}", s.join(", "))?;
+    }
+    if let Some(m) = &r.map {
+        writeln!(
+            out,
+            "\npredicted touching error (stage 1) over the tablet: {:.3} mm mean at the landmarks, \
+             {:.3} mm worst on the map, {:.3} mm noise floor (write it with --map FILE.svg)",
+            m.mean_at_landmarks_mm,
+            m.max_mm(),
+            m.floor_mm
+        )?;
+    }
+    writeln!(out, "\nwarnings")?;
+    if r.warnings.is_empty() {
+        writeln!(out, "  none")?;
+    }
+    for w in &r.warnings {
+        let tag = if w.known { "known" } else { "WARNING" };
+        writeln!(out, "  [{tag}] {}", w.message)?;
+    }
+    Ok(())
+}
+
+/// The text report of a comparison.
+pub fn write_comparison(out: &mut dyn Write, c: &Comparison) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "model comparison, ranked by held-out touching error ({:.2} s)",
+        c.seconds
+    )?;
+    writeln!(
+        out,
+        "  {:<2} {:<20} {:>6} {:>10} {:>12} {:>18} {:>8}",
+        "#", "candidate", "params", "fitness", "in-sample", "held-out mm", "px"
+    )?;
+    for (i, k) in c.ranking.iter().enumerate() {
+        writeln!(
+            out,
+            "  {:<2} {:<20} {:>6} {:>10.4} {:>12.3} {:>10.3} ± {:<5.3} {:>8.2}{}",
+            i + 1,
+            k.name,
+            k.parameters,
+            k.fitness,
+            k.in_sample_mm,
+            k.held_out.mm,
+            k.held_out.se_mm,
+            k.held_out.px,
+            if i == c.recommended {
+                "  ← recommended"
+            } else {
+                ""
+            }
+        )?;
+    }
+    writeln!(out, "\nrecommendation: {}", c.reason)?;
+    for r in &c.reports {
+        let problems: Vec<&str> = r.problems().map(|w| w.message.as_str()).collect();
+        if !problems.is_empty() {
+            writeln!(out, "\n{} warnings:", r.model)?;
+            for p in problems {
+                writeln!(out, "  - {p}")?;
+            }
+        }
+    }
+    Ok(())
+}
