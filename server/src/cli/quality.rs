@@ -111,7 +111,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
             .map(Output::Compare)
     } else {
         base.bounds = bounds_for(model.kind);
-        quality::assess(&problem, &ds.intrinsics, &base, &opts).map(|(_, r)| Output::One(r))
+        quality::assess(&problem, &ds.intrinsics, &base, &opts)
+            .map(|(_, r)| Output::One(Box::new(r)))
     };
     let output = match result {
         Ok(o) => o,
@@ -152,7 +153,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
 }
 
 enum Output {
-    One(QualityReport),
+    One(Box<QualityReport>),
     Compare(Comparison),
 }
 
