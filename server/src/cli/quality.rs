@@ -123,7 +123,10 @@ pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     };
     if let Some(path) = &args.map {
         let (report, title) = match &output {
-            Output::One(r) => (r, format!("{}: {}", args.dataset.display(), r.model)),
+            Output::One(r) => (
+                r.as_ref(),
+                format!("{}: {}", args.dataset.display(), r.model),
+            ),
             Output::Compare(c) => {
                 let name = &c.ranking[c.recommended].model;
                 let r = c
