@@ -11,3 +11,5 @@ mod bcap;
 mod tablet;
 // The real tablet page in headless Chromium (DevTools protocol).
 mod browser;
+// Calibration quality: held-out error, uncertainty, warnings, model comparison.
+mod quality;

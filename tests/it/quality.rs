@@ -1,0 +1,436 @@
+//! Calibration quality (issue 8): held-out error against refits done by hand,
+//! the held-out estimate and the standard errors against simulated cells with
+//! known truth, the identifiability warnings on purpose-built bad datasets, and
+//! the `tabletcal quality` command line.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use harness::fixture;
+use protocol::layout::{GridOrder, Layout};
+use tabletcal::calibration::quality::holdout::{self, Scheme};
+use tabletcal::calibration::quality::synth::{self, Gaussian, Noise};
+use tabletcal::calibration::quality::warnings::WarningKind;
+use tabletcal::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
+use tabletcal::calibration::{
+    Calibration, FitSettings, HandOrientation, Model, ModelKind, calibrate,
+};
+use tabletcal::cli::{Cli, EXIT_BAD_INPUT, run};
+use tabletcal::dataset::Dataset;
+use tabletcal::sim::cell::{Cell, SixDof};
+
+fn paper() -> Dataset {
+    Dataset::load(&fixture("sato2023.json")).expect("the paper fixture loads")
+}
+
+fn settings(ds: &Dataset, kind: ModelKind) -> FitSettings {
+    let model = Model {
+        kind,
+        dh_compat: false,
+    };
+    let mut s = FitSettings::fast(model, 1);
+    s.bounds = ds.stage1_bounds(kind, false);
+    s.stage2_bounds = ds.stage2_bounds();
+    s
+}
+
+/// The best of `DEFAULT_RESTARTS` consecutive seeds, written out here rather
+/// than taken from the quality module.
+fn refit_by_hand(ds: &Dataset, s: &FitSettings) -> Calibration {
+    let mut best: Option<Calibration> = None;
+    for r in 0..DEFAULT_RESTARTS as u64 {
+        let mut s = s.clone();
+        s.stage1.seed += r;
+        s.stage2.seed += r;
+        s.bounds = ds.stage1_bounds(s.model.kind, false);
+        let c = calibrate(&ds.problem(), &ds.intrinsics, &s, &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+        .expect("refit");
+        if best
+            .as_ref()
+            .is_none_or(|b| c.stage1.score.total < b.stage1.score.total)
+        {
+            best = Some(c);
+        }
+    }
+    best.unwrap()
+}
+
+fn assess(ds: &Dataset, kind: ModelKind) -> QualityReport {
+    let s = settings(ds, kind);
+    let (_, r) = quality::assess(&ds.problem(), &ds.intrinsics, &s, &Options::default())
+        .expect("quality report");
+    r
+}
+
+/// Leave-one-out on the paper's data for each model, checked against refits
+/// on datasets with one landmark deleted, the hand target from
+/// `Calibration::hand_target` (pixels, depth, DENSO orientation) and the touch
+/// compensation of Eq. 20 computed here.
+#[test]
+fn paper_loo_matches_refits_by_hand() {
+    let ds = paper();
+    let k = ds.screen.mm_per_css_px();
+    for kind in [ModelKind::Htm, ModelKind::Dh, ModelKind::HtmDepth] {
+        let r = assess(&ds, kind);
+        assert_eq!(r.hold_out.scheme, Scheme::LeaveOneOut);
+        assert_eq!(r.hold_out.landmarks.len(), 9);
+        let mut sum1 = 0.0;
+        for (m, l) in ds.landmarks.iter().enumerate() {
+            let mut sub = ds.clone();
+            sub.landmarks.remove(m);
+            let c = refit_by_hand(&sub, &settings(&sub, kind));
+            let o = HandOrientation::Denso([l.touch.hand.rx, l.touch.hand.ry, l.touch.hand.rz]);
+            let t = &c.stage1.kinematics.tablet;
+            let (dx, dy) = (k * l.touch.delta.dx, k * l.touch.delta.dy);
+            let comp = [
+                l.touch.hand.x - (t[0][0] * dx + t[0][1] * dy),
+                l.touch.hand.y - (t[1][0] * dx + t[1][1] * dy),
+            ];
+            let h1 = c.hand_target_stage1(l.image.u, l.image.v, l.depth_mm, &o);
+            let h2 = c.hand_target(l.image.u, l.image.v, l.depth_mm, &o);
+            let e1 = (h1[0] - comp[0]).hypot(h1[1] - comp[1]);
+            let e2 = (h2[0] - comp[0]).hypot(h2[1] - comp[1]);
+            let got = &r.hold_out.landmarks[m];
+            assert_eq!(got.id, l.id);
+            assert!(
+                (got.stage1_mm - e1).abs() < 1e-9,
+                "{kind:?} landmark {m}: {} vs {e1}",
+                got.stage1_mm
+            );
+            assert!(
+                (got.stage2_mm.unwrap() - e2).abs() < 1e-9,
+                "{kind:?} landmark {m}: {:?} vs {e2}",
+                got.stage2_mm
+            );
+            sum1 += e1;
+        }
+        assert!((r.hold_out.stage1.mm - sum1 / 9.0).abs() < 1e-9);
+        assert!((r.hold_out.stage1.px - sum1 / 9.0 / k).abs() < 1e-6);
+        // Held out, every model misses by more than it claims on its own landmarks.
+        assert!(r.hold_out.stage1.mm > r.stage1.f2, "{kind:?}");
+        println!(
+            "paper {}: F1 {:.4}, in-sample f2 {:.3} mm, LOO stage 1 {:.3} mm ({:.2} px), \
+             stage 1+2 {:.3} mm; {} refits in {:.2} s",
+            r.model,
+            r.stage1.total,
+            r.stage1.f2,
+            r.hold_out.stage1.mm,
+            r.hold_out.stage1.px,
+            r.hold_out.stage2.unwrap().mm,
+            r.hold_out.folds,
+            r.hold_out.seconds
+        );
+        match kind {
+            ModelKind::Htm => assert!((r.stage1.total - 1.674).abs() < 0.002),
+            // One extra parameter: F¹ 1.674 → ≈ 0.89, with x_c at its bound.
+            ModelKind::HtmDepth => {
+                assert!((r.stage1.total - 0.889).abs() < 0.003, "{}", r.stage1.total);
+                assert!(r.stage1_uncertainty.get("xc").unwrap().at_bound);
+                assert!(
+                    r.problems()
+                        .any(|w| w.kind == WarningKind::AtBound && w.parameters == ["xc"])
+                );
+            }
+            ModelKind::Dh => assert!((r.stage1.total - 7.47).abs() < 0.01),
+        }
+    }
+}
+
+/// The paper's dataset with the default model: only the known symmetries.
+#[test]
+fn paper_warnings_are_only_the_known_symmetries() {
+    let ds = paper();
+    let r = assess(&ds, ModelKind::Htm);
+    let problems: Vec<&str> = r.problems().map(|w| w.message.as_str()).collect();
+    assert!(problems.is_empty(), "{problems:#?}");
+    assert!(
+        r.warnings
+            .iter()
+            .any(|w| w.kind == WarningKind::SignSymmetry && w.known)
+    );
+    // DH: the two sums are reported as known flat directions, with their SE.
+    let r = assess(&ds, ModelKind::Dh);
+    let flat: Vec<_> = r
+        .warnings
+        .iter()
+        .filter(|w| w.kind == WarningKind::FlatDirection && w.known)
+        .collect();
+    assert_eq!(flat.len(), 2, "{:#?}", r.warnings);
+    assert!(flat[0].message.contains("t1c + gc") && flat[1].message.contains("t1t + gt"));
+    assert!(
+        !r.warnings
+            .iter()
+            .any(|w| w.kind == WarningKind::FlatDirection && !w.known),
+        "{:#?}",
+        r.warnings
+    );
+    let u = &r.stage1_uncertainty;
+    assert!(u.get("t1c").unwrap().se.is_none() && u.get("gc").unwrap().se.is_none());
+    assert!(u.combination_se(&[("t1c", 1.0), ("gc", 1.0)]).unwrap() < 5.0);
+}
+
+#[test]
+fn a_parameter_forced_to_its_bound_is_reported() {
+    let mut ds = paper();
+    // The six-DoF optimum has x_c ≈ −2 mm: forbid negative values.
+    ds.bounds
+        .as_mut()
+        .unwrap()
+        .htm
+        .insert("xc".into(), [0.0, 20.0]);
+    let r = assess(&ds, ModelKind::Htm);
+    let w: Vec<_> = r
+        .problems()
+        .filter(|w| w.kind == WarningKind::AtBound)
+        .collect();
+    assert_eq!(w.len(), 1, "{:#?}", r.warnings);
+    assert_eq!(w[0].parameters, ["xc"]);
+    assert!(w[0].message.contains("lower bound 0"), "{}", w[0].message);
+}
+
+#[test]
+fn touches_at_one_hand_yaw_are_reported() {
+    let cell = Cell::paper();
+    let mut g = Gaussian::new(11);
+    let mut ds = synth::dataset(&cell, &Noise::DEFAULT, 11);
+    ds.landmarks = cell
+        .layout
+        .landmarks
+        .iter()
+        .map(|l| synth::landmark(&cell, l.id, (l.x, l.y), 30.0, &Noise::DEFAULT, &mut g).unwrap())
+        .collect();
+    let r = assess(&ds, ModelKind::Htm);
+    let kinds: Vec<WarningKind> = r.problems().map(|w| w.kind).collect();
+    assert!(
+        kinds.contains(&WarningKind::LittleHandRotation),
+        "{:#?}",
+        r.warnings
+    );
+    // And the fit itself shows it: the pen offset trades off against the rest.
+    assert!(
+        r.problems().any(|w| matches!(
+            w.kind,
+            WarningKind::FlatDirection | WarningKind::PoorlyDetermined
+        ) && w.parameters.iter().any(|p| p == "xp" || p == "yp")),
+        "{:#?}",
+        r.warnings
+    );
+    // The same cell with the paper's yaw schedule raises neither.
+    let r = assess(&synth::dataset(&cell, &Noise::DEFAULT, 11), ModelKind::Htm);
+    assert!(r.problems().next().is_none(), "{:#?}", r.warnings);
+}
+
+#[test]
+fn landmarks_close_together_are_reported() {
+    let mut cell = Cell::paper();
+    let mut layout = Layout::paper();
+    // Landmark 8 moved to 10 CSS px (1.9 mm) from landmark 7.
+    layout.landmarks[8].x = layout.landmarks[7].x + 10.0;
+    layout.landmarks[8].y = layout.landmarks[7].y;
+    cell.layout = layout;
+    let ds = synth::dataset(&cell, &Noise::DEFAULT, 3);
+    let w = quality::warnings::data_warnings(&ds.problem(), &Default::default());
+    assert_eq!(w.len(), 1, "{w:#?}");
+    assert_eq!(w[0].kind, WarningKind::LandmarksClose);
+    assert!(
+        w[0].message.contains("landmarks 7 and 8"),
+        "{}",
+        w[0].message
+    );
+}
+
+/// Mean held-out estimate against the mean true error on fresh landmarks
+/// (drawn uniformly over the area the layout samples, random hand yaw in
+/// [−90°, 90°], the same noise), over several noise seeds.
+fn loo_vs_truth(cell: &Cell, seeds: std::ops::Range<u64>) -> (f64, f64, f64) {
+    let fresh = synth::fresh_observations(cell, synth::layout_area(cell), &Noise::DEFAULT, 400, 77);
+    let (mut loo, mut truth, mut secs) = (0.0, 0.0, 0.0);
+    let n = (seeds.end - seeds.start) as f64;
+    for seed in seeds {
+        let ds = synth::dataset(cell, &Noise::DEFAULT, seed);
+        let opts = Options {
+            map_grid: None,
+            ..Options::default()
+        };
+        let (c, r) = quality::assess(
+            &ds.problem(),
+            &ds.intrinsics,
+            &FitSettings::fast(Model::HTM, 1),
+            &opts,
+        )
+        .unwrap();
+        let t: f64 = fresh
+            .iter()
+            .map(|o| {
+                let e = holdout::prediction_error(&c, o).0;
+                e[0].hypot(e[1])
+            })
+            .sum::<f64>()
+            / fresh.len() as f64;
+        loo += r.hold_out.stage1.mm / n;
+        truth += t / n;
+        secs += r.hold_out.seconds;
+    }
+    (loo, truth, secs)
+}
+
+#[test]
+fn loo_tracks_the_true_error_on_simulated_cells() {
+    // A 4×4 layout over the paper's area: within 20 %.
+    let mut cell = Cell::paper();
+    cell.layout = Layout::even_grid(4, 4, (400.0, 1040.0), (150.0, 550.0), GridOrder::Snake);
+    let (loo, truth, secs) = loo_vs_truth(&cell, 100..106);
+    println!(
+        "4x4, 6 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
+        loo / truth
+    );
+    assert!((loo / truth - 1.0).abs() < 0.2, "{loo} vs {truth}");
+    // The paper's 3×3 layout: 8 of 9 landmarks are on the hull, so holding one
+    // out is extrapolation and LOO is conservative (measured ≈ 1.26× over 12
+    // cells); it must not flatter.
+    let (loo, truth, secs) = loo_vs_truth(&Cell::paper(), 200..206);
+    println!(
+        "3x3, 6 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
+        loo / truth
+    );
+    assert!((0.95..1.5).contains(&(loo / truth)), "{loo} vs {truth}");
+}
+
+#[test]
+fn standard_errors_cover_the_truth_at_their_nominal_rate() {
+    let started = std::time::Instant::now();
+    let (mut in1, mut in2, mut total) = (0usize, 0usize, 0usize);
+    let cells = 60;
+    for seed in 0..cells {
+        // Each cell a little different from the paper's.
+        let mut g = Gaussian::new(5000 + seed);
+        let p0 = SixDof::PAPER_OPTIMUM;
+        let p = SixDof {
+            xc: p0.xc + 2.0 * g.normal(),
+            yc: p0.yc + 2.0 * g.normal(),
+            gc: p0.gc + 2.0 * g.normal(),
+            xp: p0.xp + 2.0 * g.normal(),
+            yp: p0.yp + 2.0 * g.normal(),
+            gt: p0.gt + 5.0 * g.normal(),
+            xt: p0.xt + 5.0 * g.normal(),
+            yt: p0.yt + 5.0 * g.normal(),
+            ..p0
+        };
+        let paper = Cell::paper();
+        let cell = Cell::from_six_dof(
+            &p,
+            paper.capture_pose,
+            paper.intrinsics,
+            paper.screen,
+            paper.layout.clone(),
+            (
+                Cell::PAPER_CAMERA_Z,
+                Cell::PAPER_PEN_Z,
+                Cell::PAPER_CENTRE_DEPTH,
+            ),
+        );
+        let ds = synth::dataset(&cell, &Noise::DEFAULT, 9000 + seed);
+        let problem = ds.problem();
+        let mut s = FitSettings::fast(Model::HTM, 1);
+        s.run_stage2 = false;
+        let c = holdout::fit_best(&problem, &ds.intrinsics, &s, DEFAULT_RESTARTS).unwrap();
+        let (u, _) = quality::uncertainties(&problem, &c);
+        let truth = [
+            p.xc, p.yc, p.ac, p.bc, p.gc, p.xp, p.yp, p.at, p.bt, p.gt, p.xt, p.yt,
+        ];
+        let mut v = c.stage1.vector.clone();
+        // The (α_t, β_t) sign symmetry: compare on the truth's branch.
+        if (v[8] > 0.0) != (truth[8] > 0.0) {
+            v[7] = -v[7];
+            v[8] = -v[8];
+        }
+        for (j, q) in u.parameters.iter().enumerate() {
+            let (Some(se), false) = (q.se, q.at_bound) else {
+                continue;
+            };
+            let d = (v[j] - truth[j]).abs();
+            total += 1;
+            in1 += usize::from(d <= se);
+            in2 += usize::from(d <= 2.0 * se);
+        }
+    }
+    let (c1, c2) = (in1 as f64 / total as f64, in2 as f64 / total as f64);
+    println!(
+        "{cells} cells, {total} parameter estimates: {:.1} % within 1σ, {:.1} % within 2σ ({:.2} s)",
+        100.0 * c1,
+        100.0 * c2,
+        started.elapsed().as_secs_f64()
+    );
+    assert!(total > 600);
+    assert!((0.58..0.78).contains(&c1), "1σ coverage {c1}");
+    assert!((0.90..0.99).contains(&c2), "2σ coverage {c2}");
+}
+
+fn cli(args: &[&str]) -> (ExitCode, String) {
+    let cli = Cli::try_parse_from(args).expect("arguments parse");
+    let mut out = Vec::new();
+    let code = run(cli, &mut out);
+    (code, String::from_utf8(out).unwrap())
+}
+
+#[test]
+fn quality_command_prints_json_and_writes_the_map() {
+    let data = fixture("sato2023.json");
+    let map = std::env::temp_dir().join(format!("tabletcal-quality-{}.svg", std::process::id()));
+    let (code, out) = cli(&[
+        "tabletcal",
+        "quality",
+        data.to_str().unwrap(),
+        "--json",
+        "--map",
+        map.to_str().unwrap(),
+    ]);
+    assert_eq!(code, ExitCode::SUCCESS);
+    let r: QualityReport = serde_json::from_str(&out).expect("the JSON is a report");
+    assert_eq!(r.model, "htm");
+    assert_eq!(r.hold_out.landmarks.len(), 9);
+    let svg = std::fs::read_to_string(&map).unwrap();
+    std::fs::remove_file(&map).ok();
+    assert!(svg.starts_with("<svg") && svg.ends_with("</svg>"));
+    assert_eq!(svg.matches("<circle").count(), 9);
+}
+
+#[test]
+fn quality_compare_ranks_by_held_out_error() {
+    let data = fixture("sato2023.json");
+    let (code, out) = cli(&["tabletcal", "quality", data.to_str().unwrap(), "--compare"]);
+    assert_eq!(code, ExitCode::SUCCESS);
+    assert!(out.contains("recommendation:"), "{out}");
+    for name in [
+        "htm ",
+        "dh ",
+        "htm-depth ",
+        "htm + stage 2",
+        "htm-depth + stage 2",
+    ] {
+        assert!(out.contains(name), "{name} missing in\n{out}");
+    }
+    assert!(out.contains("← recommended"), "{out}");
+}
+
+#[test]
+fn quality_command_rejects_bad_input_with_status_2() {
+    let dir = std::env::temp_dir();
+    let bad = dir.join(format!("tabletcal-quality-bad-{}.json", std::process::id()));
+    std::fs::write(&bad, "{\"format\": \"tabletcal-dataset\"").unwrap();
+    let (code, _) = cli(&["tabletcal", "quality", bad.to_str().unwrap()]);
+    std::fs::remove_file(&bad).ok();
+    assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
+    let data = fixture("sato2023.json");
+    let (code, _) = cli(&[
+        "tabletcal",
+        "quality",
+        data.to_str().unwrap(),
+        "--k-fold",
+        "1",
+    ]);
+    assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
+    assert!(Cli::try_parse_from(["tabletcal", "quality", "x.json", "--model", "nope"]).is_err());
+}
