@@ -13,3 +13,5 @@ mod tablet;
 mod browser;
 // Calibration quality: held-out error, uncertainty, warnings, model comparison.
 mod quality;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;

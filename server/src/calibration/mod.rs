@@ -5,6 +5,8 @@
 //!
 //! - [`model`]: prepared observations ([`Problem`]), the models' parameters and
 //!   kinematics, F¹ and per-landmark residuals.
+//! - [`batch`]: F¹ of several six-DoF candidates at once (SIMD over
+//!   individuals), the optimiser's fast path.
 //! - [`stage2`]: the affine corrections and F².
 //! - [`de`]: DE/rand/1/bin, deterministic and parallel.
 //! - [`polish`]: bounded Nelder–Mead.
@@ -13,6 +15,7 @@
 //! - [`quality`]: held-out error, uncertainty, identifiability warnings and
 //!   model selection (issue 8).
 
+pub mod batch;
 pub mod bounds;
 pub mod de;
 pub mod fit;

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 pub mod quality;
 pub mod serve;
+mod calibrate;
 mod sim_cell;
 mod sim_robot;
 
@@ -45,6 +46,10 @@ pub enum Command {
     /// standard errors, the predicted error map and identifiability warnings;
     /// `--compare` ranks the models by held-out error and recommends one.
     Quality(quality::Args),
+    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
+    /// affine corrections) and print the paper's tables, residuals and the
+    /// predicted touching error.
+    Calibrate(calibrate::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -54,6 +59,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
         Command::Quality(args) => quality::run(&args, out),
+        Command::Calibrate(args) => calibrate::run(&args, out),
     };
     match result {
         Ok(code) => code,
