@@ -281,18 +281,18 @@ fn loo_tracks_the_true_error_on_simulated_cells() {
     // A 4×4 layout over the paper's area: within 20 %.
     let mut cell = Cell::paper();
     cell.layout = Layout::even_grid(4, 4, (400.0, 1040.0), (150.0, 550.0), GridOrder::Snake);
-    let (loo, truth, secs) = loo_vs_truth(&cell, 100..106);
+    let (loo, truth, secs) = loo_vs_truth(&cell, 100..112);
     println!(
-        "4x4, 6 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
+        "4x4, 12 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
         loo / truth
     );
     assert!((loo / truth - 1.0).abs() < 0.2, "{loo} vs {truth}");
     // The paper's 3×3 layout: 8 of 9 landmarks are on the hull, so holding one
     // out is extrapolation and LOO is conservative (measured ≈ 1.26× over 12
     // cells); it must not flatter.
-    let (loo, truth, secs) = loo_vs_truth(&Cell::paper(), 200..206);
+    let (loo, truth, secs) = loo_vs_truth(&Cell::paper(), 200..212);
     println!(
-        "3x3, 6 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
+        "3x3, 12 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
         loo / truth
     );
     assert!((0.95..1.5).contains(&(loo / truth)), "{loo} vs {truth}");
@@ -302,7 +302,7 @@ fn loo_tracks_the_true_error_on_simulated_cells() {
 fn standard_errors_cover_the_truth_at_their_nominal_rate() {
     let started = std::time::Instant::now();
     let (mut in1, mut in2, mut total) = (0usize, 0usize, 0usize);
-    let cells = 60;
+    let cells = 100;
     for seed in 0..cells {
         // Each cell a little different from the paper's.
         let mut g = Gaussian::new(5000 + seed);
@@ -363,7 +363,7 @@ fn standard_errors_cover_the_truth_at_their_nominal_rate() {
         100.0 * c2,
         started.elapsed().as_secs_f64()
     );
-    assert!(total > 600);
+    assert!(total > 1000);
     assert!((0.58..0.78).contains(&c1), "1σ coverage {c1}");
     assert!((0.90..0.99).contains(&c2), "2σ coverage {c2}");
 }

@@ -70,6 +70,11 @@ pub struct Args {
     /// Write the results as JSON to stdout instead of tables.
     #[arg(long)]
     pub json: bool,
+    /// Fit every model (htm, dh, htm-depth, each with and without stage 2),
+    /// rank them by held-out (leave-one-out) touching error and recommend one;
+    /// the same as `tabletcal quality --compare` (uses the first seed).
+    #[arg(long)]
+    pub compare: bool,
 }
 
 /// The `--model` values.
@@ -79,6 +84,8 @@ pub enum ModelArg {
     Htm,
     /// Denavit–Hartenberg.
     Dh,
+    /// Six-DoF with a depth scale factor (13 parameters; see `tabletcal quality`).
+    HtmDepth,
 }
 
 /// The JSON output.
@@ -99,9 +106,13 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         Ok(ds) => ds,
         Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
     };
+    if args.compare {
+        return super::quality::run(&super::quality::Args::compare(args), out);
+    }
     let kind = match args.model {
         ModelArg::Htm => ModelKind::Htm,
         ModelArg::Dh => ModelKind::Dh,
+        ModelArg::HtmDepth => ModelKind::HtmDepth,
     };
     if args.dh_compat && kind != ModelKind::Dh {
         return bad_input("--dh-compat applies to --model dh only");
@@ -210,6 +221,7 @@ fn print_tables(
         ModelKind::Htm => "six-DoF (HTM) model",
         ModelKind::Dh if model.dh_compat => "DH model, paper-compatible touch compensation",
         ModelKind::Dh => "DH model",
+        ModelKind::HtmDepth => "six-DoF model with a depth scale factor",
     };
     writeln!(
         out,

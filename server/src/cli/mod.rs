@@ -7,9 +7,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod calibrate;
 pub mod quality;
 pub mod serve;
-mod calibrate;
 mod sim_cell;
 mod sim_robot;
 

@@ -52,6 +52,23 @@ pub struct Args {
     pub json: bool,
 }
 
+impl Args {
+    /// `calibrate --compare`'s arguments as a `quality --compare` run.
+    pub(super) fn compare(a: &super::calibrate::Args) -> Args {
+        Args {
+            dataset: a.dataset.clone(),
+            model: ModelKind::Htm,
+            compare: true,
+            dh_compat: a.dh_compat,
+            seed: a.seeds.first().copied().unwrap_or(1),
+            restarts: DEFAULT_RESTARTS,
+            k_fold: None,
+            map: None,
+            json: a.json,
+        }
+    }
+}
+
 fn parse_model(s: &str) -> Result<ModelKind, String> {
     match s {
         "htm" => Ok(ModelKind::Htm),
