@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use harness::fixture;
 use protocol::layout::{GridOrder, Layout};
+use tabletcal::calibration::quality::compare::Comparison;
 use tabletcal::calibration::quality::holdout::{self, Scheme};
 use tabletcal::calibration::quality::synth::{self, Gaussian, Noise};
 use tabletcal::calibration::quality::warnings::WarningKind;
@@ -413,6 +414,28 @@ fn quality_compare_ranks_by_held_out_error() {
         assert!(out.contains(name), "{name} missing in\n{out}");
     }
     assert!(out.contains("← recommended"), "{out}");
+    // `calibrate --compare` is the same comparison; its JSON is ranked.
+    let (code, out) = cli(&[
+        "tabletcal",
+        "calibrate",
+        data.to_str().unwrap(),
+        "--compare",
+        "--json",
+    ]);
+    assert_eq!(code, ExitCode::SUCCESS);
+    let c: Comparison = serde_json::from_str(&out).expect("the JSON is a comparison");
+    assert_eq!(c.ranking.len(), 6);
+    assert!(c.recommended < 6);
+    assert!(
+        c.ranking
+            .windows(2)
+            .all(|w| w[0].held_out.mm <= w[1].held_out.mm)
+    );
+    assert_eq!(c.reports.len(), 3);
+    // Ranked by held-out error, not by training fit: DH is last either way,
+    // and every candidate's held-out error exceeds its in-sample one.
+    assert!(c.ranking.iter().all(|k| k.held_out.mm > k.in_sample_mm));
+    assert_eq!(c.ranking[5].name, "dh");
 }
 
 #[test]
@@ -433,4 +456,32 @@ fn quality_command_rejects_bad_input_with_status_2() {
     ]);
     assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
     assert!(Cli::try_parse_from(["tabletcal", "quality", "x.json", "--model", "nope"]).is_err());
+}
+
+/// A 5×5 layout gets 8-fold cross-validation by default, every landmark held
+/// out exactly once, with the same figures as the explicit scheme.
+#[test]
+fn larger_layouts_get_k_fold() {
+    let mut cell = Cell::paper();
+    cell.layout = Layout::even_grid(5, 5, (400.0, 1040.0), (150.0, 550.0), GridOrder::Snake);
+    let ds = synth::dataset(&cell, &Noise::DEFAULT, 42);
+    assert_eq!(ds.landmarks.len(), 25);
+    let opts = Options {
+        map_grid: None,
+        ..Options::default()
+    };
+    let s = FitSettings::fast(Model::HTM, 1);
+    let (_, r) = quality::assess(&ds.problem(), &ds.intrinsics, &s, &opts).unwrap();
+    assert!(matches!(r.hold_out.scheme, Scheme::KFold { k: 8, .. }));
+    assert_eq!(r.hold_out.folds, 8);
+    let mut counts = [0usize; 8];
+    for l in &r.hold_out.landmarks {
+        counts[l.fold] += 1;
+    }
+    assert!(counts.iter().all(|&c| c == 3 || c == 4), "{counts:?}");
+    assert!(r.hold_out.stage1.mm > r.stage1.f2);
+    println!(
+        "5x5 8-fold: in-sample {:.3} mm, held out {:.3} mm, {:.2} s",
+        r.stage1.f2, r.hold_out.stage1.mm, r.hold_out.seconds
+    );
 }

@@ -272,7 +272,9 @@ pub fn write_report(out: &mut dyn Write, r: &QualityReport) -> std::io::Result<(
     let mut strong = Vec::new();
     for i in 0..u.parameters.len() {
         for j in i + 1..u.parameters.len() {
-            let c = u.correlation[i][j];
+            let Some(c) = u.correlation[i][j] else {
+                continue;
+            };
             if c.abs() > 0.9 {
                 strong.push(format!(
                     "{}–{} {c:+.3}",

@@ -290,3 +290,40 @@ fn escape(s: &str) -> String {
         .replace('<', "&lt;")
         .replace('>', "&gt;")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibration::quality::synth::{self, Noise};
+    use crate::calibration::quality::uncertainty;
+    use crate::sim::cell::{Cell, SixDof};
+
+    #[test]
+    fn the_map_grows_away_from_the_landmarks_and_never_drops_below_the_floor() {
+        let cell = Cell::paper();
+        let ds = synth::dataset(&cell, &Noise::DEFAULT, 4);
+        let problem = ds.problem();
+        let p = SixDof::PAPER_OPTIMUM;
+        let theta = [
+            p.xc, p.yc, p.ac, p.bc, p.gc, p.xp, p.yp, p.at, p.bt, p.gt, p.xt, p.yt,
+        ];
+        let names: Vec<(&str, &str)> = Model::HTM
+            .params()
+            .iter()
+            .map(|q| (q.name, q.unit))
+            .collect();
+        let res = |x: &[f64], out: &mut Vec<[f64; 2]>| problem.pair_residuals(&Model::HTM, x, out);
+        let b = crate::calibration::bounds::PAPER_HTM;
+        let u = uncertainty::estimate(&res, &theta, &b, &names);
+        let m = error_map(&problem, &Model::HTM, &theta, &u, None, (21, 15)).unwrap();
+        assert_eq!((m.xs.len(), m.ys.len()), (21, 15));
+        let min = m.mm.iter().flatten().copied().fold(f64::MAX, f64::min);
+        assert!(min >= m.floor_mm - 1e-12);
+        // Corners of the map (outside the landmarks) are worse than its centre.
+        let centre = m.mm[7][10];
+        assert!(m.mm[0][0] > centre && m.mm[14][20] > centre, "{m:?}");
+        let svg = m.to_svg("test <map>");
+        assert!(svg.contains("test &lt;map&gt;"));
+        assert_eq!(svg.matches("<circle").count(), 9);
+    }
+}

@@ -69,8 +69,8 @@ pub struct FlatDirection {
 pub struct Uncertainty {
     /// Per parameter.
     pub parameters: Vec<ParameterError>,
-    /// Correlation matrix (row-major, P × P); NaN for parameters without SE.
-    pub correlation: Vec<Vec<f64>>,
+    /// Correlation matrix (row-major, P × P); `None` for parameters without SE.
+    pub correlation: Vec<Vec<Option<f64>>>,
     /// Covariance matrix (row-major, P × P), units of the parameters.
     pub covariance: Vec<Vec<f64>>,
     /// Estimated residual σ per axis of the camera–tablet residuals (f1), mm.
@@ -262,8 +262,8 @@ pub fn estimate<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
         .map(|i| {
             (0..p)
                 .map(|j| match (se[i], se[j]) {
-                    (Some(a), Some(b)) if a > 0.0 && b > 0.0 => cov[i][j] / (a * b),
-                    _ => f64::NAN,
+                    (Some(a), Some(b)) if a > 0.0 && b > 0.0 => Some(cov[i][j] / (a * b)),
+                    _ => None,
                 })
                 .collect()
         })
