@@ -93,10 +93,7 @@ pub fn compare(
         s.bounds = bounds_for(model.kind);
         s.run_stage2 = true;
         let (_, report) = assess(problem, intrinsics, &s, options)?;
-        let problems: Vec<String> = report
-            .problems()
-            .map(|w| format!("{:?}: {}", w.kind, w.parameters.join(", ")))
-            .collect();
+        let problems: Vec<String> = report.problems().map(short).collect();
         let p1 = model.dim();
         candidates.push(Candidate {
             name: model.kind.name().to_string(),
@@ -143,6 +140,21 @@ pub fn compare(
         reports,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// A warning in a few words, for the ranking's notes.
+fn short(w: &super::warnings::Warning) -> String {
+    use super::warnings::WarningKind as K;
+    let p = w.parameters.join(", ");
+    match w.kind {
+        K::AtBound => format!("{p} at its bound"),
+        K::FlatDirection => format!("{p} not constrained"),
+        K::PoorlyDetermined => format!("{p} poorly determined"),
+        K::SignSymmetry => format!("{p} sign symmetry"),
+        K::LittleHandRotation => "too little hand rotation".into(),
+        K::LandmarksClose => "landmarks too close together".into(),
+        K::SmallSpread => "landmarks cover too small an area".into(),
+    }
 }
 
 /// Standard error of the mean paired difference a − b.
