@@ -11,6 +11,8 @@ mod bcap;
 mod tablet;
 // The real tablet page in headless Chromium (DevTools protocol).
 mod browser;
+// Calibration quality: held-out error, uncertainty, warnings, model comparison.
+mod quality;
 // The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
 mod calibration;
 // Camera frames, the simulated camera and landmark detection.

@@ -11,6 +11,8 @@ mod calibrate;
 mod detect;
 pub mod serve;
 mod sim_capture;
+pub mod quality;
+pub mod serve;
 mod sim_cell;
 mod sim_robot;
 
@@ -43,6 +45,10 @@ pub enum Command {
     /// Run the daemon: the tablet page at /tablet and its WebSocket (the
     /// operator console, robot and camera come later).
     Serve(serve::Args),
+    /// Judge a calibration: held-out (leave-one-out) touching error, parameter
+    /// standard errors, the predicted error map and identifiability warnings;
+    /// `--compare` ranks the models by held-out error and recommends one.
+    Quality(quality::Args),
     /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
     /// affine corrections) and print the paper's tables, residuals and the
     /// predicted touching error.
@@ -61,6 +67,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
+        Command::Quality(args) => quality::run(&args, out),
         Command::Calibrate(args) => calibrate::run(&args, out),
         Command::Detect(args) => detect::run(&args, out),
         Command::SimCapture(args) => sim_capture::run(&args, out),
