@@ -9,10 +9,9 @@ use clap::{Parser, Subcommand};
 
 mod calibrate;
 mod detect;
-pub mod serve;
-mod sim_capture;
 pub mod quality;
 pub mod serve;
+mod sim_capture;
 mod sim_cell;
 mod sim_robot;
 
