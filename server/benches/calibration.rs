@@ -4,7 +4,8 @@
 //! reaches the optimum), and the paper's setting N = G = 10 000 (10⁸ evaluations).
 //!
 //! `cargo bench -p tabletcal --bench calibration` runs everything;
-//! `-- quick` skips the paper's setting, `-- paper` runs only it, `-- default`
+//! `-- quick` skips the paper's setting, `-- paper [G]` runs only it (with G
+//! generations instead of 10 000 if given), `-- default`
 //! runs only the default fit (three rounds); `-- tune` sweeps the default settings.
 
 use std::ops::ControlFlow;
@@ -166,8 +167,11 @@ fn main() {
         }
         return;
     }
-    if args.iter().any(|a| a == "paper") {
-        paper_setting(&ds, &problem, cores);
+    if let Some(i) = args.iter().position(|a| a == "paper") {
+        // `-- paper G`: the paper's N = 10 000 with only G generations (a
+        // quicker A/B comparison of the same hot path).
+        let generations = args.get(i + 1).and_then(|g| g.parse().ok());
+        paper_setting(&ds, &problem, cores, generations);
         return;
     }
 
@@ -201,7 +205,7 @@ fn main() {
     if quick {
         return;
     }
-    paper_setting(&ds, &problem, cores);
+    paper_setting(&ds, &problem, cores, None);
 }
 
 /// CPU time of this process so far (user + system, all threads), from
@@ -221,9 +225,12 @@ fn load_average() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
-fn paper_setting(ds: &Dataset, problem: &Problem, cores: usize) {
+fn paper_setting(ds: &Dataset, problem: &Problem, cores: usize, generations: Option<usize>) {
     let mut s = de::DeSettings::paper(1);
     s.seed = 1;
+    if let Some(g) = generations {
+        s.generations = g;
+    }
     let b = ds.stage1_bounds(Model::HTM.kind, false).unwrap();
     let model = Model::HTM;
     let batch = Batch::new(problem, &model).expect("six-DoF has a batch path");
@@ -241,7 +248,8 @@ fn paper_setting(ds: &Dataset, problem: &Problem, cores: usize) {
         _ => "unknown".into(),
     };
     println!(
-        "paper setting N = G = 10000, stage 1, seed 1, {cores} threads: {:.2} s wall for {} evaluations, F1 = {:.5}; CPU time {cpu} (load average before: {load})",
+        "paper setting N = 10000, G = {}, stage 1, seed 1, {cores} threads: {:.2} s wall for {} evaluations, F1 = {:.5}; CPU time {cpu} (load average before: {load})",
+        s.generations,
         t.as_secs_f64(),
         out.evaluations,
         out.value

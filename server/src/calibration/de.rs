@@ -301,11 +301,7 @@ where
 
     let cr16 = (s.cr * 65536.0).round() as u32;
     // Packed constants for the four-at-a-time crossover.
-    let (fv, half, crv) = (
-        f64x4::splat(s.f),
-        f64x4::splat(0.5),
-        f64x4::splat(cr16 as f64),
-    );
+    let (fv, half) = (f64x4::splat(s.f), f64x4::splat(0.5));
     let wide_bounds: Vec<[f64x4; 2]> = bounds
         .chunks_exact(4)
         .map(|b| {
@@ -386,7 +382,6 @@ where
                 let u16_of = |j: usize| (word(cross + j / 2) >> (16 * (j % 2))) & 0xffff;
                 // Four components at a time (the same operations as the scalar
                 // loop below, so the same bits), then the rest one by one.
-                let jr = f64x4::splat(jrand as f64);
                 for (g, [lo, hi]) in wide_bounds.iter().enumerate() {
                     let j0 = 4 * g;
                     let ld = |x: &[f64]| f64x4::new([x[j0], x[j0 + 1], x[j0 + 2], x[j0 + 3]]);
@@ -394,10 +389,14 @@ where
                     let mut v = ld(x1) + fv * (ld(x2) - ld(x3));
                     v = v.simd_lt(*lo).select(half * (*lo + t), v);
                     v = v.simd_gt(*hi).select(half * (*hi + t), v);
-                    let u = f64x4::new(std::array::from_fn(|l| u16_of(j0 + l) as f64));
-                    let lanes = f64x4::new(std::array::from_fn(|l| (j0 + l) as f64));
-                    let take = u.simd_lt(crv) | lanes.simd_eq(jr);
-                    trial[j0..j0 + 4].copy_from_slice(&take.select(v, t).to_array());
+                    // The crossover mask straight from integer compares (all
+                    // ones or all zeros per lane): no int-to-float conversions.
+                    let take = f64x4::new(std::array::from_fn(|l| {
+                        let j = j0 + l;
+                        let on = (u16_of(j) < cr16) | (j == jrand);
+                        f64::from_bits((on as u64).wrapping_neg())
+                    }));
+                    trial[j0..j0 + 4].copy_from_slice(&take.bitselect(v, t).to_array());
                 }
                 for j in 4 * wide_bounds.len()..d {
                     let u16_ = u16_of(j);
