@@ -362,10 +362,15 @@ where
                 let r2 = skip(below(word(w + 1), n - 2), &ex);
                 let r3 = skip(below(word(w + 2), n - 3), &sort3(i, r1, r2));
                 let jrand = below(word(w + 3), d);
-                for r in [r1, r2, r3] {
+                *dn = [r1, r2, r3, jrand];
+            }
+            // The touches in a loop of their own: a few instructions per
+            // trial, so the out-of-order window holds many more outstanding
+            // reads than when they sit between the index computations.
+            for dn in &donors[..vchunk.len()] {
+                for &r in &dn[..3] {
                     touch += pop[r * d] + pop[r * d + d - 1];
                 }
-                *dn = [r1, r2, r3, jrand];
             }
             std::hint::black_box(touch);
             // Pass 2: mutation and crossover.
