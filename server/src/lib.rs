@@ -14,6 +14,8 @@
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
+//! - [`usage`]: using a calibration: pixel-to-target, exports and import, pen
+//!   re-calibration after a tool change, the drift check (pure).
 //!
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
@@ -27,3 +29,4 @@ pub mod http;
 pub mod robot;
 pub mod sim;
 pub mod tablet;
+pub mod usage;
