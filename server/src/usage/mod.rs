@@ -6,11 +6,15 @@
 //!
 //! - [`map`]: [`TargetMap`] and [`TargetMap::target`].
 //! - [`area`]: the calibrated area (the landmarks' hull).
+//! - [`export`]: the named-transform JSON and its import, the ROS YAML, the
+//!   4×4, DENSO tool data.
 
 pub mod area;
+pub mod export;
 pub mod map;
 
 pub use area::Area;
+pub use export::{ImportError, RosFrames, TransformsFile};
 pub use map::{
     Aim, HandTarget, LandmarkRef, MapError, Stage2Map, Stages, TargetError, TargetMap,
     TargetRequest, TouchErrors, Uncertainty,
