@@ -11,3 +11,5 @@ mod bcap;
 mod tablet;
 // The real tablet page in headless Chromium (DevTools protocol).
 mod browser;
+// Using a calibration: targets, exports and import, pen re-calibration, drift check.
+mod usage;
