@@ -7,9 +7,13 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod drift_check;
+mod export;
+mod recalibrate_pen;
 pub mod serve;
 mod sim_cell;
 mod sim_robot;
+mod target;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -40,6 +44,18 @@ pub enum Command {
     /// Run the daemon: the tablet page at /tablet and its WebSocket (the
     /// operator console, robot and camera come later).
     Serve(serve::Args),
+    /// The hand pose that puts the tool tip on an image point (u, v) with
+    /// depth, or a camera-frame point, from a saved calibration.
+    Target(target::Args),
+    /// Export a calibration: named-transform JSON, ROS static-transform YAML,
+    /// the camera-in-hand 4×4, DENSO tool data for the pen.
+    Export(export::Args),
+    /// After a tool change: fit only the new pen's offset from a few touches,
+    /// keeping the camera and tablet of an earlier calibration.
+    RecalibratePen(recalibrate_pen::Args),
+    /// Plan or evaluate a quick drift check (2–3 touches and a fresh image):
+    /// does the calibration still hold, and did the tablet, camera or tool move?
+    DriftCheck(drift_check::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -48,6 +64,10 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
+        Command::Target(args) => target::run(&args, out),
+        Command::Export(args) => export::run(&args, out),
+        Command::RecalibratePen(args) => recalibrate_pen::run(&args, out),
+        Command::DriftCheck(args) => drift_check::run(&args, out),
     };
     match result {
         Ok(code) => code,

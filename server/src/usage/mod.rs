@@ -8,18 +8,21 @@
 //! - [`area`]: the calibrated area (the landmarks' hull).
 //! - [`export`]: the named-transform JSON and its import, the ROS YAML, the
 //!   4×4, DENSO tool data.
+//! - [`file`]: reading a calibration or a transforms export.
 //! - [`pen`]: re-fitting only the pen offset after a tool change.
 //! - [`drift`]: the drift check (tablet shift vs camera vs tool).
 
 pub mod area;
 pub mod drift;
 pub mod export;
+pub mod file;
 pub mod map;
 pub mod pen;
 
 pub use area::Area;
 pub use drift::{DriftReport, PlannedTouch, Sighting, Thresholds};
 pub use export::{ImportError, RosFrames, TransformsFile};
+pub use file::{LoadError, load_map, map_from_json};
 pub use map::{
     Aim, HandTarget, LandmarkRef, MapError, Stage2Map, Stages, TargetError, TargetMap,
     TargetRequest, TouchErrors, Uncertainty,

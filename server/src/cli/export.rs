@@ -1,0 +1,107 @@
+//! `tabletcal export`: writes a calibration for other software — the
+//! named-transform JSON, the camera-in-hand transform as a ROS static-transform
+//! YAML and as a 4×4, and the pen tip as DENSO tool data.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use super::EXIT_BAD_INPUT;
+use crate::usage::export::{self, RosFrames, TransformsFile};
+use crate::usage::load_map;
+
+/// Arguments of `tabletcal export`.
+///
+/// Writes into DIR: `transforms.json` (every transform named with its
+/// direction, mm and degrees, quaternions x, y, z, w; `tabletcal target`
+/// and `recalibrate-pen` read it back), `hand_to_camera.yaml` (ROS
+/// geometry_msgs/TransformStamped, metres, with the static_transform_publisher
+/// command lines), `hand_to_camera.txt` (the 4×4, mm) and, with --pen-z,
+/// `pen_tool.txt` (DENSO tool data X, Y, Z, RX, RY, RZ).
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The calibration (as `tabletcal calibrate` wrote it, or a transforms file).
+    pub calibration: PathBuf,
+    /// Folder to write into (created if missing).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// The camera's height below the flange along the hand z axis, mm, measured
+    /// by other means (the planar calibration cannot see it; 0 otherwise).
+    #[arg(long, allow_hyphen_values = true)]
+    pub camera_z: Option<f64>,
+    /// The pen tip's distance below the flange along the hand z axis, mm (the
+    /// pen length; needed for the DENSO tool data, which is skipped without it).
+    #[arg(long, allow_hyphen_values = true)]
+    pub pen_z: Option<f64>,
+    /// ROS parent frame id (the flange link).
+    #[arg(long, default_value = "flange")]
+    pub parent_frame: String,
+    /// ROS child frame id (the camera's colour optical frame).
+    #[arg(long, default_value = "camera_color_optical_frame")]
+    pub child_frame: String,
+}
+
+pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    let map = match load_map(&args.calibration) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("tabletcal export: {}: {e}", args.calibration.display());
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    };
+    for (name, v) in [("--camera-z", args.camera_z), ("--pen-z", args.pen_z)] {
+        if v.is_some_and(|v| !v.is_finite()) {
+            eprintln!("tabletcal export: {name} must be a finite number of mm");
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let write = |name: &str, text: &str| -> anyhow::Result<PathBuf> {
+        let path = args.out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(path)
+    };
+    let file = TransformsFile::from_map(&map, args.camera_z, args.pen_z);
+    let frames = RosFrames {
+        parent: args.parent_frame.clone(),
+        child: args.child_frame.clone(),
+    };
+    let mut hc = map.hand_to_camera;
+    if let Some(z) = args.camera_z {
+        hc.translation.vector.z = z;
+    }
+    let mut written = vec![
+        write("transforms.json", &(file.to_json() + "\n"))?,
+        write(
+            "hand_to_camera.yaml",
+            &export::ros_static_transform_yaml(&map, &frames, args.camera_z),
+        )?,
+        write(
+            "hand_to_camera.txt",
+            &format!(
+                "# tabletcal hand→camera: the camera optical frame in the hand (flange) frame,\n# p_hand = T · p_camera; 4×4 row-major, mm.\n{}",
+                export::matrix_text(&hc, "")
+            ),
+        )?,
+    ];
+    match args.pen_z {
+        Some(z) => written.push(write("pen_tool.txt", &export::denso_tool_text(&map, z))?),
+        None => writeln!(
+            out,
+            "note: no --pen-z: pen_tool.txt (DENSO tool data) needs the pen length, which the planar calibration cannot see"
+        )?,
+    }
+    if args.camera_z.is_none() {
+        writeln!(
+            out,
+            "note: the camera's z on the hand is not observable and is exported as 0 (give --camera-z)"
+        )?;
+    }
+    for p in written {
+        writeln!(out, "wrote {}", p.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
