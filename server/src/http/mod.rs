@@ -10,6 +10,7 @@
 pub mod assets;
 pub mod auth;
 mod tablet_ws;
+pub mod target;
 
 use std::sync::Arc;
 
@@ -55,6 +56,8 @@ pub struct AppState {
     pub limits: Limits,
     /// Cancelled when the daemon shuts down: WebSocket sessions close then.
     pub shutdown: CancellationToken,
+    /// The calibration the target endpoint aims with (empty until loaded).
+    pub calibration: target::ActiveCalibration,
     tablet_slots: Arc<Semaphore>,
 }
 
@@ -71,6 +74,7 @@ impl AppState {
             access: Arc::new(access),
             limits,
             shutdown,
+            calibration: target::ActiveCalibration::default(),
             tablet_slots: Arc::new(Semaphore::new(limits.max_tablets)),
         }
     }
@@ -81,7 +85,9 @@ impl AppState {
 /// - `GET /`: placeholder page linking to the tablet page (the console comes later);
 /// - `GET /tablet`, `/tablet.js`, `/tablet.css`: the tablet page;
 /// - `GET /ws/tablet`: the tablet WebSocket (`protocol::tablet`);
-/// - `GET /api/status`: [`HubStatus`] as JSON.
+/// - `GET /api/status`: [`HubStatus`] as JSON;
+/// - `PUT`/`GET /api/target/calibration`, `POST /api/target`: the run-time target
+///   ([`target`], operator token).
 pub fn routes() -> Router<AppState> {
     Router::new()
         .route("/", get(assets::index))
@@ -90,6 +96,7 @@ pub fn routes() -> Router<AppState> {
         .route("/tablet.css", get(assets::tablet_css))
         .route("/ws/tablet", get(tablet_ws::tablet_ws))
         .route("/api/status", get(status))
+        .merge(target::routes())
 }
 
 /// Puts `routes` behind token auth and the body-size limit, and gives them `state`.

@@ -1,0 +1,200 @@
+//! The run-time target endpoint (issue 9), operator token only:
+//!
+//! - `PUT /api/target/calibration`: load the calibration to aim with (the JSON
+//!   `tabletcal calibrate` saves, or a `tabletcal export` transforms file);
+//! - `GET /api/target/calibration`: what is loaded;
+//! - `POST /api/target`: `{"uv": [u, v], "depth": z}` or `{"camera_point":
+//!   [x, y, z]}`, with `"yaw"` (degrees, default 0) or `"rotation"` ([RX, RY,
+//!   RZ]), optional `"hand_z"`, `"stage1"` and `"allow_extrapolation"` → the
+//!   [`HandTarget`] with the calibration's error figures. A point outside the
+//!   calibrated tablet area is refused with 422 and `"kind":
+//!   "outside_calibrated_area"` unless `"allow_extrapolation": true`.
+//!
+//! Errors are JSON `{"error": message, "kind": …}`. The mapping itself is
+//! [`crate::usage`]'s; this module only parses, locks and answers.
+
+use std::sync::{Arc, RwLock};
+
+use axum::Json;
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use axum::routing::{post, put};
+use serde::{Deserialize, Serialize};
+
+use super::{AppState, RequireOperator};
+use crate::calibration::HandOrientation;
+use crate::usage::{Aim, HandTarget, Stages, TargetError, TargetMap, TargetRequest, map_from_json};
+
+/// The calibration the daemon aims with: empty until one is loaded. Cheap to
+/// clone (shared).
+#[derive(Debug, Clone, Default)]
+pub struct ActiveCalibration(Arc<RwLock<Option<Arc<TargetMap>>>>);
+
+impl ActiveCalibration {
+    /// Makes `map` the one to aim with (the console calls this after a fit).
+    pub fn set(&self, map: TargetMap) {
+        *self.0.write().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(map));
+    }
+
+    /// The loaded map, if any.
+    pub fn get(&self) -> Option<Arc<TargetMap>> {
+        self.0.read().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+}
+
+/// The routes of this module (mounted by [`super::routes`]).
+pub fn routes() -> axum::Router<AppState> {
+    axum::Router::new()
+        .route("/api/target/calibration", put(load).get(loaded))
+        .route("/api/target", post(target))
+}
+
+#[derive(Debug, Serialize)]
+struct ErrorBody {
+    error: String,
+    kind: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    distance_mm: Option<f64>,
+}
+
+fn error(status: StatusCode, kind: &'static str, message: impl Into<String>) -> Response {
+    (
+        status,
+        Json(ErrorBody {
+            error: message.into(),
+            kind,
+            distance_mm: None,
+        }),
+    )
+        .into_response()
+}
+
+/// What is loaded.
+#[derive(Debug, Serialize)]
+struct Summary {
+    model: &'static str,
+    landmarks: usize,
+    stage2: bool,
+    pen_mm: [f64; 2],
+    touch_error_mm: f64,
+}
+
+fn summary(m: &TargetMap) -> Summary {
+    Summary {
+        model: m.model.name(),
+        landmarks: m.landmarks.len(),
+        stage2: m.stage2.is_some(),
+        pen_mm: m.pen,
+        touch_error_mm: m
+            .touch_errors
+            .stage2_mean
+            .unwrap_or(m.touch_errors.stage1_mean),
+    }
+}
+
+async fn load(_: RequireOperator, State(state): State<AppState>, body: Bytes) -> Response {
+    let Ok(text) = std::str::from_utf8(&body) else {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_calibration",
+            "the body is not UTF-8 text",
+        );
+    };
+    match map_from_json(text) {
+        Ok(map) => {
+            let s = summary(&map);
+            state.calibration.set(map);
+            tracing::info!(
+                model = s.model,
+                landmarks = s.landmarks,
+                "calibration loaded"
+            );
+            Json(s).into_response()
+        }
+        Err(e) => error(StatusCode::BAD_REQUEST, "bad_calibration", e.to_string()),
+    }
+}
+
+async fn loaded(_: RequireOperator, State(state): State<AppState>) -> Response {
+    match state.calibration.get() {
+        Some(m) => Json(summary(&m)).into_response(),
+        None => no_calibration(),
+    }
+}
+
+fn no_calibration() -> Response {
+    error(
+        StatusCode::CONFLICT,
+        "no_calibration",
+        "no calibration is loaded: PUT one to /api/target/calibration first",
+    )
+}
+
+/// The request body of `POST /api/target`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TargetBody {
+    uv: Option<[f64; 2]>,
+    depth: Option<f64>,
+    camera_point: Option<[f64; 3]>,
+    yaw: Option<f64>,
+    rotation: Option<[f64; 3]>,
+    hand_z: Option<f64>,
+    #[serde(default)]
+    stage1: bool,
+    #[serde(default)]
+    allow_extrapolation: bool,
+}
+
+fn request(b: &TargetBody) -> Result<TargetRequest, String> {
+    let aim = match (b.uv, b.depth, b.camera_point) {
+        (Some([u, v]), Some(depth), None) => Aim::Pixel { u, v, depth },
+        (None, None, Some([x, y, z])) => Aim::Camera { x, y, z },
+        _ => return Err("give \"uv\" with \"depth\", or \"camera_point\"".into()),
+    };
+    let orientation = match (b.yaw, b.rotation) {
+        (_, None) => HandOrientation::Yaw(b.yaw.unwrap_or(0.0)),
+        (None, Some(r)) => HandOrientation::Denso(r),
+        (Some(_), Some(_)) => return Err("give \"yaw\" or \"rotation\", not both".into()),
+    };
+    Ok(TargetRequest {
+        aim,
+        orientation,
+        hand_z: b.hand_z,
+        stages: if b.stage1 {
+            Stages::Stage1
+        } else {
+            Stages::Calibrated
+        },
+        allow_extrapolation: b.allow_extrapolation,
+    })
+}
+
+async fn target(_: RequireOperator, State(state): State<AppState>, body: Bytes) -> Response {
+    let body: TargetBody = match serde_json::from_slice(&body) {
+        Ok(b) => b,
+        Err(e) => return error(StatusCode::BAD_REQUEST, "bad_request", e.to_string()),
+    };
+    let req = match request(&body) {
+        Ok(r) => r,
+        Err(e) => return error(StatusCode::BAD_REQUEST, "bad_request", e),
+    };
+    let Some(map) = state.calibration.get() else {
+        return no_calibration();
+    };
+    match map.target(&req) {
+        Ok(t) => Json::<HandTarget>(t).into_response(),
+        Err(e @ TargetError::OutsideArea { distance_mm, .. }) => (
+            StatusCode::UNPROCESSABLE_ENTITY,
+            Json(ErrorBody {
+                error: e.to_string(),
+                kind: "outside_calibrated_area",
+                distance_mm: Some(distance_mm),
+            }),
+        )
+            .into_response(),
+        Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e.to_string()),
+    }
+}
