@@ -8,7 +8,7 @@ use std::ops::ControlFlow;
 
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
-use tabletcal::calibration::{FitSettings, Model, calibrate};
+use tabletcal::calibration::{Calibration, FitSettings, Model, calibrate};
 use tabletcal::dataset::{self, Dataset, Delta, ImagePoint, LandmarkRecord, PagePoint, Touch};
 use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
@@ -162,13 +162,16 @@ fn session(cell: &Cell, sim: &mut Sim) -> Dataset {
     }
 }
 
-fn fit(ds: &Dataset, seed: u64) -> TargetMap {
+fn fit_calibration(ds: &Dataset, seed: u64) -> Calibration {
     let s = FitSettings::fast(Model::HTM, seed);
-    let c = calibrate(&ds.problem(), &ds.intrinsics, &s, &mut |_| {
+    calibrate(&ds.problem(), &ds.intrinsics, &s, &mut |_| {
         ControlFlow::Continue(())
     })
-    .expect("the simulated session fits");
-    TargetMap::from_calibration(&c).unwrap()
+    .expect("the simulated session fits")
+}
+
+fn fit(ds: &Dataset, seed: u64) -> TargetMap {
+    TargetMap::from_calibration(&fit_calibration(ds, seed)).unwrap()
 }
 
 /// Mean touching error (mm) of `map` on `cell`: for a 7×5 grid of page points
@@ -316,7 +319,8 @@ fn rotate_camera(cell: &Cell, axis: nalgebra::Unit<nalgebra::Vector3<f64>>, deg:
 fn drift_check_names_what_moved_and_stays_quiet_otherwise() {
     use nalgebra::Vector3;
     let mut worst_quiet = (0.0f64, 0.0f64, 0.0f64);
-    for seed in 0..8u64 {
+    let mut weakest = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+    for seed in 0..16u64 {
         let mut sim = Sim::new(500 + seed);
         let cell = Cell::paper();
         let map = fit(&session(&cell, &mut sim), seed);
@@ -345,6 +349,7 @@ fn drift_check_names_what_moved_and_stays_quiet_otherwise() {
             r.verdict
         );
         let d = r.tablet_shift_mm;
+        weakest.0 = weakest.0.min(d[0].hypot(d[1]));
         assert!(
             (d[0] - a.cos()).hypot(d[1] - a.sin()) < 0.5,
             "seed {seed}: {d:?}"
@@ -355,6 +360,7 @@ fn drift_check_names_what_moved_and_stays_quiet_otherwise() {
             let bumped = rotate_camera(&cell, axis, 0.5);
             let r = drift_check(&map, &bumped, &mut sim);
             let c = r.camera.unwrap();
+            weakest.1 = weakest.1.min(c.tilt_deg.max(c.roll_deg.abs()));
             assert!(
                 c.moved && !r.tablet_moved && !r.tool_changed,
                 "seed {seed} {axis:?}: {:?}",
@@ -373,13 +379,361 @@ fn drift_check_names_what_moved_and_stays_quiet_otherwise() {
             r.verdict
         );
         let t = r.tool_change_mm;
+        weakest.2 = weakest.2.min(t[0].hypot(t[1]));
         assert!((t[0] - 0.6).hypot(t[1] + 0.8) < 0.45, "seed {seed}: {t:?}");
     }
     println!(
-        "drift check without drift, worst of 8 sessions: tablet {:.3} mm, tool {:.3} mm, camera {:.3}° (limits {:?})",
+        "drift check, 16 sessions: without drift at most tablet {:.3} mm, tool {:.3} mm, camera {:.3}°; \
+         with it at least tablet {:.3} mm (1 mm shift), camera {:.3}° (0.5° bump), tool {:.3} mm (1 mm bend); limits {:?}",
         worst_quiet.0,
         worst_quiet.1,
         worst_quiet.2,
+        weakest.0,
+        weakest.1,
+        weakest.2,
         Thresholds::default()
     );
+}
+
+/// A fresh scratch folder for one test.
+fn scratch(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("tabletcal-usage-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs the CLI in-process: (exit code, stdout).
+fn cli(args: &[&str]) -> (std::process::ExitCode, String) {
+    use clap::Parser;
+    let mut argv = vec!["tabletcal"];
+    argv.extend_from_slice(args);
+    let parsed = tabletcal::cli::Cli::try_parse_from(argv).expect("arguments parse");
+    let mut out = Vec::new();
+    let code = tabletcal::cli::run(parsed, &mut out);
+    (code, String::from_utf8(out).unwrap())
+}
+
+fn target_json(file: &std::path::Path, uv: &str, depth: &str, yaw: &str) -> serde_json::Value {
+    let (code, out) = cli(&[
+        "target",
+        file.to_str().unwrap(),
+        "--uv",
+        uv,
+        "--depth",
+        depth,
+        "--yaw",
+        yaw,
+        "--json",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    serde_json::from_str(&out).unwrap()
+}
+
+/// A calibration of the simulated paper cell saved as `tabletcal calibrate` would.
+fn saved_calibration(dir: &std::path::Path) -> (std::path::PathBuf, Calibration) {
+    let c = fit_calibration(&session(&Cell::paper(), &mut Sim::new(7)), 7);
+    let path = dir.join("calibration.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&c).unwrap()).unwrap();
+    (path, c)
+}
+
+/// Check points inside the landmarks: (u, v, depth, yaw) of page points seen
+/// by the simulated camera.
+fn check_points() -> Vec<(f64, f64, f64, f64)> {
+    let cell = Cell::paper();
+    [
+        (450.0, 180.0, 80.0),
+        (720.0, 350.0, 0.0),
+        (1000.0, 520.0, -75.0),
+        (600.0, 500.0, 33.3),
+    ]
+    .iter()
+    .map(|&(x, y, yaw)| {
+        let (u, v, z) = cell.image_of_page_point(x, y).unwrap();
+        (u, v, z, yaw)
+    })
+    .collect()
+}
+
+#[test]
+fn exported_transforms_give_the_same_targets_through_the_cli() {
+    let dir = scratch("export");
+    let (cal, _) = saved_calibration(&dir);
+    let out_dir = dir.join("out");
+    let (code, out) = cli(&[
+        "export",
+        cal.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--pen-z",
+        "150",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    for f in [
+        "transforms.json",
+        "hand_to_camera.yaml",
+        "hand_to_camera.txt",
+        "pen_tool.txt",
+    ] {
+        assert!(
+            out.contains(&format!("{}", out_dir.join(f).display())),
+            "{out}"
+        );
+    }
+    let exported = out_dir.join("transforms.json");
+    for (u, v, z, yaw) in check_points() {
+        let (uv, depth, yaw) = (format!("{u},{v}"), z.to_string(), yaw.to_string());
+        let a = target_json(&cal, &uv, &depth, &yaw);
+        let b = target_json(&exported, &uv, &depth, &yaw);
+        for k in ["x", "y"] {
+            let (a, b) = (a[k].as_f64().unwrap(), b[k].as_f64().unwrap());
+            assert!((a - b).abs() < 1e-9, "{k}: {a} vs {b}");
+        }
+        assert_eq!(a["stages"], 2);
+    }
+    // The JSON names every transform with its direction and its units.
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&exported).unwrap()).unwrap();
+    assert_eq!(j["units"]["length"], "mm");
+    let hc = &j["transforms"]["hand→camera"];
+    assert_eq!(
+        (hc["parent"].as_str(), hc["child"].as_str()),
+        (Some("hand"), Some("camera"))
+    );
+    assert_eq!(hc["not_observed"], serde_json::json!(["z"]));
+    assert!(j["transforms"]["base→tablet"]["matrix"].is_array());
+    assert_eq!(j["hand→pen_tip"]["z_mm"], 150.0);
+    let tool = std::fs::read_to_string(out_dir.join("pen_tool.txt")).unwrap();
+    assert!(
+        tool.contains("Z = 150.0000") && tool.contains("RX = 0"),
+        "{tool}"
+    );
+}
+
+#[test]
+fn the_ros_yaml_parses_as_ros_expects_and_round_trips() {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    use yaml_rust2::YamlLoader;
+    let dir = scratch("yaml");
+    let (cal, c) = saved_calibration(&dir);
+    let out_dir = dir.join("out");
+    let (code, _) = cli(&[
+        "export",
+        cal.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--parent-frame",
+        "J6",
+        "--child-frame",
+        "sr300_color_optical_frame",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    let text = std::fs::read_to_string(out_dir.join("hand_to_camera.yaml")).unwrap();
+    assert!(text.contains("ORDER x, y, z, w"), "{text}");
+    assert!(text.contains("static_transform_publisher --x"), "{text}");
+    let doc = &YamlLoader::load_from_str(&text).unwrap()[0];
+    assert_eq!(doc["header"]["frame_id"].as_str(), Some("J6"));
+    assert_eq!(
+        doc["child_frame_id"].as_str(),
+        Some("sr300_color_optical_frame")
+    );
+    let tr = &doc["transform"]["translation"];
+    let ro = &doc["transform"]["rotation"];
+    let f = |y: &yaml_rust2::Yaml| y.as_f64().unwrap_or_else(|| panic!("not a float: {y:?}"));
+    let (x, y, z) = (f(&tr["x"]), f(&tr["y"]), f(&tr["z"]));
+    let (qx, qy, qz, qw) = (f(&ro["x"]), f(&ro["y"]), f(&ro["z"]), f(&ro["w"]));
+    assert!(((qx * qx + qy * qy + qz * qz + qw * qw) - 1.0).abs() < 1e-12);
+    // Metres: the camera sits ~34 mm from the flange axis.
+    assert!((0.02..0.05).contains(&x.hypot(y)), "({x}, {y})");
+    // ROS's (x, y, z, w) read as nalgebra's Quaternion::new(w, i, j, k) is the
+    // camera's rotation in the hand: rebuilt, it gives the same targets.
+    let iso = Isometry3::from_parts(
+        Translation3::new(1000.0 * x, 1000.0 * y, 1000.0 * z),
+        UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)),
+    );
+    let map = TargetMap::from_calibration(&c).unwrap();
+    let rebuilt = TargetMap::from_parts(
+        map.model,
+        map.capture,
+        map.intrinsics,
+        iso,
+        map.pen,
+        map.base_to_tablet,
+        map.touch_shift,
+        map.stage2,
+        map.landmarks.clone(),
+        map.mm_per_css_px,
+        map.touch_errors,
+    )
+    .unwrap();
+    for (u, v, d, yaw) in check_points() {
+        let a = map.target(&TargetRequest::pixel(u, v, d, yaw)).unwrap();
+        let b = rebuilt.target(&TargetRequest::pixel(u, v, d, yaw)).unwrap();
+        assert!(
+            (a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9,
+            "{a:?} vs {b:?}"
+        );
+    }
+    // The 4×4 text is the same transform in mm.
+    let m = std::fs::read_to_string(out_dir.join("hand_to_camera.txt")).unwrap();
+    let rows: Vec<Vec<f64>> = m
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let h = iso.to_homogeneous();
+    for i in 0..4 {
+        for j in 0..4 {
+            assert!((rows[i][j] - h[(i, j)]).abs() < 1e-9, "[{i}][{j}]");
+        }
+    }
+}
+
+#[test]
+fn target_cli_refuses_points_outside_the_calibrated_area_and_bad_files() {
+    let dir = scratch("refuse");
+    let (cal, _) = saved_calibration(&dir);
+    let c = cal.to_str().unwrap();
+    // The image corner is far outside the 3×3 grid.
+    let (code, _) = cli(&["target", c, "--uv", "5,5", "--depth", "168"]);
+    assert_eq!(code, std::process::ExitCode::from(2));
+    let (code, out) = cli(&[
+        "target",
+        c,
+        "--uv",
+        "5,5",
+        "--depth",
+        "168",
+        "--allow-extrapolation",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    assert!(out.contains("WARNING: extrapolated"), "{out}");
+    let (code, out) = cli(&[
+        "target", c, "--uv", "338,244", "--depth", "169.2", "--yaw", "-45", "--hand-z", "120",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    assert!(
+        out.contains("RZ 225.000") && out.contains("Z 120.000"),
+        "{out}"
+    );
+    let broken = dir.join("broken.json");
+    std::fs::write(&broken, "{\"stage1\": {\"vector\": 3}}").unwrap();
+    let (code, _) = cli(&[
+        "target",
+        broken.to_str().unwrap(),
+        "--uv",
+        "338,244",
+        "--depth",
+        "169",
+    ]);
+    assert_eq!(code, std::process::ExitCode::from(2));
+    assert!(
+        tabletcal::usage::load_map(&broken)
+            .unwrap_err()
+            .to_string()
+            .contains("at ")
+    );
+}
+
+#[test]
+fn recalibrate_pen_and_drift_check_commands() {
+    let dir = scratch("recal");
+    let (cal, c) = saved_calibration(&dir);
+    let map = TargetMap::from_calibration(&c).unwrap();
+    let mut sim = Sim::new(77);
+    let swapped = swapped_pen(&Cell::paper());
+    let touches = pen_touches(&swapped, 3, &mut sim);
+    let obs = tabletcal::usage::file::Observations {
+        touches: touches.clone(),
+        image: vec![],
+    };
+    let tpath = dir.join("touches.json");
+    std::fs::write(&tpath, serde_json::to_string_pretty(&obs).unwrap()).unwrap();
+    let new = dir.join("new.json");
+    let (code, out) = cli(&[
+        "recalibrate-pen",
+        cal.to_str().unwrap(),
+        tpath.to_str().unwrap(),
+        "--out",
+        new.to_str().unwrap(),
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    assert!(out.contains("new pen tip in the hand frame"), "{out}");
+    let (fit, _) = refit_pen(&map, &touches).unwrap();
+    let loaded = tabletcal::usage::load_map(&new).unwrap();
+    assert!((loaded.pen[0] - fit.pen[0]).abs() < 1e-9 && (loaded.pen[1] - fit.pen[1]).abs() < 1e-9);
+    assert!(touching_error(&swapped, &loaded) < 0.6);
+    // Too few touches is bad input.
+    let one = tabletcal::usage::file::Observations {
+        touches: touches[..1].to_vec(),
+        image: vec![],
+    };
+    std::fs::write(&tpath, serde_json::to_string(&one).unwrap()).unwrap();
+    let (code, _) = cli(&[
+        "recalibrate-pen",
+        cal.to_str().unwrap(),
+        tpath.to_str().unwrap(),
+        "--out",
+        new.to_str().unwrap(),
+    ]);
+    assert_eq!(code, std::process::ExitCode::from(2));
+
+    // Drift check: plan, then evaluate on a tablet pushed by 1 mm.
+    let (code, out) = cli(&["drift-check", cal.to_str().unwrap(), "--json"]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS);
+    let plan: Vec<drift::PlannedTouch> = serde_json::from_str(&out).unwrap();
+    let want = drift::plan(&map, 3);
+    assert_eq!(plan.len(), 3);
+    for (a, b) in plan.iter().zip(&want) {
+        assert_eq!((a.id, a.yaw_deg), (b.id, b.yaw_deg));
+        assert!(
+            (a.hand_xy[0] - b.hand_xy[0]).abs() < 1e-9
+                && (a.hand_xy[1] - b.hand_xy[1]).abs() < 1e-9
+        );
+    }
+    let mut pushed = Cell::paper();
+    pushed.base_to_tablet.y += 1.0;
+    for (cell, want) in [
+        (Cell::paper(), std::process::ExitCode::SUCCESS),
+        (pushed, std::process::ExitCode::from(3)),
+    ] {
+        let touches: Vec<PenTouch> = plan
+            .iter()
+            .map(|p| {
+                let l = cell.layout.get(p.id).unwrap();
+                let (hand, delta) = sim.robot_touch(&cell, p.hand_xy, p.yaw_deg, [l.x, l.y]);
+                drift::planned_touch(p, hand, delta)
+            })
+            .collect();
+        let image = cell
+            .layout
+            .landmarks
+            .iter()
+            .map(|l| {
+                let (u, v, depth) = sim.sighting(&cell, l.x, l.y);
+                Sighting {
+                    id: l.id,
+                    u,
+                    v,
+                    depth,
+                }
+            })
+            .collect::<Vec<_>>();
+        let opath = dir.join("drift.json");
+        let o = tabletcal::usage::file::Observations { touches, image };
+        std::fs::write(&opath, serde_json::to_string(&o).unwrap()).unwrap();
+        let (code, out) = cli(&[
+            "drift-check",
+            cal.to_str().unwrap(),
+            "--observations",
+            opath.to_str().unwrap(),
+        ]);
+        assert_eq!(code, want, "{out}");
+        if want != std::process::ExitCode::SUCCESS {
+            assert!(out.contains("tablet moved"), "{out}");
+        } else {
+            assert!(out.contains("calibration holds"), "{out}");
+        }
+    }
 }

@@ -17,7 +17,11 @@
 //! touches at yaws 180° apart determine them, a third adds a check), and what
 //! the image shift s_m = x^bi_new − x^bi_old does not explain by d is the
 //! camera's: its mean over the landmarks, divided by the depth, is a tilt, its
-//! rotation about the landmarks' centroid a roll about the optical axis.
+//! rotation about the landmarks' centroid a roll about the optical axis. When
+//! the camera has not moved, the image shift is the tablet's shift, measured
+//! far more precisely than by the touches (whose misses also carry the
+//! calibration's own touching error, ≈ 0.2–0.3 mm), and the tool change is
+//! re-fitted with it.
 //! Limitation: a *rotation* of the tablet in its plane reads as a camera roll
 //! plus a shift (two or three touches cannot resolve it); the verdict says so.
 //! Pure.
@@ -41,14 +45,16 @@ pub struct Thresholds {
 }
 
 impl Default for Thresholds {
-    /// 0.5 mm, 0.5 mm, 0.2°: a 0.2° camera tilt moves the tip by about 0.6 mm
-    /// at the paper's 170 mm depth, comparable to the other two; each is
-    /// several times the check's own noise on the simulated paper cell.
+    /// 0.5 mm, 0.5 mm, 0.25° (a 0.25° tilt moves the tip by about 0.75 mm at the
+    /// paper's 170 mm depth). The camera's tilt is read against the touches,
+    /// whose misses carry the calibration's own touching error, hence the
+    /// wider margin; on the simulated paper cell the check's worst readings
+    /// without drift are listed in the usage tests.
     fn default() -> Self {
         Thresholds {
             tablet_mm: 0.5,
             tool_mm: 0.5,
-            camera_deg: 0.2,
+            camera_deg: 0.25,
         }
     }
 }
@@ -84,6 +90,9 @@ pub struct PlannedTouch {
 pub struct CameraDrift {
     /// Landmarks compared.
     pub landmarks: usize,
+    /// Mean shift of the landmarks in the fresh image against the
+    /// calibration's, base mm (a tablet shift, a camera tilt, or both).
+    pub image_shift_mm: [f64; 2],
     /// Mean image shift of the landmarks (base mm) not explained by the
     /// tablet's shift.
     pub shift_mm: [f64; 2],
@@ -244,18 +253,36 @@ pub fn check(
     } else {
         0.0
     };
-    let d = [x[0], x[1]];
-    let dp = [x[2], x[3]];
-    let norm = |v: [f64; 2]| v[0].hypot(v[1]);
-    let tablet_moved = norm(d) > thresholds.tablet_mm;
-    let tool_changed = norm(dp) > thresholds.tool_mm;
-
+    let mut d = [x[0], x[1]];
+    let mut dp = [x[2], x[3]];
     let camera = if image.is_empty() {
         None
     } else {
         Some(camera_drift(map, image, d, thresholds)?)
     };
     let camera_moved = camera.is_some_and(|c| c.moved);
+    if let Some(c) = camera.filter(|c| !c.moved) {
+        // The camera agrees with the touches, so the image's shift is the
+        // tablet's, measured far more precisely (every landmark, no touch
+        // noise, none of the calibration's own touching error); the tool
+        // change is then re-fitted with that shift fixed: B·δp = d − e.
+        d = c.image_shift_mm;
+        let (mut btb, mut btr) = (nalgebra::Matrix2::zeros(), nalgebra::Vector2::zeros());
+        for (m, p) in prep.iter().enumerate() {
+            let b =
+                nalgebra::Matrix2::new(p.block[0][0], p.block[0][1], p.block[1][0], p.block[1][1]);
+            let r = nalgebra::Vector2::new(d[0] - e[2 * m], d[1] - e[2 * m + 1]);
+            btb += b.transpose() * b;
+            btr += b.transpose() * r;
+        }
+        if let Some(inv) = btb.try_inverse() {
+            let v = inv * btr;
+            dp = [v.x, v.y];
+        }
+    }
+    let norm = |v: [f64; 2]| v[0].hypot(v[1]);
+    let tablet_moved = norm(d) > thresholds.tablet_mm;
+    let tool_changed = norm(dp) > thresholds.tool_mm;
     let mut verdict = Vec::new();
     if tablet_moved {
         verdict.push(format!(
@@ -368,8 +395,10 @@ fn camera_drift(
         0.0
     };
     let tilt_deg = (mean[0].hypot(mean[1]) / depth).atan().to_degrees();
+    let raw = [mean[0] + tablet_shift[0], mean[1] + tablet_shift[1]];
     Ok(CameraDrift {
         landmarks: old.len(),
+        image_shift_mm: raw,
         shift_mm: mean,
         tilt_deg,
         roll_deg,

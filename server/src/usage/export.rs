@@ -429,11 +429,29 @@ pub fn ros_static_transform_yaml(
         t.x, t.y, t.z, t.x, t.y, t.z
     ));
     out.push_str(&matrix_text(&iso, "#   "));
+    let f = yaml_float;
     out.push_str(&format!(
-        "header:\n  frame_id: {p}\nchild_frame_id: {c}\ntransform:\n  translation:\n    x: {:?}\n    y: {:?}\n    z: {:?}\n  rotation:\n    x: {qx:?}\n    y: {qy:?}\n    z: {qz:?}\n    w: {qw:?}\n",
-        t.x, t.y, t.z
+        "header:\n  frame_id: {p}\nchild_frame_id: {c}\ntransform:\n  translation:\n    x: {}\n    y: {}\n    z: {}\n  rotation:\n    x: {}\n    y: {}\n    z: {}\n    w: {}\n",
+        f(t.x),
+        f(t.y),
+        f(t.z),
+        f(qx),
+        f(qy),
+        f(qz),
+        f(qw)
     ));
     out
+}
+
+/// A float as YAML 1.1 and 1.2 both read it: shortest round-trip digits, no
+/// exponent (YAML 1.1 wants a dot in `1.0e-7`), always with a decimal point.
+pub fn yaml_float(v: f64) -> String {
+    let s = format!("{v}");
+    if s.contains('.') || !v.is_finite() {
+        s
+    } else {
+        s + ".0"
+    }
 }
 
 /// A transform's 4×4 (row-major, mm), one row per line, each line prefixed.
@@ -535,7 +553,10 @@ mod tests {
         );
         assert!(y.contains("ORDER x, y, z, w"), "{y}");
         let x = m.hand_to_camera.translation.vector.x / 1000.0;
-        assert!(y.contains(&format!("    x: {x:?}\n")), "{y}");
+        assert!(y.contains(&format!("    x: {x}\n")), "{y}");
+        assert_eq!(yaml_float(0.0), "0.0");
+        assert_eq!(yaml_float(1e-7), "0.0000001");
+        assert_eq!(yaml_float(-2.5), "-2.5");
         let t = denso_tool_text(&m, 150.0);
         assert!(
             t.contains(&format!("X = {:.4}", m.pen[0])) && t.contains("Z = 150.0000"),
