@@ -737,3 +737,124 @@ fn recalibrate_pen_and_drift_check_commands() {
         }
     }
 }
+
+#[tokio::test]
+async fn the_target_endpoint_answers_operators_and_refuses_outside_the_area() {
+    use harness::daemon::TestDaemon;
+    use harness::within;
+    use reqwest::StatusCode;
+    use serde_json::json;
+    use std::time::Duration;
+    use tabletcal::daemon::Config;
+    use tabletcal::http::{Access, Tokens};
+
+    let c = fit_calibration(&session(&Cell::paper(), &mut Sim::new(9)), 9);
+    let map = TargetMap::from_calibration(&c).unwrap();
+    let d = TestDaemon::start(Config {
+        access: Access::Tokens(Tokens::new("op-token", "tab-token")),
+        ..Config::default()
+    })
+    .await
+    .unwrap();
+    let client = reqwest::Client::new();
+    let t = Duration::from_secs(10);
+    let post = |body: serde_json::Value, token: &'static str| {
+        client
+            .post(d.http("/api/target"))
+            .bearer_auth(token)
+            .json(&body)
+            .send()
+    };
+    let (u, v, z) = Cell::paper().image_of_page_point(720.0, 350.0).unwrap();
+    let inside = json!({"uv": [u, v], "depth": z, "yaw": 30.0, "hand_z": 120.0});
+
+    // Nothing loaded yet.
+    let res = within(t, "target before loading", post(inside.clone(), "op-token"))
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::CONFLICT);
+    // Loading and aiming need the operator's token.
+    let text = serde_json::to_string(&c).unwrap();
+    let put = |token: &'static str, body: String| {
+        client
+            .put(d.http("/api/target/calibration"))
+            .bearer_auth(token)
+            .body(body)
+            .send()
+    };
+    let res = within(
+        t,
+        "load with a tablet token",
+        put("tab-token", text.clone()),
+    )
+    .await
+    .unwrap();
+    assert_eq!(res.status(), StatusCode::FORBIDDEN);
+    let res = within(
+        t,
+        "load a broken file",
+        put("op-token", "{\"stage1\": 1}".into()),
+    )
+    .await
+    .unwrap();
+    assert_eq!(res.status(), StatusCode::BAD_REQUEST);
+    let err: serde_json::Value = res.json().await.unwrap();
+    assert!(err["error"].as_str().unwrap().contains("stage1"), "{err}");
+    let res = within(t, "load", put("op-token", text)).await.unwrap();
+    assert_eq!(res.status(), StatusCode::OK, "{:?}", res.text().await);
+    let res = within(
+        t,
+        "target with a tablet token",
+        post(inside.clone(), "tab-token"),
+    )
+    .await
+    .unwrap();
+    assert_eq!(res.status(), StatusCode::FORBIDDEN);
+
+    // Inside: the library's answer.
+    let res = within(t, "target", post(inside, "op-token")).await.unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+    let got: serde_json::Value = res.json().await.unwrap();
+    let mut req = TargetRequest::pixel(u, v, z, 30.0);
+    req.hand_z = Some(120.0);
+    let want = map.target(&req).unwrap();
+    assert!((got["x"].as_f64().unwrap() - want.x).abs() < 1e-9, "{got}");
+    assert!((got["y"].as_f64().unwrap() - want.y).abs() < 1e-9, "{got}");
+    assert_eq!(got["pose"]["z"], 120.0);
+    assert!(got["uncertainty"]["touch_error_mm"].as_f64().unwrap() > 0.0);
+
+    // Outside: refused with a clear error unless extrapolation is allowed.
+    let outside = json!({"uv": [5.0, 5.0], "depth": 168.0});
+    let res = within(t, "target outside", post(outside, "op-token"))
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let err: serde_json::Value = res.json().await.unwrap();
+    assert_eq!(err["kind"], "outside_calibrated_area");
+    assert!(
+        err["error"]
+            .as_str()
+            .unwrap()
+            .contains("outside the calibrated tablet area"),
+        "{err}"
+    );
+    assert!(err["distance_mm"].as_f64().unwrap() > 10.0);
+    let allowed = json!({"uv": [5.0, 5.0], "depth": 168.0, "allow_extrapolation": true});
+    let res = within(t, "target extrapolated", post(allowed, "op-token"))
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+    let got: serde_json::Value = res.json().await.unwrap();
+    assert_eq!(got["extrapolated"], true);
+    // Malformed requests name what is wrong.
+    let res = within(
+        t,
+        "bad request",
+        post(json!({"uv": [1.0, 2.0]}), "op-token"),
+    )
+    .await
+    .unwrap();
+    assert_eq!(res.status(), StatusCode::BAD_REQUEST);
+    let err: serde_json::Value = res.json().await.unwrap();
+    assert!(err["error"].as_str().unwrap().contains("depth"), "{err}");
+}
