@@ -1,6 +1,7 @@
-//! Reading a calibration for use: either the engine's [`Calibration`] as
-//! `tabletcal calibrate` saves it (also when wrapped in an object under
-//! `"calibration"`), or a named-transform export ([`TransformsFile`]). Errors
+//! Reading a calibration for use: the engine's [`Calibration`] (as the console
+//! saves it, or wrapped under `"calibration"`), the output of `tabletcal
+//! calibrate --json` (`"runs"`: one per seed; the best is used), or a
+//! named-transform export ([`TransformsFile`]). Errors
 //! name the JSON path of what is wrong.
 
 use std::path::Path;
@@ -52,6 +53,21 @@ pub fn map_from_json(text: &str) -> Result<TargetMap, LoadError> {
     if v.get("stage1").is_some() {
         return Ok(TargetMap::from_calibration(&calibration(v, "$")?)?);
     }
+    if let Some(runs) = v.get("runs").and_then(|r| r.as_array()) {
+        // `tabletcal calibrate --json`: one calibration per seed; use the best.
+        let mut best: Option<Calibration> = None;
+        for (i, r) in runs.iter().enumerate() {
+            let c = calibration(r.clone(), &format!("runs[{i}]"))?;
+            if best
+                .as_ref()
+                .is_none_or(|b| c.final_score().total < b.final_score().total)
+            {
+                best = Some(c);
+            }
+        }
+        let best = best.ok_or_else(|| LoadError::Format("\"runs\" is empty".into()))?;
+        return Ok(TargetMap::from_calibration(&best)?);
+    }
     if let Some(inner) = v.get("calibration").filter(|c| c.get("stage1").is_some()) {
         return Ok(TargetMap::from_calibration(&calibration(
             inner.clone(),
@@ -97,4 +113,52 @@ pub fn load_observations(path: &Path) -> Result<Observations, LoadError> {
         let path = e.path().to_string();
         LoadError::Format(format!("at {path}: {}", e.into_inner()))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::ops::ControlFlow;
+
+    use super::*;
+    use crate::calibration::{FitSettings, Model, calibrate};
+    use crate::dataset::Dataset;
+    use crate::usage::TargetRequest;
+
+    #[test]
+    fn every_calibration_shape_loads_and_gives_the_same_targets() {
+        let ds = Dataset::from_json(include_str!("../../../fixtures/sato2023.json")).unwrap();
+        let fit = |seed| {
+            let mut s = FitSettings::fast(Model::HTM, seed);
+            s.bounds = ds.stage1_bounds(crate::calibration::ModelKind::Htm, false);
+            calibrate(&ds.problem(), &ds.intrinsics, &s, &mut |_| {
+                ControlFlow::Continue(())
+            })
+            .unwrap()
+        };
+        let (a, b) = (fit(1), fit(2));
+        let best = if a.final_score().total <= b.final_score().total {
+            &a
+        } else {
+            &b
+        };
+        let want = TargetMap::from_calibration(best).unwrap();
+        let req = TargetRequest::pixel(338.0, 244.0, 169.2, 10.0);
+        let t0 = want.target(&req).unwrap();
+        let texts = [
+            serde_json::to_string(best).unwrap(),
+            serde_json::json!({ "calibration": best }).to_string(),
+            serde_json::json!({ "dataset": "x", "model": "htm", "runs": [&a, &b] }).to_string(),
+            TransformsFile::from_map(&want, None, None).to_json(),
+        ];
+        for text in texts {
+            let t = map_from_json(&text).unwrap().target(&req).unwrap();
+            assert!((t.x - t0.x).abs() < 1e-9 && (t.y - t0.y).abs() < 1e-9);
+        }
+        let e = map_from_json("{\"runs\": [{\"stage1\": 2}]}")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("runs[0]"), "{e}");
+        let e = map_from_json("[1, 2]").unwrap_err().to_string();
+        assert!(e.contains("neither a calibration"), "{e}");
+    }
 }
