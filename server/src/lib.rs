@@ -8,6 +8,8 @@
 //! - [`dataset`]: the versioned dataset file format and its validation.
 //! - [`robot`]: the `Robot` trait, the b-CAP client (connection, client,
 //!   actor) and the motion guard.
+//! - [`camera`]: RGB-D frames and their sources (files, simulated, RealSense).
+//! - [`vision`]: landmark blobs → (u, v, depth) per landmark id, pure.
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
@@ -19,6 +21,7 @@
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
 pub mod calibration;
+pub mod camera;
 pub mod cli;
 pub mod daemon;
 pub mod dataset;
@@ -27,3 +30,4 @@ pub mod http;
 pub mod robot;
 pub mod sim;
 pub mod tablet;
+pub mod vision;

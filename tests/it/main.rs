@@ -11,3 +11,5 @@ mod bcap;
 mod tablet;
 // The real tablet page in headless Chromium (DevTools protocol).
 mod browser;
+// Camera frames, the simulated camera and landmark detection.
+mod vision;
