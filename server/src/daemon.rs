@@ -4,12 +4,14 @@
 //! without tokens.
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 
 use protocol::layout::{Layout, Screen};
 use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
+use crate::devices::Devices;
 use crate::http::{self, Access, AppState, Limits};
 use crate::tablet::{HubError, TabletHub};
 
@@ -28,6 +30,9 @@ pub struct Config {
     pub access: Access,
     /// Size and connection limits.
     pub limits: Limits,
+    /// Where sessions are kept (one directory each); `None` → the console
+    /// refuses to record ("no data directory").
+    pub data_dir: Option<PathBuf>,
 }
 
 impl Default for Config {
@@ -41,6 +46,7 @@ impl Default for Config {
             input: InputFilter::PEN_ONLY,
             access: Access::Open,
             limits: Limits::default(),
+            data_dir: None,
         }
     }
 }
@@ -72,6 +78,19 @@ impl Daemon {
     /// # Errors
     /// [`DaemonError::Config`] for a layout with duplicate ids.
     pub fn new(config: Config, shutdown: CancellationToken) -> Result<Self, DaemonError> {
+        Self::with_devices(config, Devices::none(), shutdown)
+    }
+
+    /// Builds the daemon's state driving `devices` (robot, camera, guard box);
+    /// `shutdown` ends [`Daemon::serve`].
+    ///
+    /// # Errors
+    /// [`DaemonError::Config`] for a layout with duplicate ids.
+    pub fn with_devices(
+        config: Config,
+        devices: Devices,
+        shutdown: CancellationToken,
+    ) -> Result<Self, DaemonError> {
         let hub = TabletHub::new(
             config.layout,
             config.screen,
@@ -79,7 +98,7 @@ impl Daemon {
             config.input,
         )?;
         Ok(Self {
-            state: AppState::new(hub, config.access, config.limits, shutdown),
+            state: AppState::new(hub, config.access, config.limits, shutdown).with_devices(devices),
         })
     }
 

@@ -16,6 +16,8 @@
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
+//! - [`devices`]: the robot, camera, simulated operator and motion-guard box the
+//!   daemon is given.
 //!
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
@@ -25,6 +27,7 @@ pub mod camera;
 pub mod cli;
 pub mod daemon;
 pub mod dataset;
+pub mod devices;
 pub mod geometry;
 pub mod http;
 pub mod robot;

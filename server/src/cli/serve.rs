@@ -162,6 +162,7 @@ impl Args {
                 max_tablets: self.max_tablets,
                 ..Limits::default()
             },
+            data_dir: None,
         })
     }
 }

@@ -20,6 +20,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tower_http::limit::RequestBodyLimitLayer;
 
+use crate::devices::Devices;
 use crate::tablet::{HubStatus, TabletHub};
 pub use auth::{Access, RequireOperator, Role, Tokens};
 
@@ -55,6 +56,8 @@ pub struct AppState {
     pub limits: Limits,
     /// Cancelled when the daemon shuts down: WebSocket sessions close then.
     pub shutdown: CancellationToken,
+    /// The robot, camera and guard box (none of them by default).
+    pub devices: Devices,
     tablet_slots: Arc<Semaphore>,
 }
 
@@ -71,8 +74,15 @@ impl AppState {
             access: Arc::new(access),
             limits,
             shutdown,
+            devices: Devices::none(),
             tablet_slots: Arc::new(Semaphore::new(limits.max_tablets)),
         }
+    }
+
+    /// The same state driving `devices`.
+    pub fn with_devices(mut self, devices: Devices) -> Self {
+        self.devices = devices;
+        self
     }
 }
 

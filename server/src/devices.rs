@@ -1,0 +1,92 @@
+//! The devices the daemon drives, as one value handed to it at start: the arm,
+//! the camera, (in the simulated cell only) a simulated operator, and the
+//! motion guard's workspace box and speed cap for every autonomous move.
+//!
+//! This is the contract between the daemon (console, check) and whoever builds
+//! the cell: `tabletcal serve` from its flags, `serve --simulate` from the
+//! simulated cell, and the tests. It owns no tasks and no sockets.
+
+use std::fmt;
+use std::sync::{Arc, Mutex};
+
+use crate::camera::FrameSource;
+use crate::robot::{BoxFuture, Robot, Speed, Workspace};
+
+/// A camera shared by the daemon's handlers; capture blocks, so call it from
+/// `tokio::task::spawn_blocking`.
+pub type SharedCamera = Arc<Mutex<Box<dyn FrameSource>>>;
+
+/// Everything the daemon may move or read. Cheap to clone.
+#[derive(Clone)]
+pub struct Devices {
+    /// The arm; `None` → the console says "robot not connected".
+    pub robot: Option<Arc<dyn Robot>>,
+    /// The hand camera; `None` → the console says "camera not connected".
+    pub camera: Option<SharedCamera>,
+    /// Only in the simulated cell: someone who jogs the arm to a landmark.
+    pub operator: Option<Arc<dyn SimOperator>>,
+    /// The box (robot base frame, mm) every autonomous target must lie in:
+    /// the space above the tablet. Autonomous moves go through a
+    /// [`crate::robot::MotionGuard`] with this box.
+    pub workspace: Workspace,
+    /// The speed cap of every autonomous move.
+    pub max_speed: Speed,
+}
+
+/// A workspace that contains no point (min > max): with it the motion guard
+/// refuses every autonomous move. The default until a box is configured.
+pub const NO_WORKSPACE: Workspace = Workspace {
+    min: [f64::INFINITY; 3],
+    max: [f64::NEG_INFINITY; 3],
+};
+
+impl Devices {
+    /// No robot, no camera, no operator; a workspace that refuses every move
+    /// and a 10 % speed cap.
+    pub fn none() -> Self {
+        Self {
+            robot: None,
+            camera: None,
+            operator: None,
+            workspace: NO_WORKSPACE,
+            max_speed: Speed::percent(10.0).expect("10 % is a valid speed"),
+        }
+    }
+}
+
+impl Default for Devices {
+    fn default() -> Self {
+        Self::none()
+    }
+}
+
+impl fmt::Debug for Devices {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let camera = self.camera.as_ref().map(|c| match c.lock() {
+            Ok(source) => source.describe(),
+            Err(_) => "camera (lock poisoned)".to_owned(),
+        });
+        f.debug_struct("Devices")
+            .field("robot", &self.robot)
+            .field("camera", &camera)
+            .field("operator", &self.operator)
+            .field("workspace", &self.workspace)
+            .field("max_speed", &self.max_speed)
+            .finish()
+    }
+}
+
+/// The simulated person with a teach pendant (simulated cell only).
+pub trait SimOperator: Send + Sync + fmt::Debug {
+    /// Jogs the simulated arm so the pen rests on landmark `landmark_id` with
+    /// a human-like error, at hand yaw `phi_deg` (the paper's φ; DENSO
+    /// RZ = 180 − φ), as a person with a teach pendant would. Returns when the
+    /// arm has stopped; `Err` is a sentence for the operator.
+    fn jog_to(&self, landmark_id: u32, phi_deg: f64) -> BoxFuture<'_, Result<(), String>>;
+}
+
+/// The hand yaw φ (degrees) used for the `index`-th landmark (0-based) by
+/// default: φ_m = 90 − 22.5·m, as in the paper.
+pub fn default_phi_deg(index: usize) -> f64 {
+    90.0 - 22.5 * index as f64
+}
