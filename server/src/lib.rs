@@ -16,6 +16,8 @@
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
+//! - [`session`]: durable sessions (one directory each, fsynced log, export).
+//! - [`check`]: the touch-error check (plan, guarded motion, report).
 //! - [`devices`]: the robot, camera, simulated operator and motion-guard box the
 //!   daemon is given.
 //!
@@ -24,6 +26,7 @@
 
 pub mod calibration;
 pub mod camera;
+pub mod check;
 pub mod cli;
 pub mod daemon;
 pub mod dataset;
@@ -31,6 +34,7 @@ pub mod devices;
 pub mod geometry;
 pub mod http;
 pub mod robot;
+pub mod session;
 pub mod sim;
 pub mod tablet;
 pub mod vision;

@@ -1,0 +1,701 @@
+//! Durable calibration sessions: one directory per session under the data
+//! directory, holding
+//!
+//! | file | content |
+//! |---|---|
+//! | `session.json` | [`SessionInfo`]: id, label, creation time, layout and screen |
+//! | `log.jsonl` | every [`Entry`] (captures, touches, calibrations, check trials), one JSON line each, fsynced before it is acknowledged ([`log`]) |
+//! | `captures/NNN/` | each capture's frame in the `camera::file` layout (`colour.png`, `depth.png`, `camera.json`) plus `overlay.png` |
+//! | `calibration-NNN.json` | each fitted [`Calibration`] |
+//! | `dataset.json` | the export: the `dataset` format `tabletcal calibrate` reads |
+//!
+//! Nothing is overwritten or deleted: a redo of a landmark appends a new touch
+//! that supersedes the earlier one (the history stays in the log), a new
+//! capture supersedes the earlier capture. A restarted daemon replays the log
+//! and resumes where it stopped. The export is a pure function of the current
+//! samples, so the same samples always give the same bytes.
+//!
+//! Blocking file I/O and no tasks: the console calls it from blocking threads.
+
+pub mod log;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use protocol::layout::{Layout, Screen};
+use protocol::tablet::Delta;
+use serde::{Deserialize, Serialize};
+
+use crate::calibration::Calibration;
+use crate::calibration::model::ModelKind;
+use crate::camera::Frame;
+use crate::check::{CheckSettings, Trial};
+use crate::dataset::{self, Dataset, ImagePoint, LandmarkRecord, PagePoint};
+use crate::geometry::{DensoPose, Intrinsics};
+pub use log::{Log, LogError};
+
+/// Name of the session description file.
+pub const INFO_FILE: &str = "session.json";
+/// Name of the session log.
+pub const LOG_FILE: &str = "log.jsonl";
+/// Name of the exported dataset.
+pub const DATASET_FILE: &str = "dataset.json";
+
+/// What a session is: fixed when it is created.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionInfo {
+    /// The directory name: `001`, `002`, …
+    pub id: String,
+    /// The operator's name for it, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
+    /// When it was created, ms since the Unix epoch.
+    pub created_at_unix_ms: u64,
+    /// The landmarks the tablet shows.
+    pub layout: Layout,
+    /// The tablet screen (Δ in mm, px ↔ mm).
+    pub screen: Screen,
+}
+
+/// One landmark as the capture saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SeenLandmark {
+    /// The landmark id.
+    pub id: u32,
+    /// Blob centre column, px.
+    pub u: f64,
+    /// Blob centre row, px.
+    pub v: f64,
+    /// Depth at the centre, mm.
+    pub depth_mm: f64,
+    /// Blob quality.
+    pub blob: dataset::BlobQuality,
+}
+
+/// A capture: the frame (saved beside the log), the hand pose read from the
+/// robot and what the detector found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureRecord {
+    /// 1, 2, … in the session.
+    pub n: u32,
+    /// The folder with the frame files, relative to the session directory.
+    pub dir: String,
+    /// The hand pose when the frame was taken, read from the controller.
+    pub capture_pose: DensoPose,
+    /// The camera's intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Every landmark found, in layout order.
+    pub landmarks: Vec<SeenLandmark>,
+    /// What the detector could not do, in words (empty: the capture is usable).
+    pub problems: Vec<String>,
+    /// RMS blob-to-grid distance, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_residual_px: Option<f64>,
+    /// When the frame was taken, ms since the Unix epoch.
+    pub captured_at_unix_ms: u64,
+}
+
+impl CaptureRecord {
+    /// True if every landmark was found (the capture can be used).
+    pub fn is_usable(&self) -> bool {
+        self.problems.is_empty()
+    }
+
+    /// The observation of landmark `id`.
+    pub fn get(&self, id: u32) -> Option<&SeenLandmark> {
+        self.landmarks.iter().find(|l| l.id == id)
+    }
+}
+
+/// A recorded touch: the hand pose read from the robot while the pen rested
+/// on the landmark, and the tablet's Δ.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TouchRecord {
+    /// 1, 2, … in the session (redos get new numbers).
+    pub n: u32,
+    /// The landmark touched.
+    pub landmark_id: u32,
+    /// The hand yaw the operator was asked to use, degrees (the paper's φ).
+    pub phi_deg: f64,
+    /// The hand pose read from the controller.
+    pub hand: DensoPose,
+    /// Δ = contact − landmark, CSS px and mm.
+    pub delta: Delta,
+    /// The tablet connection and contact sequence number the Δ came from.
+    pub tablet_id: u64,
+    /// The page's sequence number of the contact.
+    pub touch_seq: u64,
+    /// When it was recorded, ms since the Unix epoch.
+    pub recorded_at_unix_ms: u64,
+}
+
+/// A fitted calibration kept in the session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationRecord {
+    /// 1, 2, … in the session.
+    pub n: u32,
+    /// The file with the whole [`Calibration`], relative to the session directory.
+    pub file: String,
+    /// The stage-1 model.
+    pub model: ModelKind,
+    /// Whether stage 2 ran.
+    pub stage2: bool,
+    /// The final fitness (F² or F¹), mm.
+    pub final_total_mm: f64,
+    /// The landmarks it was fitted on.
+    pub landmarks: Vec<u32>,
+}
+
+/// The start of a touch-error check.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckStart {
+    /// 1, 2, … in the session.
+    pub check_no: u32,
+    /// The calibration checked.
+    pub calibration_n: u32,
+    /// How it runs.
+    pub settings: CheckSettings,
+    /// When it started, ms since the Unix epoch.
+    pub started_at_unix_ms: u64,
+}
+
+/// One line of the session log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Entry {
+    /// A capture (redo: a later capture supersedes it).
+    Capture(CaptureRecord),
+    /// A touch (redo: a later touch of the same landmark supersedes it).
+    Touch(TouchRecord),
+    /// A fitted calibration.
+    Calibration(CalibrationRecord),
+    /// A check began.
+    CheckStart(CheckStart),
+    /// One check trial, whatever its outcome.
+    CheckTrial(Trial),
+}
+
+/// Why a session operation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// A file could not be read or written.
+    #[error(transparent)]
+    Log(#[from] LogError),
+    /// A file is not what it should be.
+    #[error("{}: {message}", path.display())]
+    Bad {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// There is no session with this id.
+    #[error("there is no session {0:?}")]
+    NoSuchSession(String),
+    /// The session cannot be exported yet.
+    #[error("cannot export yet: {0}")]
+    NotReady(String),
+    /// The frame files could not be written.
+    #[error("cannot save the frame: {0}")]
+    Frame(String),
+}
+
+/// The data directory: one subdirectory per session.
+#[derive(Debug, Clone)]
+pub struct SessionStore {
+    root: PathBuf,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SessionError + '_ {
+    move |source| {
+        SessionError::Log(LogError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+}
+
+/// A session id is what [`SessionStore::create`] makes: digits only (so no
+/// path tricks reach the file system).
+pub fn is_valid_id(id: &str) -> bool {
+    !id.is_empty() && id.len() <= 12 && id.bytes().all(|b| b.is_ascii_digit())
+}
+
+impl SessionStore {
+    /// Opens (creating it if needed) the data directory `root`.
+    ///
+    /// # Errors
+    /// [`SessionError::Log`] when it cannot be created.
+    pub fn open(root: &Path) -> Result<Self, SessionError> {
+        std::fs::create_dir_all(root).map_err(io(root))?;
+        Ok(Self {
+            root: root.to_path_buf(),
+        })
+    }
+
+    /// The data directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Every session, oldest first.
+    ///
+    /// # Errors
+    /// The data directory or a `session.json` cannot be read.
+    pub fn list(&self) -> Result<Vec<SessionInfo>, SessionError> {
+        let mut out = Vec::new();
+        for entry in std::fs::read_dir(&self.root).map_err(io(&self.root))? {
+            let entry = entry.map_err(io(&self.root))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if !is_valid_id(&name) || !entry.path().join(INFO_FILE).exists() {
+                continue;
+            }
+            out.push(read_info(&entry.path())?);
+        }
+        out.sort_by(|a, b| a.id.cmp(&b.id));
+        Ok(out)
+    }
+
+    /// Creates the next session (`001`, `002`, …) and opens it.
+    ///
+    /// # Errors
+    /// The directory or its files cannot be written.
+    pub fn create(
+        &self,
+        label: Option<String>,
+        layout: Layout,
+        screen: Screen,
+        now_unix_ms: u64,
+    ) -> Result<Session, SessionError> {
+        let mut next = self
+            .list()?
+            .iter()
+            .filter_map(|s| s.id.parse::<u32>().ok())
+            .max()
+            .unwrap_or(0)
+            + 1;
+        let (id, dir) = loop {
+            let id = format!("{next:03}");
+            let dir = self.root.join(&id);
+            match std::fs::create_dir(&dir) {
+                Ok(()) => break (id, dir),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => next += 1,
+                Err(e) => return Err(io(&dir)(e)),
+            }
+        };
+        let info = SessionInfo {
+            id,
+            label: label.filter(|l| !l.trim().is_empty()),
+            created_at_unix_ms: now_unix_ms,
+            layout,
+            screen,
+        };
+        let bytes = serde_json::to_vec_pretty(&info).expect("session info serialises");
+        log::write_atomic(&dir.join(INFO_FILE), &bytes)?;
+        log::sync_dir(&self.root)?;
+        Session::open(&dir)
+    }
+
+    /// Opens session `id`, replaying its log.
+    ///
+    /// # Errors
+    /// [`SessionError::NoSuchSession`], or its files cannot be read.
+    pub fn open_session(&self, id: &str) -> Result<Session, SessionError> {
+        let dir = self.root.join(id);
+        if !is_valid_id(id) || !dir.join(INFO_FILE).exists() {
+            return Err(SessionError::NoSuchSession(id.to_owned()));
+        }
+        Session::open(&dir)
+    }
+}
+
+fn read_info(dir: &Path) -> Result<SessionInfo, SessionError> {
+    let path = dir.join(INFO_FILE);
+    let text = std::fs::read(&path).map_err(io(&path))?;
+    serde_json::from_slice(&text).map_err(|e| SessionError::Bad {
+        path,
+        message: e.to_string(),
+    })
+}
+
+/// An open session: its description, its log and everything in it.
+#[derive(Debug)]
+pub struct Session {
+    dir: PathBuf,
+    info: SessionInfo,
+    log: Log,
+    entries: Vec<Entry>,
+}
+
+impl Session {
+    fn open(dir: &Path) -> Result<Self, SessionError> {
+        let info = read_info(dir)?;
+        let (log, entries) = Log::open(&dir.join(LOG_FILE))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            info,
+            log,
+            entries,
+        })
+    }
+
+    /// The session directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// What the session is.
+    pub fn info(&self) -> &SessionInfo {
+        &self.info
+    }
+
+    /// Everything recorded, in order.
+    pub fn entries(&self) -> &[Entry] {
+        &self.entries
+    }
+
+    /// Appends `entry` durably (written and fsynced) and returns it as stored.
+    ///
+    /// # Errors
+    /// [`SessionError::Log`]; the entry is then not recorded.
+    pub fn append(&mut self, entry: Entry) -> Result<&Entry, SessionError> {
+        let stored = self.log.append(&entry)?;
+        self.entries.push(stored);
+        Ok(self.entries.last().expect("just pushed"))
+    }
+
+    /// Every capture, oldest first.
+    pub fn captures(&self) -> impl Iterator<Item = &CaptureRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::Capture(c) => Some(c),
+            _ => None,
+        })
+    }
+
+    /// The capture in force: the latest usable one.
+    pub fn current_capture(&self) -> Option<&CaptureRecord> {
+        self.captures().filter(|c| c.is_usable()).last()
+    }
+
+    /// Every touch ever recorded, superseded ones included, oldest first.
+    pub fn touch_history(&self) -> impl Iterator<Item = &TouchRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::Touch(t) => Some(t),
+            _ => None,
+        })
+    }
+
+    /// The touch in force for each landmark (the latest), by landmark id.
+    pub fn current_touches(&self) -> BTreeMap<u32, &TouchRecord> {
+        let mut out = BTreeMap::new();
+        for t in self.touch_history() {
+            out.insert(t.landmark_id, t);
+        }
+        out
+    }
+
+    /// Every calibration, oldest first.
+    pub fn calibrations(&self) -> impl Iterator<Item = &CalibrationRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::Calibration(c) => Some(c),
+            _ => None,
+        })
+    }
+
+    /// Every check trial, oldest first.
+    pub fn check_trials(&self) -> impl Iterator<Item = &Trial> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::CheckTrial(t) => Some(t),
+            _ => None,
+        })
+    }
+
+    /// Every check start, oldest first.
+    pub fn checks(&self) -> impl Iterator<Item = &CheckStart> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::CheckStart(c) => Some(c),
+            _ => None,
+        })
+    }
+
+    /// The number the next capture gets.
+    pub fn next_capture_no(&self) -> u32 {
+        self.captures().map(|c| c.n).max().unwrap_or(0) + 1
+    }
+
+    /// The number the next touch gets.
+    pub fn next_touch_no(&self) -> u32 {
+        self.touch_history().map(|t| t.n).max().unwrap_or(0) + 1
+    }
+
+    /// The number the next calibration gets.
+    pub fn next_calibration_no(&self) -> u32 {
+        self.calibrations().map(|c| c.n).max().unwrap_or(0) + 1
+    }
+
+    /// The number the next check gets.
+    pub fn next_check_no(&self) -> u32 {
+        self.checks().map(|c| c.check_no).max().unwrap_or(0) + 1
+    }
+
+    /// Writes capture `n`'s frame and overlay into `captures/NNN/` durably and
+    /// returns the folder relative to the session directory.
+    ///
+    /// # Errors
+    /// [`SessionError::Frame`] or [`SessionError::Log`] naming the file.
+    pub fn save_frame(
+        &self,
+        n: u32,
+        frame: &Frame,
+        overlay: &image::RgbImage,
+    ) -> Result<String, SessionError> {
+        use crate::camera::file::{CAMERA_FILE, COLOUR_FILE, DEPTH_FILE, OVERLAY_FILE};
+        let rel = format!("captures/{n:03}");
+        let dir = self.dir.join(&rel);
+        frame
+            .save(&dir)
+            .map_err(|e| SessionError::Frame(e.to_string()))?;
+        let overlay_path = dir.join(OVERLAY_FILE);
+        overlay
+            .save_with_format(&overlay_path, image::ImageFormat::Png)
+            .map_err(|e| SessionError::Frame(format!("{}: {e}", overlay_path.display())))?;
+        for f in [COLOUR_FILE, DEPTH_FILE, CAMERA_FILE, OVERLAY_FILE] {
+            log::sync_file(&dir.join(f))?;
+        }
+        log::sync_dir(&dir)?;
+        log::sync_dir(&self.dir.join("captures"))?;
+        log::sync_dir(&self.dir)?;
+        Ok(rel)
+    }
+
+    /// Writes calibration `n` durably and returns its file name.
+    ///
+    /// # Errors
+    /// [`SessionError::Log`].
+    pub fn save_calibration(&self, n: u32, c: &Calibration) -> Result<String, SessionError> {
+        let name = format!("calibration-{n:03}.json");
+        let bytes = serde_json::to_vec_pretty(c).expect("a calibration serialises");
+        log::write_atomic(&self.dir.join(&name), &bytes)?;
+        Ok(name)
+    }
+
+    /// Reads a saved calibration.
+    ///
+    /// # Errors
+    /// The file is missing or not a calibration.
+    pub fn load_calibration(&self, rec: &CalibrationRecord) -> Result<Calibration, SessionError> {
+        let path = self.dir.join(&rec.file);
+        let text = std::fs::read(&path).map_err(io(&path))?;
+        serde_json::from_slice(&text).map_err(|e| SessionError::Bad {
+            path,
+            message: e.to_string(),
+        })
+    }
+
+    /// The current samples as a dataset: the current capture's intrinsics and
+    /// pose, and every landmark with both an observation and a touch, in
+    /// layout order.
+    ///
+    /// # Errors
+    /// [`SessionError::NotReady`] without a usable capture or any touch.
+    pub fn dataset(&self) -> Result<Dataset, SessionError> {
+        let capture = self.current_capture().ok_or_else(|| {
+            SessionError::NotReady("no usable capture yet (take one in the capture step)".into())
+        })?;
+        let touches = self.current_touches();
+        let landmarks: Vec<LandmarkRecord> = self
+            .info
+            .layout
+            .landmarks
+            .iter()
+            .filter_map(|l| {
+                let seen = capture.get(l.id)?;
+                let touch = touches.get(&l.id)?;
+                Some(LandmarkRecord {
+                    id: l.id,
+                    page: PagePoint { x: l.x, y: l.y },
+                    image: ImagePoint {
+                        u: seen.u,
+                        v: seen.v,
+                    },
+                    depth_mm: seen.depth_mm,
+                    blob: Some(seen.blob),
+                    touch: dataset::Touch {
+                        hand: touch.hand,
+                        delta: dataset::Delta {
+                            dx: touch.delta.dx,
+                            dy: touch.delta.dy,
+                        },
+                    },
+                })
+            })
+            .collect();
+        if landmarks.is_empty() {
+            return Err(SessionError::NotReady(
+                "no landmark has been recorded yet".into(),
+            ));
+        }
+        let mut meta = serde_json::Map::new();
+        meta.insert("session".into(), self.info.id.clone().into());
+        if let Some(label) = &self.info.label {
+            meta.insert("label".into(), label.clone().into());
+        }
+        meta.insert("capture".into(), capture.dir.clone().into());
+        meta.insert("source".into(), "tabletcal console".into());
+        Ok(Dataset {
+            format: dataset::FORMAT.into(),
+            version: dataset::VERSION,
+            screen: self.info.screen,
+            intrinsics: capture.intrinsics,
+            capture_pose: capture.capture_pose,
+            landmarks,
+            bounds: None,
+            meta: Some(serde_json::Value::Object(meta)),
+        })
+    }
+
+    /// Writes the dataset as `dataset.json` in the session directory (beside
+    /// `captures/`) and returns its text.
+    ///
+    /// # Errors
+    /// As [`Session::dataset`], or the file cannot be written.
+    pub fn export(&self) -> Result<String, SessionError> {
+        let text = self.dataset()?.to_json();
+        log::write_atomic(&self.dir.join(DATASET_FILE), text.as_bytes())?;
+        Ok(text)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d =
+            std::env::temp_dir().join(format!("tabletcal-session-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    fn capture(n: u32, layout: &Layout) -> CaptureRecord {
+        CaptureRecord {
+            n,
+            dir: format!("captures/{n:03}"),
+            capture_pose: DensoPose::new(320.0, -70.0, 290.0, 180.0, 0.0, 180.0),
+            intrinsics: Intrinsics {
+                width: 640,
+                height: 480,
+                fx: 617.7,
+                fy: 617.7,
+                cx: 316.5,
+                cy: 242.3,
+            },
+            landmarks: layout
+                .landmarks
+                .iter()
+                .map(|l| SeenLandmark {
+                    id: l.id,
+                    u: l.x / 3.0 + f64::from(n),
+                    v: l.y / 3.0,
+                    depth_mm: 168.0 + 0.1 * f64::from(l.id),
+                    blob: dataset::BlobQuality {
+                        area_px: 9.0,
+                        contrast: 0.8,
+                        depth_spread_mm: 0.3,
+                    },
+                })
+                .collect(),
+            problems: vec![],
+            fit_residual_px: Some(0.1),
+            captured_at_unix_ms: 1,
+        }
+    }
+
+    fn touch(n: u32, id: u32, x: f64) -> TouchRecord {
+        TouchRecord {
+            n,
+            landmark_id: id,
+            phi_deg: 90.0 - 22.5 * f64::from(id),
+            hand: DensoPose::downward(x, 0.1 * f64::from(id), 230.8, 90.0),
+            delta: Delta {
+                landmark_id: id,
+                dx: -1.0,
+                dy: 2.0,
+                dx_mm: -0.19,
+                dy_mm: 0.38,
+            },
+            tablet_id: 1,
+            touch_seq: u64::from(n),
+            recorded_at_unix_ms: u64::from(n) * 1000,
+        }
+    }
+
+    #[test]
+    fn a_reopened_session_has_every_entry_and_redo_supersedes() {
+        let root = tmp("redo");
+        let store = SessionStore::open(&root).unwrap();
+        let layout = Layout::paper();
+        let mut s = store
+            .create(
+                Some("bench".into()),
+                layout.clone(),
+                Screen::SURFACE_PRO_7,
+                5,
+            )
+            .unwrap();
+        assert_eq!(s.info().id, "001");
+        s.append(Entry::Capture(capture(1, &layout))).unwrap();
+        s.append(Entry::Touch(touch(1, 0, 289.0))).unwrap();
+        s.append(Entry::Touch(touch(2, 1, 347.0))).unwrap();
+        s.append(Entry::Touch(touch(3, 0, 289.5))).unwrap();
+        let before = s.export().unwrap();
+        drop(s);
+        let s = store.open_session("001").unwrap();
+        assert_eq!(s.touch_history().count(), 3);
+        let current = s.current_touches();
+        assert_eq!(current.len(), 2);
+        assert_eq!(current[&0].n, 3, "the redo is the touch in force");
+        assert!((current[&0].hand.x - 289.5).abs() < 1e-12);
+        let ds = s.dataset().unwrap();
+        assert_eq!(
+            ds.landmarks.iter().map(|l| l.id).collect::<Vec<_>>(),
+            [0, 1]
+        );
+        assert_eq!(s.export().unwrap(), before, "same samples, same bytes");
+        assert_eq!(s.next_touch_no(), 4);
+        let again = store
+            .create(None, layout, Screen::SURFACE_PRO_7, 6)
+            .unwrap();
+        assert_eq!(again.info().id, "002");
+        assert_eq!(store.list().unwrap().len(), 2);
+    }
+
+    #[test]
+    fn export_needs_a_capture_and_a_touch() {
+        let root = tmp("notready");
+        let store = SessionStore::open(&root).unwrap();
+        let layout = Layout::paper();
+        let mut s = store
+            .create(None, layout.clone(), Screen::SURFACE_PRO_7, 5)
+            .unwrap();
+        let err = s.dataset().unwrap_err();
+        assert!(err.to_string().contains("no usable capture"), "{err}");
+        let mut bad = capture(1, &layout);
+        bad.problems = vec!["landmark 4: no blob".into()];
+        s.append(Entry::Capture(bad)).unwrap();
+        assert!(s.current_capture().is_none());
+        s.append(Entry::Capture(capture(2, &layout))).unwrap();
+        let err = s.dataset().unwrap_err();
+        assert!(err.to_string().contains("no landmark"), "{err}");
+        assert!(matches!(
+            store.open_session("../etc"),
+            Err(SessionError::NoSuchSession(_))
+        ));
+    }
+}
