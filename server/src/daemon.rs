@@ -11,8 +11,10 @@ use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
+use crate::console::Console;
 use crate::devices::Devices;
 use crate::http::{self, Access, AppState, Limits};
+use crate::session::{SessionError, SessionStore};
 use crate::tablet::{HubError, TabletHub};
 
 /// What the daemon serves and how.
@@ -60,6 +62,9 @@ pub enum DaemonError {
     /// Serving a LAN address without tokens would let anyone on the network in.
     #[error("refusing to serve {0} without access tokens: only loopback addresses may be open")]
     OpenOnNetwork(SocketAddr),
+    /// The data directory cannot be used.
+    #[error("the data directory cannot be used: {0}")]
+    DataDir(#[from] SessionError),
     /// The listener failed.
     #[error("the HTTP server failed: {0}")]
     Io(#[from] std::io::Error),
@@ -85,7 +90,8 @@ impl Daemon {
     /// `shutdown` ends [`Daemon::serve`].
     ///
     /// # Errors
-    /// [`DaemonError::Config`] for a layout with duplicate ids.
+    /// [`DaemonError::Config`] for a layout with duplicate ids,
+    /// [`DaemonError::DataDir`] when the data directory cannot be created.
     pub fn with_devices(
         config: Config,
         devices: Devices,
@@ -97,8 +103,16 @@ impl Daemon {
             config.landmark_size,
             config.input,
         )?;
+        let store = config
+            .data_dir
+            .as_deref()
+            .map(SessionStore::open)
+            .transpose()?;
+        let console = Console::new(hub.clone(), devices.clone(), store, shutdown.clone());
         Ok(Self {
-            state: AppState::new(hub, config.access, config.limits, shutdown).with_devices(devices),
+            state: AppState::new(hub, config.access, config.limits, shutdown)
+                .with_devices(devices)
+                .with_console(console),
         })
     }
 

@@ -16,6 +16,7 @@
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
+//! - [`console`]: the operator console: REST API, event WebSocket, orchestration.
 //! - [`session`]: durable sessions (one directory each, fsynced log, export).
 //! - [`check`]: the touch-error check (plan, guarded motion, report).
 //! - [`devices`]: the robot, camera, simulated operator and motion-guard box the
@@ -28,6 +29,7 @@ pub mod calibration;
 pub mod camera;
 pub mod check;
 pub mod cli;
+pub mod console;
 pub mod daemon;
 pub mod dataset;
 pub mod devices;

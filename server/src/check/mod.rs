@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::calibration::{Calibration, HandOrientation};
 use crate::geometry::DensoPose;
 use crate::robot::Workspace;
-pub use run::{CheckJob, Persist, StopSignal, run};
+pub use run::{CheckJob, Persist, StopSignal, run, verify};
 
 /// Which calibration stages give the targets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

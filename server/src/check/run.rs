@@ -166,6 +166,58 @@ fn speed(p: f64, name: &'static str) -> Result<Speed, CheckError> {
     })
 }
 
+fn speeds(settings: &CheckSettings) -> Result<(Speed, Speed), CheckError> {
+    Ok((
+        speed(settings.travel_speed_percent, "travel_speed_percent")?,
+        speed(settings.descent_speed_percent, "descent_speed_percent")?,
+    ))
+}
+
+/// Checks every pose of `plan` against `guard` without moving: the lift from
+/// `current` (returned when one is needed), and above and at the depth limit
+/// of every target, at the plan's speeds.
+///
+/// # Errors
+/// [`CheckError::Guard`] naming the landmark and the guard's words, or a bad speed.
+pub fn verify<R: Robot>(
+    guard: &MotionGuard<R>,
+    plan: &Plan,
+    settings: &CheckSettings,
+    current: &DensoPose,
+) -> Result<Option<DensoPose>, CheckError> {
+    let (travel, descent) = speeds(settings)?;
+    let first_above = plan
+        .targets
+        .first()
+        .ok_or(CheckError::NothingToCheck)?
+        .above;
+    // A straight move between two points above the contact plane stays above
+    // it, so only a start below the safe height needs a vertical lift first.
+    let lift = (current.z < first_above.z).then_some(DensoPose {
+        z: first_above.z,
+        ..*current
+    });
+    if let Some(l) = &lift {
+        guard.check(l, travel).map_err(|e| CheckError::Guard {
+            landmark_id: u32::MAX,
+            reason: format!("lifting the pen from where the arm is now: {e}"),
+        })?;
+    }
+    let refuse = |id: u32, e: crate::robot::GuardError| CheckError::Guard {
+        landmark_id: id,
+        reason: e.to_string(),
+    };
+    for t in &plan.targets {
+        guard
+            .check(&t.above, travel)
+            .map_err(|e| refuse(t.landmark_id, e))?;
+        guard
+            .check(&t.bottom, descent)
+            .map_err(|e| refuse(t.landmark_id, e))?;
+    }
+    Ok(lift)
+}
+
 /// What a check run needs besides the stop signal and the persistence.
 #[derive(Debug)]
 pub struct CheckJob<'a> {
@@ -204,42 +256,13 @@ pub async fn run(
         max_speed,
         check_no,
     } = job;
-    let travel = speed(settings.travel_speed_percent, "travel_speed_percent")?;
-    let descent = speed(settings.descent_speed_percent, "descent_speed_percent")?;
+    let (travel, descent) = speeds(settings)?;
     let guard = MotionGuard::new(robot, plan.workspace, max_speed);
     let current = guard
         .current_pose()
         .await
         .map_err(|e| CheckError::Robot(e.to_string()))?;
-    let first_above = plan
-        .targets
-        .first()
-        .ok_or(CheckError::NothingToCheck)?
-        .above;
-    // A straight move between two points above the contact plane stays above
-    // it, so only a start below the safe height needs a vertical lift first.
-    let lift = (current.z < first_above.z).then_some(DensoPose {
-        z: first_above.z,
-        ..current
-    });
-    let refuse = |id: u32, e: crate::robot::GuardError| CheckError::Guard {
-        landmark_id: id,
-        reason: e.to_string(),
-    };
-    if let Some(l) = &lift {
-        guard.check(l, travel).map_err(|e| CheckError::Guard {
-            landmark_id: u32::MAX,
-            reason: format!("lifting the pen from where the arm is now: {e}"),
-        })?;
-    }
-    for t in &plan.targets {
-        guard
-            .check(&t.above, travel)
-            .map_err(|e| refuse(t.landmark_id, e))?;
-        guard
-            .check(&t.bottom, descent)
-            .map_err(|e| refuse(t.landmark_id, e))?;
-    }
+    let lift = verify(&guard, plan, settings, &current)?;
     if hub.status().tablets.is_empty() {
         return Err(CheckError::NoTablet);
     }

@@ -1,7 +1,8 @@
-//! `tabletcal serve`: runs the daemon (tablet page and its WebSocket so far; the
-//! console, robot and camera come with later issues). Parses flags into a
-//! [`Config`], binds the listener, prints where to point the tablet, and stops
-//! cleanly on Ctrl-C or SIGTERM.
+//! `tabletcal serve`: runs the daemon: the operator console at `/`, the tablet
+//! page and its WebSocket, the robot (b-CAP), the camera and the session store.
+//! Parses flags into a [`Config`] and [`Devices`], binds the listener, prints
+//! where to point the browser and the tablet, and stops cleanly on Ctrl-C or
+//! SIGTERM.
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -14,8 +15,13 @@ use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio_util::sync::CancellationToken;
 
 use super::EXIT_BAD_INPUT;
-use crate::daemon::{self, Config};
+use std::sync::{Arc, Mutex};
+
+use crate::camera::{FileSource, FrameSource};
+use crate::daemon::{Config, Daemon};
+use crate::devices::{Devices, SharedCamera};
 use crate::http::{Access, Limits, Tokens};
+use crate::robot::{BcapConfig, BcapRobot, Robot, Speed, Workspace};
 
 /// Arguments of `tabletcal serve`.
 #[derive(Debug, clap::Args)]
@@ -75,6 +81,73 @@ pub struct Args {
     /// Tablet connections served at once.
     #[arg(long, default_value_t = 4)]
     pub max_tablets: usize,
+
+    /// Robot, camera, data directory and motion guard.
+    #[command(flatten)]
+    pub devices: Box<DeviceArgs>,
+}
+
+/// The devices flags of `tabletcal serve` (boxed: they make `Args` large).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DeviceArgs {
+    /// The robot controller's b-CAP address, HOST:PORT (RC8: port 5007).
+    /// Without it the console says "robot not connected" and cannot record,
+    /// capture or check.
+    #[arg(long, value_name = "ADDR", env = "TABLETCAL_ROBOT")]
+    pub robot: Option<String>,
+
+    /// Where frames come from: `files:DIR` plays saved capture folders (DIR
+    /// itself, or each of its subfolders in name order; the `camera` file
+    /// layout: colour.png, depth.png, camera.json), `realsense` opens an Intel
+    /// RealSense (needs a build with the `realsense` feature).
+    #[arg(long, value_name = "SOURCE")]
+    pub camera: Option<CameraArg>,
+
+    /// Where sessions are kept: one folder per session with its log, frames,
+    /// calibrations and exported dataset. Created if missing.
+    #[arg(
+        long,
+        value_name = "DIR",
+        default_value = "tabletcal-data",
+        env = "TABLETCAL_DATA_DIR"
+    )]
+    pub data_dir: PathBuf,
+
+    /// The box (robot base frame, mm) that every autonomous move of the
+    /// check must stay in, as XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX. The check also
+    /// never leaves the area of the recorded touches (plus a margin); without
+    /// this flag that area is the only limit.
+    #[arg(long, value_name = "BOX", value_delimiter = ',', num_args = 6)]
+    pub workspace: Option<Vec<f64>>,
+
+    /// Speed cap of every autonomous move, % of the controller's maximum.
+    #[arg(long, value_name = "PERCENT", default_value_t = 10.0)]
+    pub max_speed: f64,
+}
+
+/// `--camera` values.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CameraArg {
+    /// Saved capture folders.
+    Files(PathBuf),
+    /// An Intel RealSense.
+    RealSense,
+}
+
+impl std::str::FromStr for CameraArg {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "realsense" {
+            return Ok(Self::RealSense);
+        }
+        match s.strip_prefix("files:") {
+            Some(dir) if !dir.is_empty() => Ok(Self::Files(PathBuf::from(dir))),
+            _ => Err(format!(
+                "{s:?} is not a camera source: use files:DIR or realsense"
+            )),
+        }
+    }
 }
 
 /// `--grid-order` values.
@@ -104,6 +177,19 @@ impl Args {
                 "--tablet-dpr must be a positive number, not {}",
                 self.tablet_dpr
             );
+        }
+        if Speed::percent(self.devices.max_speed).is_none() {
+            anyhow::bail!(
+                "--max-speed must be in (0, 100] %, not {}",
+                self.devices.max_speed
+            );
+        }
+        if let Some(b) = &self.devices.workspace {
+            if b.iter().any(|v| !v.is_finite()) || (0..3).any(|i| b[i] >= b[i + 3]) {
+                anyhow::bail!(
+                    "--workspace must be XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with each minimum below its maximum"
+                );
+            }
         }
         if self.max_tablets == 0 {
             anyhow::bail!("--max-tablets must be at least 1");
@@ -162,8 +248,96 @@ impl Args {
                 max_tablets: self.max_tablets,
                 ..Limits::default()
             },
-            data_dir: None,
+            data_dir: Some(self.devices.data_dir.clone()),
         })
+    }
+}
+
+impl Args {
+    /// The guard box and speed cap these flags describe (no box: unbounded,
+    /// so only the recorded touches' area limits the check).
+    pub fn guard(&self) -> (Workspace, Speed) {
+        let workspace = match &self.devices.workspace {
+            Some(b) => Workspace {
+                min: [b[0], b[1], b[2]],
+                max: [b[3], b[4], b[5]],
+            },
+            None => Workspace {
+                min: [f64::NEG_INFINITY; 3],
+                max: [f64::INFINITY; 3],
+            },
+        };
+        let speed =
+            Speed::percent(self.devices.max_speed).unwrap_or(Speed::percent(10.0).expect("valid"));
+        (workspace, speed)
+    }
+
+    /// Opens the camera these flags name.
+    ///
+    /// # Errors
+    /// A sentence naming the folder or device that failed.
+    pub fn open_camera(&self) -> anyhow::Result<Option<SharedCamera>> {
+        let source: Box<dyn FrameSource> = match &self.devices.camera {
+            None => return Ok(None),
+            Some(CameraArg::Files(dir)) => {
+                let mut dirs: Vec<PathBuf> = if dir.join(crate::camera::file::CAMERA_FILE).exists()
+                {
+                    vec![dir.clone()]
+                } else {
+                    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+                        .with_context(|| {
+                            format!("--camera files:{}: cannot read the folder", dir.display())
+                        })?
+                        .filter_map(Result::ok)
+                        .map(|e| e.path())
+                        .filter(|p| p.join(crate::camera::file::CAMERA_FILE).exists())
+                        .collect();
+                    v.sort();
+                    v
+                };
+                if dirs.is_empty() {
+                    anyhow::bail!(
+                        "--camera files:{}: no capture folder (with camera.json) there",
+                        dir.display()
+                    );
+                }
+                dirs.dedup();
+                Box::new(FileSource::new(dirs)?)
+            }
+            Some(CameraArg::RealSense) => open_realsense()?,
+        };
+        Ok(Some(Arc::new(Mutex::new(source))))
+    }
+}
+
+#[cfg(feature = "realsense")]
+fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
+    Ok(Box::new(crate::camera::realsense::RealSense::open(
+        640, 480,
+    )?))
+}
+
+#[cfg(not(feature = "realsense"))]
+fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "--camera realsense: this tabletcal was built without RealSense support (cargo build --features realsense)"
+    )
+}
+
+async fn connect_robot(addr: &str, out: &mut dyn Write) -> anyhow::Result<Option<Arc<dyn Robot>>> {
+    match BcapRobot::connect(BcapConfig::new(addr)).await {
+        Ok(r) => {
+            writeln!(out, "  robot:       b-CAP controller at {addr}")?;
+            Ok(Some(Arc::new(r)))
+        }
+        Err(e) => {
+            // The console still serves (sessions, export); it says why.
+            writeln!(
+                out,
+                "  robot:       NOT connected ({addr}: {e}); restart when the controller is reachable"
+            )?;
+            Ok(None)
+        }
     }
 }
 
@@ -217,7 +391,28 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             tracing::info!("shutting down");
             on_signal.cancel();
         });
-        daemon::run(config, listener, shutdown).await?;
+        let (workspace, max_speed) = args.guard();
+        let camera = args.open_camera()?;
+        if let Some(c) = &camera {
+            let d = c.lock().map(|c| c.describe()).unwrap_or_default();
+            writeln!(out, "  camera:      {d}")?;
+        }
+        let robot = match &args.devices.robot {
+            Some(addr) => connect_robot(addr, out).await?,
+            None => None,
+        };
+        writeln!(out, "  sessions in: {}", args.devices.data_dir.display())?;
+        out.flush()?;
+        let devices = Devices {
+            robot,
+            camera,
+            operator: None,
+            workspace,
+            max_speed,
+        };
+        Daemon::with_devices(config, devices, shutdown)?
+            .serve(listener)
+            .await?;
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)

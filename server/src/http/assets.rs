@@ -50,18 +50,3 @@ pub(super) async fn tablet_css() -> Response {
     )
         .into_response()
 }
-
-/// A placeholder at `/` until the operator console (issue 6) lands there.
-pub(super) async fn index(Extension(presented): Extension<Presented>) -> Response {
-    let q = presented.query();
-    (
-        [NO_STORE],
-        Html(format!(
-            "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\">\
-             <title>tabletcal</title></head><body><h1>tabletcal</h1>\
-             <p>The operator console is not built yet. Open the \
-             <a href=\"/tablet{q}\">tablet page</a> on the tablet.</p></body></html>"
-        )),
-    )
-        .into_response()
-}

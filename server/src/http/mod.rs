@@ -20,6 +20,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tower_http::limit::RequestBodyLimitLayer;
 
+use crate::console::Console;
 use crate::devices::Devices;
 use crate::tablet::{HubStatus, TabletHub};
 pub use auth::{Access, RequireOperator, Role, Tokens};
@@ -58,6 +59,8 @@ pub struct AppState {
     pub shutdown: CancellationToken,
     /// The robot, camera and guard box (none of them by default).
     pub devices: Devices,
+    /// The operator console (sessions, capture, record, calibrate, check).
+    pub console: Arc<Console>,
     tablet_slots: Arc<Semaphore>,
 }
 
@@ -70,6 +73,7 @@ impl AppState {
         shutdown: CancellationToken,
     ) -> Self {
         Self {
+            console: Console::new(hub.clone(), Devices::none(), None, shutdown.clone()),
             hub,
             access: Arc::new(access),
             limits,
@@ -84,17 +88,23 @@ impl AppState {
         self.devices = devices;
         self
     }
+
+    /// The same state with `console` (built over this state's hub).
+    pub fn with_console(mut self, console: Arc<Console>) -> Self {
+        self.console = console;
+        self
+    }
 }
 
 /// The routes of this module, without auth or limits (see [`finish`]).
 ///
-/// - `GET /`: placeholder page linking to the tablet page (the console comes later);
+/// - `GET /`: the operator console, and its API (see [`crate::console::routes`]);
 /// - `GET /tablet`, `/tablet.js`, `/tablet.css`: the tablet page;
 /// - `GET /ws/tablet`: the tablet WebSocket (`protocol::tablet`);
 /// - `GET /api/status`: [`HubStatus`] as JSON.
 pub fn routes() -> Router<AppState> {
     Router::new()
-        .route("/", get(assets::index))
+        .merge(crate::console::routes::routes())
         .route("/tablet", get(assets::tablet_html))
         .route("/tablet.js", get(assets::tablet_js))
         .route("/tablet.css", get(assets::tablet_css))

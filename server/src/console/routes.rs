@@ -1,0 +1,364 @@
+//! The console's HTTP face: the page at `/`, the REST API under `/api/` and
+//! the event WebSocket `/ws/console`. Every route except `POST /api/stop`
+//! wants the operator's token (a tablet's token gets 403): stop halts the arm,
+//! and anyone who can reach the daemon may do that.
+//!
+//! | method | path | what |
+//! |---|---|---|
+//! | GET | `/` , `/console.js`, `/console.css` | the console page |
+//! | GET | `/api/console/status` | devices, live hand pose, active landmark, job, tablet URL token |
+//! | GET, POST | `/api/sessions` | list; new (`{"label": …}`) |
+//! | GET | `/api/sessions/{id}` | everything about a session |
+//! | POST | `/api/sessions/{id}/capture` | grab, detect, save frame + overlay |
+//! | GET | `/api/sessions/{id}/captures/{n}/{file}` | `colour.png`, `overlay.png`, `depth.png`, `camera.json` |
+//! | POST | `/api/sessions/{id}/landmark` | `{"landmark_id": m}`: the record step's landmark |
+//! | POST | `/api/sessions/{id}/record` | `{"landmark_id": m}`: hand pose + last Δ, durable |
+//! | POST | `/api/sessions/{id}/jog` | `{"landmark_id": m}`: the simulated operator jogs (sim only) |
+//! | POST | `/api/sessions/{id}/calibrate` | `{"model": "htm"/"dh", "stage2": true, "seed": 1}` |
+//! | GET | `/api/sessions/{id}/calibrations/{n}` (or `latest`) | a calibration |
+//! | GET | `/api/sessions/{id}/calibrations/{n}/plots/{name}.svg` | `camera-tablet`, `hand-stage1`, `hand-stage2` |
+//! | POST | `/api/sessions/{id}/check` | `{"calibration": n, "settings": {…}}`: start the touch-error check |
+//! | GET | `/api/sessions/{id}/checks/{n}` (or `latest`) | a check's report |
+//! | GET | `/api/sessions/{id}/dataset.json` | export (also written beside the captures) |
+//! | GET | `/api/sessions/{id}/calibration.json` | the latest calibration, as a file |
+//! | POST | `/api/stop` | halt the arm at once, stop a running check |
+//! | GET | `/ws/console` | [`super::Event`]s as JSON text messages |
+
+use std::sync::Arc;
+
+use axum::Json;
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
+use axum::extract::{Path, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
+use tokio::sync::broadcast::error::RecvError;
+
+use super::plots::{PlotKind, plot};
+use super::{ApiError, CalibrateRequest, CheckRequest, Console, NewSession, assets};
+use crate::http::{Access, AppState, RequireOperator};
+
+/// The console's routes (to merge into the daemon's, before `http::finish`).
+pub fn routes() -> Router<AppState> {
+    Router::new()
+        .route("/", get(assets::console_html))
+        .route("/console.js", get(assets::console_js))
+        .route("/console.css", get(assets::console_css))
+        .route("/api/console/status", get(status))
+        .route("/api/sessions", get(list_sessions).post(new_session))
+        .route("/api/sessions/{id}", get(view))
+        .route("/api/sessions/{id}/capture", post(capture))
+        .route("/api/sessions/{id}/captures/{n}/{file}", get(capture_file))
+        .route("/api/sessions/{id}/landmark", post(select_landmark))
+        .route("/api/sessions/{id}/record", post(record))
+        .route("/api/sessions/{id}/jog", post(jog))
+        .route("/api/sessions/{id}/calibrate", post(calibrate))
+        .route("/api/sessions/{id}/calibrations/{n}", get(calibration))
+        .route(
+            "/api/sessions/{id}/calibrations/{n}/plots/{name}",
+            get(calibration_plot),
+        )
+        .route("/api/sessions/{id}/check", post(check))
+        .route("/api/sessions/{id}/checks/{n}", get(check_report))
+        .route("/api/sessions/{id}/dataset.json", get(export))
+        .route("/api/sessions/{id}/calibration.json", get(calibration_file))
+        .route("/api/stop", post(stop))
+        .route("/ws/console", get(console_ws))
+}
+
+type ApiResult = Result<Response, ApiError>;
+
+fn body<T: DeserializeOwned + Default>(bytes: &Bytes) -> Result<T, ApiError> {
+    if bytes.iter().all(u8::is_ascii_whitespace) {
+        return Ok(T::default());
+    }
+    serde_json::from_slice(bytes)
+        .map_err(|e| ApiError::bad_request(format!("the request body is not valid: {e}")))
+}
+
+fn number(n: &str) -> Result<Option<u32>, ApiError> {
+    if n == "latest" {
+        return Ok(None);
+    }
+    n.parse()
+        .map(Some)
+        .map_err(|_| ApiError::bad_request(format!("{n:?} is not a number (or `latest`)")))
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LandmarkBody {
+    landmark_id: Option<u32>,
+}
+
+fn landmark(bytes: &Bytes) -> Result<u32, ApiError> {
+    body::<LandmarkBody>(bytes)?
+        .landmark_id
+        .ok_or_else(|| ApiError::bad_request("say which landmark: {\"landmark_id\": m}"))
+}
+
+fn console(state: &AppState) -> &Arc<Console> {
+    &state.console
+}
+
+async fn status(_: RequireOperator, State(state): State<AppState>) -> ApiResult {
+    let mut v = serde_json::to_value(console(&state).status())
+        .map_err(|e| ApiError::internal(e.to_string()))?;
+    // In LAN mode the console shows the tablet's URL with its token.
+    if let Access::Tokens(t) = &*state.access {
+        v["tablet_token"] = t.tablet().into();
+    }
+    Ok(Json(v).into_response())
+}
+
+async fn list_sessions(_: RequireOperator, State(state): State<AppState>) -> ApiResult {
+    Ok(Json(console(&state).list_sessions().await?).into_response())
+}
+
+async fn new_session(_: RequireOperator, State(state): State<AppState>, b: Bytes) -> ApiResult {
+    let req: NewSession = body(&b)?;
+    let info = console(&state).new_session(req).await?;
+    Ok((StatusCode::CREATED, Json(info)).into_response())
+}
+
+async fn view(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult {
+    Ok(Json(console(&state).view(&id).await?).into_response())
+}
+
+async fn capture(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult {
+    Ok(Json(console(&state).capture(&id).await?).into_response())
+}
+
+async fn capture_file(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path((id, n, file)): Path<(String, u32, String)>,
+) -> ApiResult {
+    let bytes = console(&state).capture_file(&id, n, &file).await?;
+    let ctype = if file.ends_with(".png") {
+        "image/png"
+    } else {
+        "application/json"
+    };
+    Ok(([(header::CONTENT_TYPE, ctype)], bytes).into_response())
+}
+
+async fn select_landmark(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    b: Bytes,
+) -> ApiResult {
+    let m = landmark(&b)?;
+    Ok(Json(console(&state).select_landmark(&id, m).await?).into_response())
+}
+
+async fn record(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    b: Bytes,
+) -> ApiResult {
+    let m = landmark(&b)?;
+    Ok(Json(console(&state).record(&id, m).await?).into_response())
+}
+
+async fn jog(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    b: Bytes,
+) -> ApiResult {
+    let m = landmark(&b)?;
+    Ok(Json(console(&state).jog(&id, m).await?).into_response())
+}
+
+async fn calibrate(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    b: Bytes,
+) -> ApiResult {
+    let req: CalibrateRequest = body(&b)?;
+    let (record, calibration) = console(&state).calibrate(&id, req).await?;
+    Ok(Json(serde_json::json!({ "record": record, "calibration": calibration })).into_response())
+}
+
+async fn calibration(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path((id, n)): Path<(String, String)>,
+) -> ApiResult {
+    let (record, calibration) = console(&state).calibration(&id, number(&n)?).await?;
+    Ok(Json(serde_json::json!({ "record": record, "calibration": calibration })).into_response())
+}
+
+async fn calibration_plot(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path((id, n, name)): Path<(String, String, String)>,
+) -> ApiResult {
+    let kind = name
+        .strip_suffix(".svg")
+        .and_then(PlotKind::from_name)
+        .ok_or_else(|| {
+            ApiError::not_found(format!(
+                "no plot {name:?}: camera-tablet.svg, hand-stage1.svg or hand-stage2.svg"
+            ))
+        })?;
+    let (_, calibration) = console(&state).calibration(&id, number(&n)?).await?;
+    Ok((
+        [(header::CONTENT_TYPE, "image/svg+xml")],
+        plot(&calibration, kind),
+    )
+        .into_response())
+}
+
+async fn check(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    b: Bytes,
+) -> ApiResult {
+    let req: CheckRequest = body(&b)?;
+    let (check_no, targets) = console(&state).start_check(&id, req).await?;
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(serde_json::json!({ "check_no": check_no, "targets": targets })),
+    )
+        .into_response())
+}
+
+async fn check_report(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path((id, n)): Path<(String, String)>,
+) -> ApiResult {
+    Ok(Json(console(&state).check_report(&id, number(&n)?).await?).into_response())
+}
+
+async fn export(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult {
+    let text = console(&state).export(&id).await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/json".to_owned()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"tabletcal-session-{id}-dataset.json\""),
+            ),
+        ],
+        text,
+    )
+        .into_response())
+}
+
+async fn calibration_file(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> ApiResult {
+    let (record, calibration) = console(&state).calibration(&id, None).await?;
+    let text = serde_json::to_string_pretty(&calibration)
+        .map_err(|e| ApiError::internal(e.to_string()))?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/json".to_owned()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!(
+                    "attachment; filename=\"tabletcal-session-{id}-calibration-{:03}.json\"",
+                    record.n
+                ),
+            ),
+        ],
+        text,
+    )
+        .into_response())
+}
+
+async fn stop(State(state): State<AppState>) -> ApiResult {
+    let was_checking = console(&state).stop().await?;
+    Ok(Json(serde_json::json!({ "halted": true, "check_stopped": was_checking })).into_response())
+}
+
+async fn console_ws(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    let limit = state.limits.max_message_bytes;
+    ws.max_message_size(limit)
+        .max_frame_size(limit)
+        .on_upgrade(move |socket| serve_console(socket, state))
+}
+
+fn text(v: &impl serde::Serialize) -> Message {
+    Message::Text(
+        serde_json::to_string(v)
+            .expect("console events serialise")
+            .into(),
+    )
+}
+
+/// One console connection: a hello with the status, then every event. The
+/// connection counts as a watching console until it closes.
+async fn serve_console(mut socket: WebSocket, state: AppState) {
+    let console = console(&state).clone();
+    let _watching = console.console_connected();
+    let mut events = console.subscribe();
+    let hello = serde_json::json!({ "type": "hello", "status": console.status() });
+    if socket.send(text(&hello)).await.is_err() {
+        return;
+    }
+    loop {
+        tokio::select! {
+            () = state.shutdown.cancelled() => {
+                let _ = socket
+                    .send(Message::Close(Some(CloseFrame {
+                        code: close_code::AWAY,
+                        reason: "the daemon is shutting down".into(),
+                    })))
+                    .await;
+                return;
+            }
+            e = events.recv() => match e {
+                Ok(e) => {
+                    if socket.send(text(&e)).await.is_err() {
+                        return;
+                    }
+                }
+                Err(RecvError::Lagged(n)) => {
+                    let msg = serde_json::json!({
+                        "type": "lagged",
+                        "missed": n,
+                        "status": console.status(),
+                    });
+                    if socket.send(text(&msg)).await.is_err() {
+                        return;
+                    }
+                }
+                Err(RecvError::Closed) => return,
+            },
+            m = socket.recv() => match m {
+                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => return,
+                Some(Ok(_)) => {}
+            },
+        }
+    }
+}
