@@ -13,3 +13,7 @@ mod tablet;
 mod browser;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
+// The operator console over real sockets: record, the touch-error check, stop.
+mod console;
+// Durable sessions: SIGKILL after every acknowledged record, redo history.
+mod sessions;
