@@ -362,3 +362,223 @@ async fn serve_console(mut socket: WebSocket, state: AppState) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use axum::body::{Body, to_bytes};
+    use axum::http::{Request, StatusCode, header};
+    use protocol::layout::{Layout, Screen};
+    use protocol::tablet::{InputFilter, LandmarkSize};
+    use tokio_util::sync::CancellationToken;
+    use tower::ServiceExt;
+
+    use crate::console::Console;
+    use crate::devices::Devices;
+    use crate::http::{self, Access, AppState, Limits, Tokens};
+    use crate::session::SessionStore;
+    use crate::tablet::TabletHub;
+
+    fn app(access: Access, data_dir: Option<&std::path::Path>) -> axum::Router {
+        let hub = TabletHub::new(
+            Layout::paper(),
+            Screen::SURFACE_PRO_7,
+            LandmarkSize::CssPixel,
+            InputFilter::PEN_ONLY,
+        )
+        .unwrap();
+        let shutdown = CancellationToken::new();
+        let store = data_dir.map(|d| SessionStore::open(d).unwrap());
+        let console = Console::new(hub.clone(), Devices::none(), store, shutdown.clone());
+        let state = AppState::new(hub, access, Limits::default(), shutdown).with_console(console);
+        http::router(state)
+    }
+
+    async fn call(
+        app: &axum::Router,
+        method: &str,
+        uri: &str,
+        bearer: Option<&str>,
+        body: &str,
+    ) -> (StatusCode, String) {
+        let mut req = Request::builder().method(method).uri(uri);
+        if let Some(t) = bearer {
+            req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
+        }
+        if !body.is_empty() {
+            req = req.header(header::CONTENT_TYPE, "application/json");
+        }
+        let res = app
+            .clone()
+            .oneshot(req.body(Body::from(body.to_owned())).unwrap())
+            .await
+            .unwrap();
+        let status = res.status();
+        let bytes = to_bytes(res.into_body(), 1 << 20).await.unwrap();
+        (status, String::from_utf8_lossy(&bytes).into_owned())
+    }
+
+    /// Every endpoint that moves the robot or changes what it will do.
+    const MOVING: [(&str, &str, &str); 6] = [
+        ("POST", "/api/sessions/001/capture", ""),
+        ("POST", "/api/sessions/001/landmark", r#"{"landmark_id":0}"#),
+        ("POST", "/api/sessions/001/record", r#"{"landmark_id":0}"#),
+        ("POST", "/api/sessions/001/jog", r#"{"landmark_id":0}"#),
+        ("POST", "/api/sessions/001/calibrate", "{}"),
+        ("POST", "/api/sessions/001/check", "{}"),
+    ];
+
+    #[tokio::test]
+    async fn a_tablet_token_gets_403_on_every_robot_moving_endpoint() {
+        let dir = std::env::temp_dir().join(format!("tabletcal-routes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let app = app(Access::Tokens(Tokens::new("op", "tab")), Some(&dir));
+        let (s, body) = call(&app, "POST", "/api/sessions", Some("op"), "{}").await;
+        assert_eq!(s, StatusCode::CREATED, "{body}");
+        let mut all: Vec<(&str, &str, &str)> = MOVING.to_vec();
+        all.extend([
+            ("POST", "/api/sessions", "{}"),
+            ("GET", "/ws/console", ""),
+            ("GET", "/api/console/status", ""),
+        ]);
+        for (method, uri, body) in all {
+            let (s, text) = call(&app, method, uri, Some("tab"), body).await;
+            assert_eq!(s, StatusCode::FORBIDDEN, "{method} {uri}: {text}");
+            assert!(text.contains("tablet's token cannot"), "{text}");
+            let (s, _) = call(&app, method, uri, None, body).await;
+            assert_eq!(
+                s,
+                StatusCode::UNAUTHORIZED,
+                "{method} {uri} without a token"
+            );
+        }
+        // With the operator's token they get past auth (to a refusal in
+        // words here: this daemon has no robot and no camera).
+        for (method, uri, body) in MOVING {
+            let (s, text) = call(&app, method, uri, Some("op"), body).await;
+            assert_ne!(s, StatusCode::FORBIDDEN, "{method} {uri}");
+            assert_ne!(s, StatusCode::UNAUTHORIZED, "{method} {uri}");
+            assert!(
+                s.is_success() || text.contains("\"error\""),
+                "{method} {uri}: {text}"
+            );
+        }
+        // Anyone who can reach the daemon may halt the arm.
+        let (s, text) = call(&app, "POST", "/api/stop", Some("tab"), "").await;
+        assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE, "{text}");
+        assert!(text.contains("robot not connected"), "{text}");
+    }
+
+    #[tokio::test]
+    async fn refusals_say_what_is_missing() {
+        let dir = std::env::temp_dir().join(format!("tabletcal-words-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let app = app(Access::Open, Some(&dir));
+        let (s, _) = call(&app, "POST", "/api/sessions", None, r#"{"label":"a"}"#).await;
+        assert_eq!(s, StatusCode::CREATED);
+        let cases = [
+            (
+                "POST",
+                "/api/sessions/001/capture",
+                "",
+                "camera not connected",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/record",
+                r#"{"landmark_id":0}"#,
+                "robot not connected",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/record",
+                "{}",
+                "say which landmark",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/landmark",
+                r#"{"landmark_id":99}"#,
+                "no landmark 99",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/jog",
+                r#"{"landmark_id":0}"#,
+                "no simulated operator",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/check",
+                "{}",
+                "robot not connected",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/calibrate",
+                "{}",
+                "no usable capture yet",
+            ),
+            (
+                "GET",
+                "/api/sessions/001/dataset.json",
+                "",
+                "no usable capture yet",
+            ),
+            ("GET", "/api/sessions/002", "", "no session \\\"002\\\""),
+            ("GET", "/api/sessions/..%2Fx", "", "no session"),
+            (
+                "GET",
+                "/api/sessions/001/calibrations/latest",
+                "",
+                "no calibration yet",
+            ),
+            (
+                "POST",
+                "/api/sessions/001/calibrate",
+                "{\"model\":\"nope\"}",
+                "not valid",
+            ),
+        ];
+        for (method, uri, body, words) in cases {
+            let (s, text) = call(&app, method, uri, None, body).await;
+            assert!(s.is_client_error() || s.is_server_error(), "{uri}: {s}");
+            assert!(text.contains(words), "{method} {uri}: {s} {text}");
+        }
+        let (s, text) = call(&app, "GET", "/api/sessions", None, "").await;
+        assert_eq!(s, StatusCode::OK);
+        assert!(text.contains("\"label\":\"a\""), "{text}");
+        // Without a data directory sessions are refused, not lost.
+        let app = app_without_store();
+        let (s, text) = call(&app, "POST", "/api/sessions", None, "{}").await;
+        assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE);
+        assert!(text.contains("--data-dir"), "{text}");
+    }
+
+    fn app_without_store() -> axum::Router {
+        app(Access::Open, None)
+    }
+
+    #[tokio::test]
+    async fn the_console_page_and_its_assets_are_the_embedded_files() {
+        let app = app(Access::Tokens(Tokens::new("op", "tab")), None);
+        let (s, body) = call(&app, "GET", "/?token=op", None, "").await;
+        assert_eq!(s, StatusCode::OK);
+        assert!(body.contains(r#"src="/console.js?token=op""#), "{body}");
+        assert!(body.contains(r#"href="/tablet?token=op""#), "{body}");
+        let (s, body) = call(&app, "GET", "/console.js", Some("op"), "").await;
+        assert_eq!(
+            (s, body.as_str()),
+            (StatusCode::OK, super::assets::CONSOLE_JS)
+        );
+        let (s, body) = call(&app, "GET", "/console.css", Some("op"), "").await;
+        assert_eq!(
+            (s, body.as_str()),
+            (StatusCode::OK, super::assets::CONSOLE_CSS)
+        );
+        let (s, body) = call(&app, "GET", "/api/console/status", Some("op"), "").await;
+        assert_eq!(s, StatusCode::OK);
+        let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+        assert_eq!(v["robot_connected"], false);
+        assert_eq!(v["tablet_token"], "tab");
+    }
+}
