@@ -596,3 +596,51 @@ async fn losing_the_console_mid_check_halts_the_arm() {
     })
     .await;
 }
+
+#[tokio::test]
+async fn losing_the_tablet_mid_check_halts_the_arm() {
+    let rig = Rig::start(None).await;
+    let (id, mut console) = ready_for_check(&rig).await;
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/check"),
+            json!({"settings": {"trials": 1, "safe_height_mm": 10.0, "descent_speed_percent": 0.1}}),
+        )
+        .await;
+    assert_eq!(s, 202, "{v}");
+    let above_z = v["targets"][0]["above"]["z"].as_f64().unwrap();
+    let mut poses = rig.sim.pose_watch();
+    within(LIMIT, "the descent", async {
+        loop {
+            if poses.borrow_and_update().z < above_z - 2.0 {
+                return;
+            }
+            poses.changed().await.unwrap();
+        }
+    })
+    .await;
+    // The tablet's connection goes (its task owns the simulated tablet).
+    rig.contacts.abort();
+    let done = console.until(|e| e["type"] == "check_done").await;
+    let report = &done["report"];
+    assert_eq!(report["complete"], false);
+    assert_eq!(
+        report["trials"][0]["outcome"]["reason"],
+        "the tablet disconnected"
+    );
+    assert!(!rig.sim.is_moving());
+    // Without a tablet the next check is refused before anything moves.
+    let moves = rig.sim.requests_received(fid::ROBOT_MOVE);
+    let (s, v) = rig
+        .post(&format!("/api/sessions/{id}/check"), json!({}))
+        .await;
+    assert_eq!(s, 503, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .unwrap()
+            .contains("tablet not connected"),
+        "{v}"
+    );
+    assert_eq!(rig.sim.requests_received(fid::ROBOT_MOVE), moves);
+}
