@@ -7,6 +7,7 @@
 //! |---|---|---|
 //! | GET | `/` , `/console.js`, `/console.css` | the console page |
 //! | GET | `/api/console/status` | devices, live hand pose, active landmark, job, tablet URL token |
+//! | GET | `/api/console/tablet-qr.svg` | the tablet page's URL (with its token in LAN mode) as a QR code |
 //! | GET, POST | `/api/sessions` | list; new (`{"label": …}`) |
 //! | GET | `/api/sessions/{id}` | everything about a session |
 //! | POST | `/api/sessions/{id}/capture` | grab, detect, save frame + overlay |
@@ -49,6 +50,7 @@ pub fn routes() -> Router<AppState> {
         .route("/console.js", get(assets::console_js))
         .route("/console.css", get(assets::console_css))
         .route("/api/console/status", get(status))
+        .route("/api/console/tablet-qr.svg", get(tablet_qr))
         .route("/api/sessions", get(list_sessions).post(new_session))
         .route("/api/sessions/{id}", get(view))
         .route("/api/sessions/{id}/capture", post(capture))
@@ -113,6 +115,30 @@ async fn status(_: RequireOperator, State(state): State<AppState>) -> ApiResult 
         v["tablet_token"] = t.tablet().into();
     }
     Ok(Json(v).into_response())
+}
+
+/// The tablet page's URL as the browser reached this daemon, with the
+/// tablet's token in LAN mode, as a QR code to scan with the tablet.
+async fn tablet_qr(
+    _: RequireOperator,
+    State(state): State<AppState>,
+    headers: axum::http::HeaderMap,
+) -> ApiResult {
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .ok_or_else(|| ApiError::bad_request("the request has no Host header"))?;
+    let url = match &*state.access {
+        Access::Tokens(t) => format!("http://{host}/tablet?token={}", t.tablet()),
+        Access::Open => format!("http://{host}/tablet"),
+    };
+    let code = qrcode::QrCode::new(url.as_bytes())
+        .map_err(|e| ApiError::internal(format!("cannot encode the tablet URL: {e}")))?;
+    let svg = code
+        .render::<qrcode::render::svg::Color<'_>>()
+        .min_dimensions(200, 200)
+        .build();
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
 
 async fn list_sessions(_: RequireOperator, State(state): State<AppState>) -> ApiResult {
@@ -580,5 +606,17 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(&body).unwrap();
         assert_eq!(v["robot_connected"], false);
         assert_eq!(v["tablet_token"], "tab");
+        let req = Request::get("/api/console/tablet-qr.svg")
+            .header(header::HOST, "192.168.1.20:8080")
+            .header(header::AUTHORIZATION, "Bearer op")
+            .body(Body::empty())
+            .unwrap();
+        let res = app.clone().oneshot(req).await.unwrap();
+        assert_eq!(res.status(), StatusCode::OK);
+        let svg = to_bytes(res.into_body(), 1 << 20).await.unwrap();
+        let svg = String::from_utf8(svg.to_vec()).unwrap();
+        assert!(svg.contains("<svg"), "{svg}");
+        let (s, _) = call(&app, "GET", "/api/console/tablet-qr.svg", Some("tab"), "").await;
+        assert_eq!(s, StatusCode::FORBIDDEN);
     }
 }
