@@ -2,12 +2,16 @@
 //! build step) and served with an explicit Content-Type and no caching.
 
 use axum::Extension;
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 
 use crate::http::auth::Presented;
+use crate::http::{Access, AppState};
 
-/// `web/console.html`, with `{{QUERY}}` and `{{VERSION}}` placeholders.
+/// `web/console.html`, with `{{QUERY}}` (the operator's token the page was
+/// opened with), `{{TABLET_QUERY}}` (the tablet's token, for the link to the
+/// tablet page) and `{{VERSION}}` placeholders.
 pub const CONSOLE_HTML: &str = include_str!("../../../web/console.html");
 /// `web/console.js`.
 pub const CONSOLE_JS: &str = include_str!("../../../web/console.js");
@@ -16,15 +20,29 @@ pub const CONSOLE_CSS: &str = include_str!("../../../web/console.css");
 
 const NO_STORE: (header::HeaderName, &str) = (header::CACHE_CONTROL, "no-store");
 
-/// The console page; asset links carry the token the request presented.
-pub fn render_console_html(presented: &Presented) -> String {
+/// The console page: its asset and API links carry the token the request
+/// presented; the link to the tablet page carries the tablet's token (never
+/// the operator's: a tablet opened with it could move the robot).
+pub fn render_console_html(presented: &Presented, access: &Access) -> String {
+    let tablet = match access {
+        Access::Tokens(t) => Presented(Some(t.tablet().to_owned())).query(),
+        Access::Open => String::new(),
+    };
     CONSOLE_HTML
+        .replace("{{TABLET_QUERY}}", &tablet)
         .replace("{{QUERY}}", &presented.query())
         .replace("{{VERSION}}", env!("CARGO_PKG_VERSION"))
 }
 
-pub(super) async fn console_html(Extension(presented): Extension<Presented>) -> Response {
-    ([NO_STORE], Html(render_console_html(&presented))).into_response()
+pub(super) async fn console_html(
+    State(state): State<AppState>,
+    Extension(presented): Extension<Presented>,
+) -> Response {
+    (
+        [NO_STORE],
+        Html(render_console_html(&presented, &state.access)),
+    )
+        .into_response()
 }
 
 pub(super) async fn console_js() -> Response {

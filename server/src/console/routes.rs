@@ -590,7 +590,8 @@ mod tests {
         let (s, body) = call(&app, "GET", "/?token=op", None, "").await;
         assert_eq!(s, StatusCode::OK);
         assert!(body.contains(r#"src="/console.js?token=op""#), "{body}");
-        assert!(body.contains(r#"href="/tablet?token=op""#), "{body}");
+        assert!(body.contains(r#"href="/tablet?token=tab""#), "{body}");
+        assert!(!body.contains("/tablet?token=op"), "{body}");
         let (s, body) = call(&app, "GET", "/console.js", Some("op"), "").await;
         assert_eq!(
             (s, body.as_str()),

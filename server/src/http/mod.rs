@@ -226,6 +226,15 @@ mod tests {
         );
         let (s, _, _) = get(app.clone(), "/api/status", Some("op-secret")).await;
         assert_eq!(s, StatusCode::OK);
+        // The console links the tablet page with the tablet's token (the
+        // console itself runs with the operator's, which it was opened with).
+        let (s, _, body) = get(app, "/?token=op-secret", None).await;
+        assert_eq!(s, StatusCode::OK);
+        assert!(
+            body.contains(r#"href="/tablet?token=tab-secret""#),
+            "{body}"
+        );
+        assert!(!body.contains("/tablet?token=op-secret"), "{body}");
     }
 
     #[tokio::test]
