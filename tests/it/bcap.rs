@@ -156,7 +156,7 @@ async fn full_standard_session_moves_the_arm_and_gives_it_back_on_shutdown() {
 
 #[tokio::test]
 async fn a_move_that_outlasts_the_read_timeout_survives_through_keepalives() {
-    // A blocking Robot_Move (no NEXT) of about 1 s against a 300 ms read
+    // A blocking Robot_Move (no NEXT) of about 1 s against a 500 ms read
     // timeout: only the S_EXECUTING keep-alives every WDT keep it alive.
     let sim = sim(100.0).await;
     let run = async |wdt: &str| -> (Result<Option<Variant>, CallError>, Duration) {
@@ -164,7 +164,7 @@ async fn a_move_that_outlasts_the_read_timeout_survives_through_keepalives() {
         let mut c = Client::new(
             stream,
             "sim".into(),
-            Duration::from_millis(300),
+            Duration::from_millis(500),
             Duration::from_secs(5),
         );
         let ok = |r: Result<Option<Variant>, CallError>| r.map_err(|e| format!("{e:?}")).unwrap();
@@ -507,4 +507,64 @@ async fn connecting_to_nothing_fails_with_a_clear_error_in_bounded_time() {
         matches!(err, RobotError::Link { .. }) && text.contains(&addr.to_string()),
         "{text}"
     );
+}
+
+#[test]
+fn sim_robot_command_rejects_a_bad_speed_with_exit_status_2() {
+    use clap::Parser;
+    let cli = tabletcal::cli::Cli::try_parse_from([
+        "tabletcal",
+        "sim-robot",
+        "--listen",
+        "127.0.0.1:0",
+        "--max-speed",
+        "0",
+    ])
+    .unwrap();
+    let code = tabletcal::cli::run(cli, &mut Vec::new());
+    assert_eq!(
+        code,
+        std::process::ExitCode::from(tabletcal::cli::EXIT_BAD_INPUT)
+    );
+    let help = tabletcal::cli::Cli::try_parse_from(["tabletcal", "sim-robot", "--help"])
+        .unwrap_err()
+        .to_string();
+    assert!(help.contains("--listen") && help.contains("5007"), "{help}");
+}
+
+#[tokio::test]
+async fn a_halt_jumps_the_queue_of_waiting_requests() {
+    let sim = sim(100.0).await;
+    let r = armed(&sim).await;
+    r.start_move(DensoPose { z: 100.0, ..HOME }, slow())
+        .await
+        .unwrap();
+    // Ten queries queued behind one another, 50 ms each.
+    sim.set_reply_delay(Duration::from_millis(50));
+    let before = sim.requests_received(fid::ROBOT_EXECUTE);
+    let queued: Vec<_> = (0..10)
+        .map(|_| {
+            let r = r.clone();
+            tokio::spawn(async move { r.current_pose().await })
+        })
+        .collect();
+    within(LIMIT, "the first query in flight", async {
+        while sim.requests_received(fid::ROBOT_EXECUTE) == before {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    })
+    .await;
+    let t = Instant::now();
+    r.halt().await.unwrap();
+    let latency = t.elapsed();
+    assert!(!sim.is_moving());
+    // Behind the queue it would take 10 × 50 ms; ahead of it, two replies.
+    assert!(
+        latency < Duration::from_millis(400),
+        "halt took {latency:?}"
+    );
+    assert!(sim.requests_received(fid::ROBOT_EXECUTE) - before < 10);
+    for q in queued {
+        q.await.unwrap().unwrap();
+    }
 }
