@@ -436,3 +436,115 @@ fn blob_quality_serialises_as_the_dataset_expects() {
     // The simulated depth noise is 0.5 mm and the 12° tilt adds a little.
     assert!(q.depth_spread_mm > 0.1 && q.depth_spread_mm < 1.5, "{q:?}");
 }
+
+/// The committed capture `fixtures/camera/paper-sim` (written by
+/// `tabletcal sim-capture fixtures/camera/paper-sim --seed 4`) detects as its
+/// `expected.json` says. `REGENERATE=1` rewrites expected.json on purpose.
+#[test]
+fn the_fixture_capture_detects_as_recorded() {
+    let dir = harness::fixture("camera/paper-sim");
+    let frame = FileSource::new(vec![dir.clone()])
+        .unwrap()
+        .capture()
+        .unwrap();
+    let detection = detect(&frame, &Layout::paper(), &DetectorConfig::default()).unwrap();
+    let expected_path = dir.join("expected.json");
+    if std::env::var_os("REGENERATE").is_some() {
+        let json = serde_json::to_string_pretty(&detection.landmarks).unwrap();
+        std::fs::write(&expected_path, json + "\n").unwrap();
+    }
+    let expected: Vec<vision::LandmarkObservation> =
+        serde_json::from_slice(&std::fs::read(&expected_path).unwrap()).unwrap();
+    assert_eq!(expected.len(), detection.landmarks.len());
+    for (e, got) in expected.iter().zip(&detection.landmarks) {
+        assert_eq!(e.id, got.id);
+        assert!(
+            (e.u - got.u).abs() < 1e-9 && (e.v - got.v).abs() < 1e-9,
+            "{e:?} vs {got:?}"
+        );
+        assert!((e.depth_mm - got.depth_mm).abs() < 1e-9, "{e:?} vs {got:?}");
+        assert_eq!(e.quality.area_px, got.quality.area_px);
+    }
+    // And it is close to the simulated cell's truth.
+    let cell = Cell::paper();
+    for (id, centre, depth) in errors(&cell, &detection) {
+        assert!(
+            centre < 0.4 && depth.abs() < 0.5,
+            "landmark {id}: {centre} px, {depth} mm"
+        );
+    }
+}
+
+#[test]
+fn the_detect_command_reports_landmarks_and_bad_input() {
+    use clap::Parser;
+    use tabletcal::cli::{Cli, run};
+    let dir = harness::fixture("camera/paper-sim");
+    let cli = Cli::try_parse_from(["tabletcal", "detect", dir.to_str().unwrap(), "--no-overlay"])
+        .unwrap();
+    let mut out = Vec::new();
+    assert_eq!(run(cli, &mut out), std::process::ExitCode::SUCCESS);
+    let text = String::from_utf8(out).unwrap();
+    assert_eq!(text.lines().count(), 11, "{text}");
+    assert!(text.contains("grid fit residual"), "{text}");
+
+    let missing = scratch_dir("cli-missing").join("nothing-here");
+    let cli = Cli::try_parse_from(["tabletcal", "detect", missing.to_str().unwrap()]).unwrap();
+    let mut out = Vec::new();
+    assert_eq!(
+        run(cli, &mut out),
+        std::process::ExitCode::from(tabletcal::cli::EXIT_BAD_INPUT)
+    );
+}
+
+#[test]
+fn a_landmark_drawn_off_its_place_is_named_misplaced() {
+    // The page drew landmark 3 eight CSS px (≈ 5 camera px) right of where the
+    // layout says: matched, but the grid fit exposes it.
+    let cell = Cell::paper();
+    let mut drawn = cell.clone();
+    for l in &mut drawn.layout.landmarks {
+        if l.id == 3 {
+            l.x += 8.0;
+        }
+    }
+    let frame = render(&drawn, &SimCameraConfig::default(), 9);
+    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
+    let text = err.to_string();
+    let p = problems(err);
+    assert_eq!(p.len(), 1, "{text}");
+    assert_eq!(p[0].id, 3, "{text}");
+    let Problem::Misplaced { residual_px, .. } = p[0].problem else {
+        panic!("{text}");
+    };
+    assert!(residual_px > 4.0, "{text}");
+}
+
+#[test]
+fn a_camera_mounted_upside_down_needs_the_orientation_setting() {
+    // Turn the camera half a turn about its optical axis.
+    let mut cell = Cell::paper();
+    let turn = nalgebra::Isometry3::rotation(nalgebra::Vector3::z() * std::f64::consts::PI);
+    cell.hand_to_camera =
+        tabletcal::geometry::DensoPose::from_isometry(&(cell.hand_to_camera.to_isometry() * turn));
+    let frame = render(&cell, &SimCameraConfig::default(), 21);
+    let upside_down = DetectorConfig {
+        orientation: vision::Orientation::Deg180,
+        ..DetectorConfig::default()
+    };
+    let detection = detect(&frame, &cell.layout, &upside_down).unwrap();
+    for (id, centre, _) in errors(&cell, &detection) {
+        assert!(centre < 0.5, "landmark {id}: {centre} px");
+    }
+    // With the default prior the grid cannot be matched the right way round.
+    match detect(&frame, &cell.layout, &DetectorConfig::default()) {
+        Err(_) => {}
+        Ok(wrong) => {
+            let worst = errors(&cell, &wrong)
+                .iter()
+                .map(|e| e.1)
+                .fold(0.0, f64::max);
+            assert!(worst > 50.0, "a 180° camera matched under the 0° prior");
+        }
+    }
+}

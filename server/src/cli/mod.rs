@@ -8,6 +8,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod serve;
+mod detect;
+mod sim_capture;
 mod sim_cell;
 mod sim_robot;
 
@@ -40,6 +42,12 @@ pub enum Command {
     /// Run the daemon: the tablet page at /tablet and its WebSocket (the
     /// operator console, robot and camera come later).
     Serve(serve::Args),
+    /// Detect the landmarks in a saved capture folder (colour.png, depth.png,
+    /// camera.json): one (u, v, depth) per landmark id, or what went wrong with
+    /// which landmark; writes overlay.png beside the capture.
+    Detect(detect::Args),
+    /// Save the simulated camera's capture frame as a capture folder.
+    SimCapture(sim_capture::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -48,6 +56,8 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
+        Command::Detect(args) => detect::run(&args, out),
+        Command::SimCapture(args) => sim_capture::run(&args, out),
     };
     match result {
         Ok(code) => code,
