@@ -17,3 +17,5 @@ mod vision;
 mod console;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
 mod sessions;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;

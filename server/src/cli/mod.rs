@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 pub mod serve;
 mod detect;
 mod sim_capture;
+mod calibrate;
 mod sim_cell;
 mod sim_robot;
 
@@ -48,6 +49,10 @@ pub enum Command {
     Detect(detect::Args),
     /// Save the simulated camera's capture frame as a capture folder.
     SimCapture(sim_capture::Args),
+    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
+    /// affine corrections) and print the paper's tables, residuals and the
+    /// predicted touching error.
+    Calibrate(calibrate::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -58,6 +63,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::Serve(args) => serve::run(&args, out),
         Command::Detect(args) => detect::run(&args, out),
         Command::SimCapture(args) => sim_capture::run(&args, out),
+        Command::Calibrate(args) => calibrate::run(&args, out),
     };
     match result {
         Ok(code) => code,
