@@ -644,3 +644,101 @@ async fn losing_the_tablet_mid_check_halts_the_arm() {
     );
     assert_eq!(rig.sim.requests_received(fid::ROBOT_MOVE), moves);
 }
+
+/// The real console page in headless Chromium: it shows the devices, and its
+/// buttons create a session, capture, select a landmark, show the live Δ and
+/// record.
+#[tokio::test]
+async fn the_console_page_walks_through_capture_and_record() {
+    use harness::browser::Browser;
+    let rig = Rig::start(None).await;
+    let mut b = within(LIMIT, "Chromium to start", Browser::launch())
+        .await
+        .expect("headless Chromium starts (see harness::browser for how to install it)");
+    b.call("Page.enable", json!({})).await.unwrap();
+    b.call("Page.navigate", json!({ "url": rig.url("/") }))
+        .await
+        .unwrap();
+    let wait = Duration::from_secs(15);
+    b.wait_for(
+        "document.getElementById('dev-robot').textContent === 'robot: connected' && \
+         document.getElementById('dev-tablet').textContent === 'tablet: 1 connected' && \
+         document.getElementById('dev-pose').textContent.startsWith('hand: x ')",
+        wait,
+    )
+    .await
+    .unwrap();
+    b.eval("document.getElementById('session-new').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('session-list').value === '001'",
+        wait,
+    )
+    .await
+    .unwrap();
+    b.eval("document.getElementById('capture-btn').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('capture-result').textContent.includes('9 landmarks found') && \
+         !document.getElementById('capture-overlay').hidden",
+        wait,
+    )
+    .await
+    .unwrap();
+    // Select landmark 0 from its row, jog onto it, watch Δ, record.
+    b.eval("document.querySelector('#landmarks tbody tr button').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('active').textContent.includes('Landmark 0 (m = 0)') && \
+         !document.getElementById('record-btn').disabled",
+        wait,
+    )
+    .await
+    .unwrap();
+    let l = rig.cell.layout.landmarks[0];
+    rig.robot
+        .move_to(
+            rig.touching(l.x - 2.0, l.y, 0, 2.0),
+            Speed::percent(20.0).unwrap(),
+        )
+        .await
+        .unwrap();
+    rig.robot
+        .move_to(
+            rig.touching(l.x - 2.0, l.y, 0, -0.02),
+            Speed::percent(1.0).unwrap(),
+        )
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('touch').textContent.includes('from landmark 0')",
+        wait,
+    )
+    .await
+    .unwrap();
+    b.eval("document.getElementById('record-btn').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('message').textContent.includes('Recorded landmark 0')",
+        wait,
+    )
+    .await
+    .unwrap();
+    let (_, view) = rig.get("/api/sessions/001").await;
+    assert_eq!(view["touches"].as_array().unwrap().len(), 1);
+    // A refusal is shown in words.
+    b.eval("document.getElementById('calibrate-btn').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('message').textContent.includes('too few')",
+        wait,
+    )
+    .await
+    .unwrap();
+    b.close().await.unwrap();
+}

@@ -7,10 +7,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-pub mod serve;
-mod detect;
-mod sim_capture;
 mod calibrate;
+mod detect;
+pub mod serve;
+mod sim_capture;
 mod sim_cell;
 mod sim_robot;
 
