@@ -117,7 +117,12 @@ pub struct DeviceArgs {
     /// check must stay in, as XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX. The check also
     /// never leaves the area of the recorded touches (plus a margin); without
     /// this flag that area is the only limit.
-    #[arg(long, value_name = "BOX", value_delimiter = ',', num_args = 6)]
+    #[arg(
+        long,
+        value_name = "BOX",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
     pub workspace: Option<Vec<f64>>,
 
     /// Speed cap of every autonomous move, % of the controller's maximum.
@@ -185,7 +190,8 @@ impl Args {
             );
         }
         if let Some(b) = &self.devices.workspace {
-            if b.iter().any(|v| !v.is_finite()) || (0..3).any(|i| b[i] >= b[i + 3]) {
+            if b.len() != 6 || b.iter().any(|v| !v.is_finite()) || (0..3).any(|i| b[i] >= b[i + 3])
+            {
                 anyhow::bail!(
                     "--workspace must be XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with each minimum below its maximum"
                 );
@@ -258,6 +264,8 @@ impl Args {
     /// so only the recorded touches' area limits the check).
     pub fn guard(&self) -> (Workspace, Speed) {
         let workspace = match &self.devices.workspace {
+            // Unvalidated (to_config refuses it): refuse every move.
+            Some(b) if b.len() != 6 => crate::devices::NO_WORKSPACE,
             Some(b) => Workspace {
                 min: [b[0], b[1], b[2]],
                 max: [b[3], b[4], b[5]],
@@ -438,5 +446,114 @@ async fn shutdown_signal() {
     tokio::select! {
         () = ctrl_c => {}
         () = term => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::{Cli, Command};
+
+    fn args(flags: &[&str]) -> Result<Args, clap::Error> {
+        let cli = Cli::try_parse_from(["tabletcal", "serve"].iter().chain(flags))?;
+        match cli.command {
+            Command::Serve(a) => Ok(a),
+            other => panic!("not serve: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn device_flags_parse_and_validate() {
+        let a = args(&[]).unwrap();
+        assert_eq!(a.devices.robot, None);
+        assert_eq!(a.devices.camera, None);
+        let config = a.to_config().unwrap();
+        assert_eq!(config.data_dir, Some(PathBuf::from("tabletcal-data")));
+        let (ws, speed) = a.guard();
+        assert!(ws.contains([1e6, -1e6, 0.0]), "no --workspace: unbounded");
+        assert_eq!(speed.as_percent(), 10.0);
+
+        let a = args(&[
+            "--robot",
+            "192.168.0.1:5007",
+            "--camera",
+            "files:caps",
+            "--data-dir",
+            "/tmp/x",
+            "--workspace",
+            "100,-200,0,500,200,300",
+            "--max-speed",
+            "25",
+        ])
+        .unwrap();
+        assert_eq!(a.devices.robot.as_deref(), Some("192.168.0.1:5007"));
+        assert_eq!(
+            a.devices.camera,
+            Some(CameraArg::Files(PathBuf::from("caps")))
+        );
+        let (ws, speed) = a.guard();
+        assert_eq!(ws.min, [100.0, -200.0, 0.0]);
+        assert_eq!(ws.max, [500.0, 200.0, 300.0]);
+        assert_eq!(speed.as_percent(), 25.0);
+        assert_eq!(
+            args(&["--camera", "realsense"]).unwrap().devices.camera,
+            Some(CameraArg::RealSense)
+        );
+
+        let err = args(&["--camera", "webcam"]).unwrap_err().to_string();
+        assert!(err.contains("files:DIR or realsense"), "{err}");
+        let err = args(&["--workspace", "1,2,3"])
+            .unwrap()
+            .to_config()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX"), "{err}");
+        let err = args(&["--workspace", "5,0,0,1,1,1"])
+            .unwrap()
+            .to_config()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("each minimum below its maximum"), "{err}");
+        let err = args(&["--max-speed", "150"])
+            .unwrap()
+            .to_config()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--max-speed"), "{err}");
+    }
+
+    #[test]
+    fn a_camera_folder_without_captures_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("tabletcal-nocaps-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = args(&["--camera", &format!("files:{}", dir.display())]).unwrap();
+        let err = a.open_camera().err().unwrap().to_string();
+        assert!(err.contains("no capture folder"), "{err}");
+        let err = args(&["--camera", "files:/no/such/dir"])
+            .unwrap()
+            .open_camera()
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("cannot read the folder"), "{err}");
+    }
+
+    #[test]
+    fn help_explains_every_device_flag() {
+        let err = args(&["--help"]).unwrap_err().to_string();
+        for flag in [
+            "--robot",
+            "--camera",
+            "--data-dir",
+            "--workspace",
+            "--max-speed",
+            "--listen",
+            "--tablet-ppi",
+        ] {
+            assert!(err.contains(flag), "--help lacks {flag}:\n{err}");
+        }
+        assert!(err.contains("files:DIR"), "{err}");
     }
 }
