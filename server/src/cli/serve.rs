@@ -254,7 +254,9 @@ impl Args {
                 max_tablets: self.max_tablets,
                 ..Limits::default()
             },
-            data_dir: Some(self.devices.data_dir.clone()),
+            // Set by `run` with the devices (like the tokens), so that the
+            // flags' defaults stay `Config::default()`.
+            data_dir: None,
         })
     }
 }
@@ -399,6 +401,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             tracing::info!("shutting down");
             on_signal.cancel();
         });
+        config.data_dir = Some(args.devices.data_dir.clone());
         let (workspace, max_speed) = args.guard();
         let camera = args.open_camera()?;
         if let Some(c) = &camera {
@@ -469,8 +472,7 @@ mod tests {
         let a = args(&[]).unwrap();
         assert_eq!(a.devices.robot, None);
         assert_eq!(a.devices.camera, None);
-        let config = a.to_config().unwrap();
-        assert_eq!(config.data_dir, Some(PathBuf::from("tabletcal-data")));
+        assert_eq!(a.devices.data_dir, PathBuf::from("tabletcal-data"));
         let (ws, speed) = a.guard();
         assert!(ws.contains([1e6, -1e6, 0.0]), "no --workspace: unbounded");
         assert_eq!(speed.as_percent(), 10.0);
