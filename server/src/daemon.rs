@@ -4,13 +4,17 @@
 //! without tokens.
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 
 use protocol::layout::{Layout, Screen};
 use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
+use crate::console::Console;
+use crate::devices::Devices;
 use crate::http::{self, Access, AppState, Limits};
+use crate::session::{SessionError, SessionStore};
 use crate::tablet::{HubError, TabletHub};
 
 /// What the daemon serves and how.
@@ -28,6 +32,9 @@ pub struct Config {
     pub access: Access,
     /// Size and connection limits.
     pub limits: Limits,
+    /// Where sessions are kept (one directory each); `None` → the console
+    /// refuses to record ("no data directory").
+    pub data_dir: Option<PathBuf>,
 }
 
 impl Default for Config {
@@ -41,6 +48,7 @@ impl Default for Config {
             input: InputFilter::PEN_ONLY,
             access: Access::Open,
             limits: Limits::default(),
+            data_dir: None,
         }
     }
 }
@@ -54,6 +62,9 @@ pub enum DaemonError {
     /// Serving a LAN address without tokens would let anyone on the network in.
     #[error("refusing to serve {0} without access tokens: only loopback addresses may be open")]
     OpenOnNetwork(SocketAddr),
+    /// The data directory cannot be used.
+    #[error("the data directory cannot be used: {0}")]
+    DataDir(#[from] SessionError),
     /// The listener failed.
     #[error("the HTTP server failed: {0}")]
     Io(#[from] std::io::Error),
@@ -72,14 +83,36 @@ impl Daemon {
     /// # Errors
     /// [`DaemonError::Config`] for a layout with duplicate ids.
     pub fn new(config: Config, shutdown: CancellationToken) -> Result<Self, DaemonError> {
+        Self::with_devices(config, Devices::none(), shutdown)
+    }
+
+    /// Builds the daemon's state driving `devices` (robot, camera, guard box);
+    /// `shutdown` ends [`Daemon::serve`].
+    ///
+    /// # Errors
+    /// [`DaemonError::Config`] for a layout with duplicate ids,
+    /// [`DaemonError::DataDir`] when the data directory cannot be created.
+    pub fn with_devices(
+        config: Config,
+        devices: Devices,
+        shutdown: CancellationToken,
+    ) -> Result<Self, DaemonError> {
         let hub = TabletHub::new(
             config.layout,
             config.screen,
             config.landmark_size,
             config.input,
         )?;
+        let store = config
+            .data_dir
+            .as_deref()
+            .map(SessionStore::open)
+            .transpose()?;
+        let console = Console::new(hub.clone(), devices.clone(), store, shutdown.clone());
         Ok(Self {
-            state: AppState::new(hub, config.access, config.limits, shutdown),
+            state: AppState::new(hub, config.access, config.limits, shutdown)
+                .with_devices(devices)
+                .with_console(console),
         })
     }
 

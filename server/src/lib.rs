@@ -8,6 +8,8 @@
 //! - [`dataset`]: the versioned dataset file format and its validation.
 //! - [`robot`]: the `Robot` trait, the b-CAP client (connection, client,
 //!   actor) and the motion guard.
+//! - [`camera`]: RGB-D frames and their sources (files, simulated, RealSense).
+//! - [`vision`]: landmark blobs → (u, v, depth) per landmark id, pure.
 //! - [`sim`]: the simulated cell (ground truth shared by the simulated robot,
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
@@ -16,17 +18,28 @@
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
 //! - [`usage`]: using a calibration: pixel-to-target, exports and import, pen
 //!   re-calibration after a tool change, the drift check (pure).
+//! - [`console`]: the operator console: REST API, event WebSocket, orchestration.
+//! - [`session`]: durable sessions (one directory each, fsynced log, export).
+//! - [`check`]: the touch-error check (plan, guarded motion, report).
+//! - [`devices`]: the robot, camera, simulated operator and motion-guard box the
+//!   daemon is given.
 //!
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
 pub mod calibration;
+pub mod camera;
+pub mod check;
 pub mod cli;
+pub mod console;
 pub mod daemon;
 pub mod dataset;
+pub mod devices;
 pub mod geometry;
 pub mod http;
 pub mod robot;
+pub mod session;
 pub mod sim;
 pub mod tablet;
 pub mod usage;
+pub mod vision;

@@ -13,3 +13,11 @@ mod tablet;
 mod browser;
 // Using a calibration: targets, exports and import, pen re-calibration, drift check.
 mod usage;
+// Camera frames, the simulated camera and landmark detection.
+mod vision;
+// The operator console over real sockets: record, the touch-error check, stop.
+mod console;
+// Durable sessions: SIGKILL after every acknowledged record, redo history.
+mod sessions;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;

@@ -7,10 +7,13 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod calibrate;
+mod detect;
 mod drift_check;
 mod export;
 mod recalibrate_pen;
 pub mod serve;
+mod sim_capture;
 mod sim_cell;
 mod sim_robot;
 mod target;
@@ -56,6 +59,16 @@ pub enum Command {
     /// Plan or evaluate a quick drift check (2–3 touches and a fresh image):
     /// does the calibration still hold, and did the tablet, camera or tool move?
     DriftCheck(drift_check::Args),
+    /// Detect the landmarks in a saved capture folder (colour.png, depth.png,
+    /// camera.json): one (u, v, depth) per landmark id, or what went wrong with
+    /// which landmark; writes overlay.png beside the capture.
+    Detect(detect::Args),
+    /// Save the simulated camera's capture frame as a capture folder.
+    SimCapture(sim_capture::Args),
+    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
+    /// affine corrections) and print the paper's tables, residuals and the
+    /// predicted touching error.
+    Calibrate(calibrate::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -68,6 +81,9 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::Export(args) => export::run(&args, out),
         Command::RecalibratePen(args) => recalibrate_pen::run(&args, out),
         Command::DriftCheck(args) => drift_check::run(&args, out),
+        Command::Detect(args) => detect::run(&args, out),
+        Command::SimCapture(args) => sim_capture::run(&args, out),
+        Command::Calibrate(args) => calibrate::run(&args, out),
     };
     match result {
         Ok(code) => code,

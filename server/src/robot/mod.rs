@@ -16,7 +16,8 @@
 //! has *accepted* the motion ([`Robot::start_move`]), and the connection stays
 //! free. [`Robot::wait_idle`] then polls the robot variable `@BUSY_STATUS`
 //! until the motion has *finished*; a [`Robot::halt`] from any caller goes out
-//! between two polls, i.e. within one round trip. (`@BUSY_STATUS` is the RC8
+//! between two polls, i.e. within one round trip: halts travel on their own
+//! channel that the connection task serves before anything else queued. (`@BUSY_STATUS` is the RC8
 //! robot variable for "motion in progress"; the simulator implements it, and it
 //! should be checked once on real hardware.)
 //!
@@ -159,5 +160,30 @@ pub trait Robot: Send + Sync + fmt::Debug {
             self.start_move(target, speed).await?;
             self.wait_idle().await
         })
+    }
+}
+
+/// A shared robot is a robot (so `Arc<dyn Robot>` can be guarded or passed on).
+impl<R: Robot + ?Sized> Robot for std::sync::Arc<R> {
+    fn current_pose(&self) -> BoxFuture<'_, Result<DensoPose, RobotError>> {
+        (**self).current_pose()
+    }
+    fn start_move(&self, target: DensoPose, speed: Speed) -> BoxFuture<'_, Result<(), RobotError>> {
+        (**self).start_move(target, speed)
+    }
+    fn wait_idle(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        (**self).wait_idle()
+    }
+    fn halt(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        (**self).halt()
+    }
+    fn take_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        (**self).take_arm()
+    }
+    fn give_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
+        (**self).give_arm()
+    }
+    fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>> {
+        (**self).set_motor(on)
     }
 }

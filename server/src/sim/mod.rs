@@ -6,7 +6,9 @@
 //!   intrinsics, screen, layout) and the exact forward models on it.
 //! - [`controller`]: the simulated DENSO controller, a b-CAP server.
 //! - [`tablet`]: a simulated tablet page (WebSocket client) that reports pen touches.
+//! - [`camera`]: what the hand camera sees of the cell, rendered (a frame source).
 
+pub mod camera;
 pub mod cell;
 pub mod controller;
 pub mod tablet;
