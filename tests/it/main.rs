@@ -17,3 +17,9 @@ mod quality;
 mod calibration;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
+// Using a calibration: targets, exports and import, pen re-calibration, drift check.
+mod usage;
+// The operator console over real sockets: record, the touch-error check, stop.
+mod console;
+// Durable sessions: SIGKILL after every acknowledged record, redo history.
+mod sessions;

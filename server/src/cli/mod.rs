@@ -9,11 +9,15 @@ use clap::{Parser, Subcommand};
 
 mod calibrate;
 mod detect;
+mod drift_check;
+mod export;
 pub mod quality;
+mod recalibrate_pen;
 pub mod serve;
 mod sim_capture;
 mod sim_cell;
 mod sim_robot;
+mod target;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -52,6 +56,18 @@ pub enum Command {
     /// affine corrections) and print the paper's tables, residuals and the
     /// predicted touching error.
     Calibrate(calibrate::Args),
+    /// The hand pose that puts the tool tip on an image point (u, v) with
+    /// depth, or a camera-frame point, from a saved calibration.
+    Target(target::Args),
+    /// Export a calibration: named-transform JSON, ROS static-transform YAML,
+    /// the camera-in-hand 4×4, DENSO tool data for the pen.
+    Export(export::Args),
+    /// After a tool change: fit only the new pen's offset from a few touches,
+    /// keeping the camera and tablet of an earlier calibration.
+    RecalibratePen(recalibrate_pen::Args),
+    /// Plan or evaluate a quick drift check (2–3 touches and a fresh image):
+    /// does the calibration still hold, and did the tablet, camera or tool move?
+    DriftCheck(drift_check::Args),
     /// Detect the landmarks in a saved capture folder (colour.png, depth.png,
     /// camera.json): one (u, v, depth) per landmark id, or what went wrong with
     /// which landmark; writes overlay.png beside the capture.
@@ -70,6 +86,10 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::Calibrate(args) => calibrate::run(&args, out),
         Command::Detect(args) => detect::run(&args, out),
         Command::SimCapture(args) => sim_capture::run(&args, out),
+        Command::Target(args) => target::run(&args, out),
+        Command::Export(args) => export::run(&args, out),
+        Command::RecalibratePen(args) => recalibrate_pen::run(&args, out),
+        Command::DriftCheck(args) => drift_check::run(&args, out),
     };
     match result {
         Ok(code) => code,

@@ -1,7 +1,8 @@
-//! `tabletcal serve`: runs the daemon (tablet page and its WebSocket so far; the
-//! console, robot and camera come with later issues). Parses flags into a
-//! [`Config`], binds the listener, prints where to point the tablet, and stops
-//! cleanly on Ctrl-C or SIGTERM.
+//! `tabletcal serve`: runs the daemon: the operator console at `/`, the tablet
+//! page and its WebSocket, the robot (b-CAP), the camera and the session store.
+//! Parses flags into a [`Config`] and [`Devices`], binds the listener, prints
+//! where to point the browser and the tablet, and stops cleanly on Ctrl-C or
+//! SIGTERM.
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -14,8 +15,13 @@ use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio_util::sync::CancellationToken;
 
 use super::EXIT_BAD_INPUT;
-use crate::daemon::{self, Config};
+use std::sync::{Arc, Mutex};
+
+use crate::camera::{FileSource, FrameSource};
+use crate::daemon::{Config, Daemon};
+use crate::devices::{Devices, SharedCamera};
 use crate::http::{Access, Limits, Tokens};
+use crate::robot::{BcapConfig, BcapRobot, Robot, Speed, Workspace};
 
 /// Arguments of `tabletcal serve`.
 #[derive(Debug, clap::Args)]
@@ -75,6 +81,78 @@ pub struct Args {
     /// Tablet connections served at once.
     #[arg(long, default_value_t = 4)]
     pub max_tablets: usize,
+
+    /// Robot, camera, data directory and motion guard.
+    #[command(flatten)]
+    pub devices: Box<DeviceArgs>,
+}
+
+/// The devices flags of `tabletcal serve` (boxed: they make `Args` large).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DeviceArgs {
+    /// The robot controller's b-CAP address, HOST:PORT (RC8: port 5007).
+    /// Without it the console says "robot not connected" and cannot record,
+    /// capture or check.
+    #[arg(long, value_name = "ADDR", env = "TABLETCAL_ROBOT")]
+    pub robot: Option<String>,
+
+    /// Where frames come from: `files:DIR` plays saved capture folders (DIR
+    /// itself, or each of its subfolders in name order; the `camera` file
+    /// layout: colour.png, depth.png, camera.json), `realsense` opens an Intel
+    /// RealSense (needs a build with the `realsense` feature).
+    #[arg(long, value_name = "SOURCE")]
+    pub camera: Option<CameraArg>,
+
+    /// Where sessions are kept: one folder per session with its log, frames,
+    /// calibrations and exported dataset. Created if missing.
+    #[arg(
+        long,
+        value_name = "DIR",
+        default_value = "tabletcal-data",
+        env = "TABLETCAL_DATA_DIR"
+    )]
+    pub data_dir: PathBuf,
+
+    /// The box (robot base frame, mm) that every autonomous move of the
+    /// check must stay in, as XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX. The check also
+    /// never leaves the area of the recorded touches (plus a margin); without
+    /// this flag that area is the only limit.
+    #[arg(
+        long,
+        value_name = "BOX",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
+    pub workspace: Option<Vec<f64>>,
+
+    /// Speed cap of every autonomous move, % of the controller's maximum.
+    #[arg(long, value_name = "PERCENT", default_value_t = 10.0)]
+    pub max_speed: f64,
+}
+
+/// `--camera` values.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CameraArg {
+    /// Saved capture folders.
+    Files(PathBuf),
+    /// An Intel RealSense.
+    RealSense,
+}
+
+impl std::str::FromStr for CameraArg {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "realsense" {
+            return Ok(Self::RealSense);
+        }
+        match s.strip_prefix("files:") {
+            Some(dir) if !dir.is_empty() => Ok(Self::Files(PathBuf::from(dir))),
+            _ => Err(format!(
+                "{s:?} is not a camera source: use files:DIR or realsense"
+            )),
+        }
+    }
 }
 
 /// `--grid-order` values.
@@ -104,6 +182,20 @@ impl Args {
                 "--tablet-dpr must be a positive number, not {}",
                 self.tablet_dpr
             );
+        }
+        if Speed::percent(self.devices.max_speed).is_none() {
+            anyhow::bail!(
+                "--max-speed must be in (0, 100] %, not {}",
+                self.devices.max_speed
+            );
+        }
+        if let Some(b) = &self.devices.workspace {
+            if b.len() != 6 || b.iter().any(|v| !v.is_finite()) || (0..3).any(|i| b[i] >= b[i + 3])
+            {
+                anyhow::bail!(
+                    "--workspace must be XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with each minimum below its maximum"
+                );
+            }
         }
         if self.max_tablets == 0 {
             anyhow::bail!("--max-tablets must be at least 1");
@@ -162,7 +254,100 @@ impl Args {
                 max_tablets: self.max_tablets,
                 ..Limits::default()
             },
+            // Set by `run` with the devices (like the tokens), so that the
+            // flags' defaults stay `Config::default()`.
+            data_dir: None,
         })
+    }
+}
+
+impl Args {
+    /// The guard box and speed cap these flags describe (no box: unbounded,
+    /// so only the recorded touches' area limits the check).
+    pub fn guard(&self) -> (Workspace, Speed) {
+        let workspace = match &self.devices.workspace {
+            // Unvalidated (to_config refuses it): refuse every move.
+            Some(b) if b.len() != 6 => crate::devices::NO_WORKSPACE,
+            Some(b) => Workspace {
+                min: [b[0], b[1], b[2]],
+                max: [b[3], b[4], b[5]],
+            },
+            None => Workspace {
+                min: [f64::NEG_INFINITY; 3],
+                max: [f64::INFINITY; 3],
+            },
+        };
+        let speed =
+            Speed::percent(self.devices.max_speed).unwrap_or(Speed::percent(10.0).expect("valid"));
+        (workspace, speed)
+    }
+
+    /// Opens the camera these flags name.
+    ///
+    /// # Errors
+    /// A sentence naming the folder or device that failed.
+    pub fn open_camera(&self) -> anyhow::Result<Option<SharedCamera>> {
+        let source: Box<dyn FrameSource> = match &self.devices.camera {
+            None => return Ok(None),
+            Some(CameraArg::Files(dir)) => {
+                let mut dirs: Vec<PathBuf> = if dir.join(crate::camera::file::CAMERA_FILE).exists()
+                {
+                    vec![dir.clone()]
+                } else {
+                    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+                        .with_context(|| {
+                            format!("--camera files:{}: cannot read the folder", dir.display())
+                        })?
+                        .filter_map(Result::ok)
+                        .map(|e| e.path())
+                        .filter(|p| p.join(crate::camera::file::CAMERA_FILE).exists())
+                        .collect();
+                    v.sort();
+                    v
+                };
+                if dirs.is_empty() {
+                    anyhow::bail!(
+                        "--camera files:{}: no capture folder (with camera.json) there",
+                        dir.display()
+                    );
+                }
+                dirs.dedup();
+                Box::new(FileSource::new(dirs)?)
+            }
+            Some(CameraArg::RealSense) => open_realsense()?,
+        };
+        Ok(Some(Arc::new(Mutex::new(source))))
+    }
+}
+
+#[cfg(feature = "realsense")]
+fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
+    Ok(Box::new(crate::camera::realsense::RealSense::open(
+        640, 480,
+    )?))
+}
+
+#[cfg(not(feature = "realsense"))]
+fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "--camera realsense: this tabletcal was built without RealSense support (cargo build --features realsense)"
+    )
+}
+
+async fn connect_robot(addr: &str, out: &mut dyn Write) -> anyhow::Result<Option<Arc<dyn Robot>>> {
+    match BcapRobot::connect(BcapConfig::new(addr)).await {
+        Ok(r) => {
+            writeln!(out, "  robot:       b-CAP controller at {addr}")?;
+            Ok(Some(Arc::new(r)))
+        }
+        Err(e) => {
+            // The console still serves (sessions, export); it says why.
+            writeln!(
+                out,
+                "  robot:       NOT connected ({addr}: {e}); restart when the controller is reachable"
+            )?;
+            Ok(None)
+        }
     }
 }
 
@@ -216,7 +401,29 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             tracing::info!("shutting down");
             on_signal.cancel();
         });
-        daemon::run(config, listener, shutdown).await?;
+        config.data_dir = Some(args.devices.data_dir.clone());
+        let (workspace, max_speed) = args.guard();
+        let camera = args.open_camera()?;
+        if let Some(c) = &camera {
+            let d = c.lock().map(|c| c.describe()).unwrap_or_default();
+            writeln!(out, "  camera:      {d}")?;
+        }
+        let robot = match &args.devices.robot {
+            Some(addr) => connect_robot(addr, out).await?,
+            None => None,
+        };
+        writeln!(out, "  sessions in: {}", args.devices.data_dir.display())?;
+        out.flush()?;
+        let devices = Devices {
+            robot,
+            camera,
+            operator: None,
+            workspace,
+            max_speed,
+        };
+        Daemon::with_devices(config, devices, shutdown)?
+            .serve(listener)
+            .await?;
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)
@@ -242,5 +449,113 @@ async fn shutdown_signal() {
     tokio::select! {
         () = ctrl_c => {}
         () = term => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::{Cli, Command};
+
+    fn args(flags: &[&str]) -> Result<Args, clap::Error> {
+        let cli = Cli::try_parse_from(["tabletcal", "serve"].iter().chain(flags))?;
+        match cli.command {
+            Command::Serve(a) => Ok(a),
+            other => panic!("not serve: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn device_flags_parse_and_validate() {
+        let a = args(&[]).unwrap();
+        assert_eq!(a.devices.robot, None);
+        assert_eq!(a.devices.camera, None);
+        assert_eq!(a.devices.data_dir, PathBuf::from("tabletcal-data"));
+        let (ws, speed) = a.guard();
+        assert!(ws.contains([1e6, -1e6, 0.0]), "no --workspace: unbounded");
+        assert_eq!(speed.as_percent(), 10.0);
+
+        let a = args(&[
+            "--robot",
+            "192.168.0.1:5007",
+            "--camera",
+            "files:caps",
+            "--data-dir",
+            "/tmp/x",
+            "--workspace",
+            "100,-200,0,500,200,300",
+            "--max-speed",
+            "25",
+        ])
+        .unwrap();
+        assert_eq!(a.devices.robot.as_deref(), Some("192.168.0.1:5007"));
+        assert_eq!(
+            a.devices.camera,
+            Some(CameraArg::Files(PathBuf::from("caps")))
+        );
+        let (ws, speed) = a.guard();
+        assert_eq!(ws.min, [100.0, -200.0, 0.0]);
+        assert_eq!(ws.max, [500.0, 200.0, 300.0]);
+        assert_eq!(speed.as_percent(), 25.0);
+        assert_eq!(
+            args(&["--camera", "realsense"]).unwrap().devices.camera,
+            Some(CameraArg::RealSense)
+        );
+
+        let err = args(&["--camera", "webcam"]).unwrap_err().to_string();
+        assert!(err.contains("files:DIR or realsense"), "{err}");
+        let err = args(&["--workspace", "1,2,3"])
+            .unwrap()
+            .to_config()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX"), "{err}");
+        let err = args(&["--workspace", "5,0,0,1,1,1"])
+            .unwrap()
+            .to_config()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("each minimum below its maximum"), "{err}");
+        let err = args(&["--max-speed", "150"])
+            .unwrap()
+            .to_config()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--max-speed"), "{err}");
+    }
+
+    #[test]
+    fn a_camera_folder_without_captures_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("tabletcal-nocaps-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = args(&["--camera", &format!("files:{}", dir.display())]).unwrap();
+        let err = a.open_camera().err().unwrap().to_string();
+        assert!(err.contains("no capture folder"), "{err}");
+        let err = args(&["--camera", "files:/no/such/dir"])
+            .unwrap()
+            .open_camera()
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("cannot read the folder"), "{err}");
+    }
+
+    #[test]
+    fn help_explains_every_device_flag() {
+        let err = args(&["--help"]).unwrap_err().to_string();
+        for flag in [
+            "--robot",
+            "--camera",
+            "--data-dir",
+            "--workspace",
+            "--max-speed",
+            "--listen",
+            "--tablet-ppi",
+        ] {
+            assert!(err.contains(flag), "--help lacks {flag}:\n{err}");
+        }
+        assert!(err.contains("files:DIR"), "{err}");
     }
 }

@@ -7,10 +7,7 @@ use axum::Extension;
 use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 
-use axum::extract::State;
-
-use super::AppState;
-use super::auth::{Access, Presented};
+use super::auth::Presented;
 
 /// `web/tablet.html`, with `{{QUERY}}` and `{{VERSION}}` placeholders.
 pub const TABLET_HTML: &str = include_str!("../../../web/tablet.html");
@@ -50,28 +47,6 @@ pub(super) async fn tablet_css() -> Response {
     (
         [(header::CONTENT_TYPE, "text/css; charset=utf-8"), NO_STORE],
         TABLET_CSS,
-    )
-        .into_response()
-}
-
-/// A placeholder at `/` until the operator console (issue 6) lands there. The
-/// link to the tablet page carries the tablet's token, never the operator's.
-pub(super) async fn index(
-    State(state): State<AppState>,
-    Extension(presented): Extension<Presented>,
-) -> Response {
-    let q = match &*state.access {
-        Access::Tokens(tokens) => Presented(Some(tokens.tablet().to_owned())).query(),
-        Access::Open => presented.query(),
-    };
-    (
-        [NO_STORE],
-        Html(format!(
-            "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\">\
-             <title>tabletcal</title></head><body><h1>tabletcal</h1>\
-             <p>The operator console is not built yet. Open the \
-             <a href=\"/tablet{q}\">tablet page</a> on the tablet.</p></body></html>"
-        )),
     )
         .into_response()
 }
