@@ -610,6 +610,42 @@ async fn a_move_while_another_request_is_pending_fails_fast_as_busy() {
     within(LIMIT, "idle", r.wait_idle()).await.unwrap();
 }
 
+#[tokio::test]
+async fn a_move_behind_a_quick_query_waits_for_it() {
+    // A live-pose poll (the console's) in flight must not make a move fail:
+    // the move waits its short grace for the reply, then goes out.
+    let sim = sim(100.0).await;
+    let r = armed(&sim).await;
+    sim.set_reply_delay(Duration::from_millis(20));
+    let before = sim.requests_received(fid::ROBOT_EXECUTE);
+    let query = tokio::spawn({
+        let r = r.clone();
+        async move { r.current_pose().await }
+    });
+    within(LIMIT, "the query in flight", async {
+        while sim.requests_received(fid::ROBOT_EXECUTE) == before {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    })
+    .await;
+    assert!(!query.is_finished(), "the query is still in flight");
+    within(
+        LIMIT,
+        "the move",
+        r.start_move(DensoPose { z: 398.0, ..HOME }, slow()),
+    )
+    .await
+    .unwrap();
+    assert!(
+        query.is_finished(),
+        "the move went out after the query's reply"
+    );
+    within(LIMIT, "the query", query).await.unwrap().unwrap();
+    assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 1);
+    sim.set_reply_delay(Duration::ZERO);
+    within(LIMIT, "idle", r.wait_idle()).await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_move_right_after_a_reply_is_never_busy() {
     // A caller that has its reply no longer counts as pending, even when the

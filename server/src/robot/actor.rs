@@ -11,13 +11,17 @@
 //! On shutdown the arm is given back and the session closed.
 //!
 //! Motion commands never queue (house style B3: a stale move is a safety
-//! problem): [`Robot::start_move`] fails at once with [`RobotError::Busy`] if
-//! any other request is queued or in flight, instead of waiting its turn.
+//! problem): [`Robot::start_move`] waits at most [`MOVE_GRACE`] for the
+//! requests ahead of it (a live-pose query from the console takes a round trip
+//! of well under a millisecond) and otherwise fails with [`RobotError::Busy`]
+//! instead of waiting its turn behind a stalled link or another move.
 //! Queries and halts queue as before.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
+
+use tokio::sync::Notify;
 
 use protocol::bcap::message::name_of;
 use protocol::bcap::{Array, MovePose, Pass, Request, ServiceOptions, Variant};
@@ -101,29 +105,59 @@ enum Msg {
     Shutdown(oneshot::Sender<()>),
 }
 
-/// One request queued or in flight; counts itself in the shared total for as
+/// How long a motion command may wait for the requests ahead of it before it
+/// is refused as [`RobotError::Busy`]: long enough for a few queries on a
+/// healthy link, far too short for a move to go out stale.
+pub const MOVE_GRACE: Duration = Duration::from_millis(100);
+
+/// The requests queued or in flight over all clones of a handle, and a
+/// notification whenever one of them is done.
+#[derive(Debug, Default)]
+struct Outstanding {
+    count: AtomicUsize,
+    done: Notify,
+}
+
+/// One request queued or in flight; counts itself in [`Outstanding`] for as
 /// long as it lives.
 #[derive(Debug)]
-struct Pending(Arc<AtomicUsize>);
+struct Pending(Arc<Outstanding>);
 
 impl Pending {
     /// Counts a request that may wait behind others (queries, halts).
-    fn queue(count: &Arc<AtomicUsize>) -> Self {
-        count.fetch_add(1, Ordering::AcqRel);
-        Self(Arc::clone(count))
+    fn queue(outstanding: &Arc<Outstanding>) -> Self {
+        outstanding.count.fetch_add(1, Ordering::AcqRel);
+        Self(Arc::clone(outstanding))
     }
 
-    /// Counts a motion command, or returns how many requests are ahead of it
-    /// if there are any (it must not wait behind them).
-    fn alone(count: &Arc<AtomicUsize>) -> Result<Self, usize> {
-        count.compare_exchange(0, 1, Ordering::AcqRel, Ordering::Acquire)?;
-        Ok(Self(Arc::clone(count)))
+    /// Counts a motion command once nothing is ahead of it, waiting at most
+    /// `grace`; otherwise returns how many requests are still ahead.
+    async fn alone(outstanding: &Arc<Outstanding>, grace: Duration) -> Result<Self, usize> {
+        let deadline = tokio::time::Instant::now() + grace;
+        loop {
+            // Register for the next "done" before looking, so none is missed.
+            let done = outstanding.done.notified();
+            tokio::pin!(done);
+            done.as_mut().enable();
+            match outstanding
+                .count
+                .compare_exchange(0, 1, Ordering::AcqRel, Ordering::Acquire)
+            {
+                Ok(_) => return Ok(Self(Arc::clone(outstanding))),
+                Err(ahead) => {
+                    if tokio::time::timeout_at(deadline, done).await.is_err() {
+                        return Err(ahead);
+                    }
+                }
+            }
+        }
     }
 }
 
 impl Drop for Pending {
     fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::AcqRel);
+        self.0.count.fetch_sub(1, Ordering::AcqRel);
+        self.0.done.notify_waiters();
     }
 }
 
@@ -134,7 +168,7 @@ pub struct BcapRobot {
     /// Halts jump the queue: the actor serves this channel first.
     halt_tx: mpsc::Sender<Msg>,
     /// Requests queued or in flight, over all clones (see [`Pending`]).
-    pending: Arc<AtomicUsize>,
+    pending: Arc<Outstanding>,
     poll_interval: Duration,
     motion_timeout: Duration,
 }
@@ -155,7 +189,7 @@ impl BcapRobot {
         Ok(Self {
             tx,
             halt_tx,
-            pending: Arc::new(AtomicUsize::new(0)),
+            pending: Arc::new(Outstanding::default()),
             poll_interval: config.poll_interval,
             motion_timeout: config.motion_timeout,
         })
@@ -168,7 +202,9 @@ impl BcapRobot {
                 function: "Robot_Move",
                 ahead,
             };
-            let pending = Pending::alone(&self.pending).map_err(busy)?;
+            let pending = Pending::alone(&self.pending, MOVE_GRACE)
+                .await
+                .map_err(busy)?;
             // Nothing else is queued, so the channel has room; `try_send`
             // keeps the promise never to wait even if it had not.
             self.tx

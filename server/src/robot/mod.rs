@@ -6,8 +6,8 @@
 //!   timeouts, HRESULTs → [`RobotError::Remote`].
 //! - [`actor`]: [`BcapRobot`], the cloneable handle; one task owns the
 //!   connection, reconnects with backoff and never re-sends a motion command;
-//!   a motion command never queues behind another request
-//!   ([`RobotError::Busy`]).
+//!   a motion command never waits long behind other requests
+//!   ([`RobotError::Busy`] after `actor::MOVE_GRACE`).
 //! - [`guard`]: [`MotionGuard`], a decorator that refuses targets outside a
 //!   workspace box and speeds above a cap before anything reaches the arm.
 //!
@@ -121,8 +121,8 @@ pub enum RobotError {
     /// The motion did not finish within the allowed time.
     #[error("motion still in progress after {0:?}")]
     MotionTimeout(Duration),
-    /// A motion command arrived while other requests were queued or in
-    /// flight; it was refused at once rather than queued (a stale move is a
+    /// A motion command found other requests still queued or in flight after
+    /// its short grace; it was refused rather than queued (a stale move is a
     /// safety problem). Nothing was sent. Retry once the robot is idle.
     #[error(
         "robot busy: {function} refused, {ahead} request(s) queued or in flight; nothing was sent"
@@ -150,9 +150,10 @@ pub trait Robot: Send + Sync + fmt::Debug {
     fn current_pose(&self) -> BoxFuture<'_, Result<DensoPose, RobotError>>;
 
     /// Starts a linear move to `target` at `speed`; returns when the
-    /// controller has accepted it ("accepted"). A move must not wait behind
-    /// other requests: an implementation that serialises them (as
-    /// [`BcapRobot`] does) fails at once with [`RobotError::Busy`] instead.
+    /// controller has accepted it ("accepted"). A move must not wait long
+    /// behind other requests: an implementation that serialises them (as
+    /// [`BcapRobot`] does) fails with [`RobotError::Busy`] instead of going
+    /// out stale.
     fn start_move(&self, target: DensoPose, speed: Speed) -> BoxFuture<'_, Result<(), RobotError>>;
 
     /// Waits until the arm has stopped ("finished"), after a move or a halt.
