@@ -7,8 +7,14 @@
 //! - [`controller`]: the simulated DENSO controller, a b-CAP server.
 //! - [`tablet`]: a simulated tablet page (WebSocket client) that reports pen touches.
 //! - [`camera`]: what the hand camera sees of the cell, rendered (a frame source).
+//! - [`noise`]: the cell's error sources, explicit and seeded.
+//! - [`world`]: the running simulated cell (controller, b-CAP client, tablet, camera).
+//! - [`operator`]: the simulated operator who jogs the pen onto a landmark.
 
 pub mod camera;
 pub mod cell;
 pub mod controller;
 pub mod tablet;
+pub mod noise;
+pub mod operator;
+pub mod world;
