@@ -150,6 +150,87 @@ impl Cell {
         cell
     }
 
+    /// The six-DoF parameters of [`Cell::alternative`].
+    pub const ALTERNATIVE_SIX_DOF: SixDof = SixDof {
+        xc: 11.5,
+        yc: 27.0,
+        ac: 0.4,
+        bc: -0.7,
+        gc: -1.8,
+        xp: 9.5,
+        yp: -31.0,
+        at: -0.9,
+        bt: 6.5,
+        gt: 28.0,
+        xt: 190.0,
+        yt: 10.0,
+    };
+
+    /// A second cell that differs from the paper's in every respect the
+    /// calibration must find: another camera offset and mounting, a longer pen
+    /// off to the other side, the tablet turned 28° and tilted the other way, a
+    /// 4×4 layout seen from 20 cm. The capture pose is placed over the layout's
+    /// centre, so every landmark is in view.
+    pub fn alternative() -> Self {
+        let layout = Layout::even_grid(
+            4,
+            4,
+            (424.0, 944.0),
+            (150.0, 510.0),
+            protocol::layout::GridOrder::Snake,
+        );
+        Self::centred(
+            &Self::ALTERNATIVE_SIX_DOF,
+            DensoPose::new(300.0, -60.0, 300.0, 180.0, 0.0, 180.0),
+            Intrinsics::PAPER_SR300,
+            Screen::SURFACE_PRO_7,
+            layout,
+            (35.0, 165.0, 200.0),
+        )
+    }
+
+    /// Like [`Cell::from_six_dof`], with the capture pose's x, y moved (from
+    /// `capture_guess`) until the camera sees the layout's centre at the
+    /// principal point.
+    pub fn centred(
+        p: &SixDof,
+        capture_guess: DensoPose,
+        intrinsics: Intrinsics,
+        screen: Screen,
+        layout: Layout,
+        out_of_plane: (f64, f64, f64),
+    ) -> Self {
+        let build = |capture: DensoPose| {
+            Self::from_six_dof(p, capture, intrinsics, screen, layout.clone(), out_of_plane)
+        };
+        let mut cell = build(capture_guess);
+        for _ in 0..6 {
+            let (cx, cy) = cell.layout_centre();
+            let image = |c: &Cell| c.image_of_page_point(cx, cy).map(|(u, v, _)| (u, v));
+            let Some((u, v)) = image(&cell) else { break };
+            // Numerical Jacobian of the centre's image over the hand's x, y.
+            let mut jac = [[0.0; 2]; 2];
+            for (col, (dx, dy)) in [(1.0, 0.0), (0.0, 1.0)].into_iter().enumerate() {
+                let mut moved = cell.clone();
+                moved.capture_pose.x += dx;
+                moved.capture_pose.y += dy;
+                let Some((mu, mv)) = image(&moved) else { break };
+                jac[0][col] = mu - u;
+                jac[1][col] = mv - v;
+            }
+            let det = jac[0][0] * jac[1][1] - jac[0][1] * jac[1][0];
+            if det.abs() < 1e-12 {
+                break;
+            }
+            let (eu, ev) = (intrinsics.cx - u, intrinsics.cy - v);
+            let mut capture = cell.capture_pose;
+            capture.x += (jac[1][1] * eu - jac[0][1] * ev) / det;
+            capture.y += (-jac[1][0] * eu + jac[0][0] * ev) / det;
+            cell = build(capture);
+        }
+        cell
+    }
+
     /// Mean landmark position of the layout, CSS px.
     pub fn layout_centre(&self) -> (f64, f64) {
         let n = self.layout.len().max(1) as f64;
@@ -311,6 +392,25 @@ mod tests {
             assert!((s.x - x).abs() < 1e-9 && (s.y - y).abs() < 1e-9, "{s:?}");
             assert!((s.height - h).abs() < 1e-9, "{s:?}");
         }
+    }
+
+    #[test]
+    fn the_alternative_cell_sees_every_landmark_and_differs_from_the_paper() {
+        let cell = Cell::alternative();
+        assert_eq!(cell.layout.len(), 16);
+        let (cx, cy) = cell.layout_centre();
+        let (u, v, z) = cell.image_of_page_point(cx, cy).unwrap();
+        assert!((u - cell.intrinsics.cx).abs() < 0.01 && (v - cell.intrinsics.cy).abs() < 0.01);
+        assert!((z - 200.0).abs() < 0.5, "depth {z}");
+        for l in &cell.layout.landmarks {
+            let (u, v, _) = cell.image_of_page_point(l.x, l.y).unwrap();
+            assert!(
+                u > 20.0 && v > 20.0 && u < 620.0 && v < 460.0,
+                "landmark {} at ({u}, {v})",
+                l.id
+            );
+        }
+        assert_ne!(cell.pen_tip, Cell::paper().pen_tip);
     }
 
     #[test]

@@ -14,7 +14,7 @@
 pub mod camera;
 pub mod cell;
 pub mod controller;
-pub mod tablet;
 pub mod noise;
 pub mod operator;
+pub mod tablet;
 pub mod world;

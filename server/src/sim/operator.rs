@@ -1,0 +1,219 @@
+//! The simulated operator of the record step: "jog to landmark m" does what a
+//! person at the teach pendant does. They lift the pen clear of the screen,
+//! bring it over the landmark by eye (so they land a few CSS px off, seeded, as
+//! in the paper's Table 2 Δ column, and they correct for whatever the arm's
+//! positioning error is, because they look at the pen, not at the numbers), turn
+//! the hand to the landmark's yaw, and lower it slowly until the tablet reports
+//! the touch. Every motion goes through the [`Robot`] interface (b-CAP), so the
+//! console's record button runs exactly as on hardware.
+
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tokio::sync::watch;
+
+use super::cell::Cell;
+use super::noise::{self, NoiseConfig, gaussian};
+use super::world::{PenContact, PhysicalArm};
+use crate::geometry::DensoPose;
+use crate::robot::{Robot, RobotError, Speed};
+
+/// Height of the pen tip above the screen while the hand travels, mm.
+pub const TRAVEL_HEIGHT_MM: f64 = 25.0;
+/// Height from which the pen is lowered slowly, mm.
+pub const APPROACH_HEIGHT_MM: f64 = 3.0;
+/// How far below the screen surface the slow descent aims (the pen's spring
+/// takes it), mm: far enough to be sure of the contact.
+pub const PRESS_DEPTH_MM: f64 = 0.3;
+/// How long to wait for the tablet to report the touch once the pen is down.
+pub const CONTACT_DEADLINE: Duration = Duration::from_secs(3);
+
+/// The hand yaw φ the paper uses for landmark number `index` of `count`
+/// (recording order): 90° down to −90° in equal steps (90 − 22.5 m for nine),
+/// so that the pen offset is seen from every side.
+pub fn landmark_yaw(index: usize, count: usize) -> f64 {
+    if count <= 1 {
+        return 90.0;
+    }
+    90.0 - 180.0 * index as f64 / (count - 1) as f64
+}
+
+/// What a jog achieved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Jog {
+    /// The landmark.
+    pub landmark_id: u32,
+    /// Where the operator aimed (the landmark plus their error), CSS px.
+    pub aimed_css: [f64; 2],
+    /// The contact the tablet reported.
+    pub contact: PenContact,
+    /// The hand pose the controller reports, pen on the screen.
+    pub hand: DensoPose,
+}
+
+/// Why a jog failed.
+#[derive(Debug, thiserror::Error)]
+pub enum OperatorError {
+    /// The layout has no such landmark.
+    #[error("the simulated operator cannot jog to landmark {0}: the layout has no such landmark")]
+    UnknownLandmark(u32),
+    /// The arm refused or failed.
+    #[error("the simulated operator's jog failed: {0}")]
+    Robot(#[from] RobotError),
+    /// The pen came down but the tablet reported nothing.
+    #[error(
+        "the pen reached the screen at landmark {0} but the simulated tablet reported no touch within {1:?} (is it connected to the daemon?)"
+    )]
+    NoContact(u32, Duration),
+}
+
+/// Speeds of the simulated operator, % of the arm's maximum.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JogSpeeds {
+    /// Lifting and travelling.
+    pub travel: Speed,
+    /// The final slow descent.
+    pub descend: Speed,
+}
+
+impl Default for JogSpeeds {
+    fn default() -> Self {
+        Self {
+            travel: Speed::percent(30.0).expect("30 % is a valid speed"),
+            descend: Speed::percent(2.0).expect("2 % is a valid speed"),
+        }
+    }
+}
+
+/// The simulated operator.
+#[derive(Debug)]
+pub struct SimJogger {
+    robot: Arc<dyn Robot>,
+    arm: Arc<PhysicalArm>,
+    cell: Cell,
+    jog_error_css_px: f64,
+    rng: Mutex<ChaCha8Rng>,
+    contacts: watch::Receiver<PenContact>,
+    speeds: JogSpeeds,
+}
+
+impl SimJogger {
+    /// An operator driving `robot` on the cell `cell`, whose real flange is
+    /// `arm` and whose tablet reports on `contacts`.
+    pub fn new(
+        robot: Arc<dyn Robot>,
+        arm: Arc<PhysicalArm>,
+        cell: Cell,
+        noise: &NoiseConfig,
+        contacts: watch::Receiver<PenContact>,
+    ) -> Self {
+        Self {
+            robot,
+            arm,
+            cell,
+            jog_error_css_px: noise.jog_error_css_px,
+            rng: Mutex::new(ChaCha8Rng::seed_from_u64(
+                noise.stream_seed(noise::stream::OPERATOR),
+            )),
+            contacts,
+            speeds: JogSpeeds::default(),
+        }
+    }
+
+    /// The same operator at other speeds.
+    pub fn with_speeds(mut self, speeds: JogSpeeds) -> Self {
+        self.speeds = speeds;
+        self
+    }
+
+    /// Lifts the pen to the travel height above the screen (along the base's
+    /// z), if it is lower.
+    ///
+    /// # Errors
+    /// [`OperatorError::Robot`].
+    pub async fn lift(&self) -> Result<(), OperatorError> {
+        let reported = self.robot.current_pose().await?;
+        let real = self.arm.physical(&reported);
+        let tip = self.cell.base_to_page(&self.cell.pen_tip_in_base(&real));
+        if tip.height < TRAVEL_HEIGHT_MM {
+            // The screen's normal is nearly vertical: climbing a little more than
+            // the missing height along z clears it.
+            let up = (TRAVEL_HEIGHT_MM - tip.height) * 1.2;
+            let target = DensoPose {
+                z: reported.z + up,
+                ..reported
+            };
+            self.robot.move_to(target, self.speeds.travel).await?;
+        }
+        Ok(())
+    }
+
+    /// Jogs the pen onto landmark `landmark_id` with the hand at yaw `phi_deg`
+    /// and a human's aim, lowers it until the tablet reports the touch, and
+    /// leaves it there (the console reads the hand pose next).
+    ///
+    /// # Errors
+    /// [`OperatorError`]: unknown landmark, a robot failure, or no touch.
+    pub async fn jog_to(&self, landmark_id: u32, phi_deg: f64) -> Result<Jog, OperatorError> {
+        let l = *self
+            .cell
+            .layout
+            .get(landmark_id)
+            .ok_or(OperatorError::UnknownLandmark(landmark_id))?;
+        let (ex, ey) = {
+            let mut rng = self.rng.lock().unwrap_or_else(PoisonError::into_inner);
+            (
+                self.jog_error_css_px * gaussian(&mut rng),
+                self.jog_error_css_px * gaussian(&mut rng),
+            )
+        };
+        let (ax, ay) = (l.x + ex, l.y + ey);
+        let at = |height: f64| {
+            self.arm
+                .command_for(&self.cell.hand_pose_touching(ax, ay, phi_deg, height))
+        };
+        self.lift().await?;
+        self.robot
+            .move_to(at(TRAVEL_HEIGHT_MM), self.speeds.travel)
+            .await?;
+        self.robot
+            .move_to(at(APPROACH_HEIGHT_MM), self.speeds.travel)
+            .await?;
+        let before = self.contacts.borrow().count;
+        let mut contacts = self.contacts.clone();
+        self.robot
+            .move_to(at(-PRESS_DEPTH_MM), self.speeds.descend)
+            .await?;
+        let contact =
+            tokio::time::timeout(CONTACT_DEADLINE, contacts.wait_for(|c| c.count > before))
+                .await
+                .ok()
+                .and_then(Result::ok)
+                .map(|c| c.clone())
+                .ok_or(OperatorError::NoContact(landmark_id, CONTACT_DEADLINE))?;
+        let hand = self.robot.current_pose().await?;
+        Ok(Jog {
+            landmark_id,
+            aimed_css: [ax, ay],
+            contact,
+            hand,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yaws_follow_the_paper_for_nine_landmarks() {
+        for m in 0..9 {
+            assert!((landmark_yaw(m, 9) - (90.0 - 22.5 * m as f64)).abs() < 1e-12);
+        }
+        assert_eq!(landmark_yaw(0, 16), 90.0);
+        assert_eq!(landmark_yaw(15, 16), -90.0);
+        assert_eq!(landmark_yaw(0, 1), 90.0);
+    }
+}

@@ -1,0 +1,587 @@
+//! The running simulated cell: one ground truth ([`Cell`]) and one seeded set of
+//! error sources ([`NoiseConfig`]) behind the same interfaces a real cell has.
+//!
+//! - the arm: [`SimRobot`] (a b-CAP server on a loopback port) and a
+//!   [`BcapRobot`] connected to it over TCP, so every motion goes through b-CAP;
+//!   the flange really is where the controller says plus the smooth positioning
+//!   error and a per-move settling offset ([`PhysicalArm`]);
+//! - the tablet: a task that watches the arm (`SimRobot::pose_watch`) and, when
+//!   the pen tip reaches the screen plane, reports one contact at the tip's CSS
+//!   position through the real page protocol ([`SimTablet`] on the daemon's
+//!   WebSocket); it re-arms when the tip lifts;
+//! - the camera ([`WorldCamera`]): renders what the hand camera sees from the
+//!   arm's *current* pose, so a capture away from the capture pose looks wrong,
+//!   as it would on a real cell;
+//! - the operator ([`crate::sim::operator::SimJogger`]), built on the above.
+//!
+//! Owns tasks and sockets; the geometry and the error models are pure
+//! ([`crate::sim::cell`], [`crate::sim::noise`]).
+
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::time::SystemTime;
+
+use nalgebra::{Matrix2, Vector2};
+use protocol::tablet::{Ack, Hello, Size};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+use super::camera::{SimCameraConfig, render};
+use super::cell::Cell;
+use super::controller::{SimConfig, SimRobot};
+use super::noise::{self, NoiseConfig, PositioningError, gaussian, settling_offset};
+use super::operator::SimJogger;
+use super::tablet::{SimTablet, SimTabletError};
+use crate::camera::{CameraError, Frame, FrameSource};
+use crate::geometry::DensoPose;
+use crate::robot::{BcapConfig, BcapRobot, Robot, RobotError, Workspace};
+
+/// A contact re-arms once the tip is this far above the screen, mm (a real
+/// digitiser has hysteresis too: hover is not contact).
+pub const REARM_HEIGHT_MM: f64 = 0.5;
+
+/// How the simulated cell is built.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldConfig {
+    /// The ground truth.
+    pub cell: Cell,
+    /// The error sources.
+    pub noise: NoiseConfig,
+    /// The renderer's look (light, blur, landmark size); its noise fields are
+    /// replaced by `noise`'s.
+    pub camera: SimCameraConfig,
+    /// The arm's linear speed at 100 %, mm/s (and deg/s for orientation).
+    pub max_speed_mm_s: f64,
+    /// The page's size, CSS px (a Surface Pro 7 at 200 %: 1368 × 912): contacts
+    /// outside it are not on the screen.
+    pub page_size_css: [f64; 2],
+}
+
+impl WorldConfig {
+    /// `cell` with the default noise, a Surface Pro 7-sized page and a
+    /// 250 mm/s arm.
+    pub fn new(cell: Cell) -> Self {
+        Self {
+            cell,
+            noise: NoiseConfig::default(),
+            camera: SimCameraConfig::default(),
+            max_speed_mm_s: 250.0,
+            page_size_css: [1368.0, 912.0],
+        }
+    }
+
+    /// The renderer settings with this world's camera noise.
+    fn render_config(&self) -> SimCameraConfig {
+        SimCameraConfig {
+            seed: self.noise.stream_seed(noise::stream::CAMERA),
+            noise_sigma: self.noise.sensor_noise_grey,
+            depth_noise_mm: self.noise.depth_noise_mm,
+            depth_dropout: self.noise.depth_dropout,
+            page_size_css: self.page_size_css,
+            ..self.camera.clone()
+        }
+    }
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self::new(Cell::paper())
+    }
+}
+
+/// Why the simulated cell could not start or attach.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    /// The configuration is unusable.
+    #[error("simulated cell: {0}")]
+    Config(String),
+    /// The loopback b-CAP port could not be bound.
+    #[error("simulated controller: cannot listen on loopback: {0}")]
+    Listen(#[from] std::io::Error),
+    /// The b-CAP client could not connect or prepare the arm.
+    #[error("simulated controller: {0}")]
+    Robot(#[from] RobotError),
+    /// The simulated tablet could not join the daemon.
+    #[error("simulated tablet: {0}")]
+    Tablet(#[from] SimTabletError),
+}
+
+/// The flange as it really is: the controller's pose plus the positioning error
+/// and the current move's settling offset.
+#[derive(Debug)]
+pub struct PhysicalArm {
+    controller: SimRobot,
+    field: PositioningError,
+    repeatability_mm: f64,
+    state: Mutex<ArmState>,
+}
+
+#[derive(Debug)]
+struct ArmState {
+    offset: [f64; 3],
+    rng: ChaCha8Rng,
+    was_moving: bool,
+}
+
+impl PhysicalArm {
+    fn new(controller: SimRobot, noise: &NoiseConfig) -> Self {
+        Self {
+            controller,
+            field: PositioningError::new(noise),
+            repeatability_mm: noise.repeatability_mm,
+            state: Mutex::new(ArmState {
+                offset: [0.0; 3],
+                rng: ChaCha8Rng::seed_from_u64(noise.stream_seed(noise::stream::REPEATABILITY)),
+                was_moving: false,
+            }),
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, ArmState> {
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// The real flange pose for a pose the controller reported: a new settling
+    /// offset is drawn whenever a new motion has begun.
+    pub fn physical(&self, reported: &DensoPose) -> DensoPose {
+        let moving = self.controller.is_moving();
+        let offset = {
+            let mut s = self.lock();
+            if moving && !s.was_moving {
+                let r = self.repeatability_mm;
+                s.offset = settling_offset(&mut s.rng, r);
+            }
+            s.was_moving = moving;
+            s.offset
+        };
+        self.field.physical(reported, offset)
+    }
+
+    /// The real flange pose now.
+    pub fn pose(&self) -> DensoPose {
+        self.physical(&self.controller.current_pose())
+    }
+
+    /// The pose to command so that the flange really reaches `wanted` (what an
+    /// operator does by eye; the settling offset stays).
+    pub fn command_for(&self, wanted: &DensoPose) -> DensoPose {
+        self.field.command_for(wanted)
+    }
+}
+
+/// The latest pen contact the simulated tablet reported.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PenContact {
+    /// Contacts reported so far (0: none yet).
+    pub count: u64,
+    /// Where, CSS px.
+    pub x: f64,
+    /// Where, CSS px.
+    pub y: f64,
+    /// The daemon's ack (with Δ when a landmark is active), or why it refused.
+    pub ack: Result<Ack, String>,
+}
+
+/// A running simulated cell. Dropping it does not stop it; cancel the shutdown
+/// token given to [`SimWorld::start`] (or call [`SimWorld::shutdown`]).
+#[derive(Debug)]
+pub struct SimWorld {
+    config: WorldConfig,
+    controller: SimRobot,
+    robot: BcapRobot,
+    arm: Arc<PhysicalArm>,
+    contacts_tx: Arc<watch::Sender<PenContact>>,
+    contacts: watch::Receiver<PenContact>,
+    shutdown: CancellationToken,
+    tracker: TaskTracker,
+}
+
+impl SimWorld {
+    /// Starts the simulated controller on `127.0.0.1:0`, connects a b-CAP
+    /// client to it, takes the arm and switches the motor on (what the operator
+    /// does on the teach pendant before a session). The arm starts at the
+    /// cell's capture pose.
+    ///
+    /// # Errors
+    /// [`WorldError`] naming the part that failed.
+    pub async fn start(
+        config: WorldConfig,
+        shutdown: CancellationToken,
+    ) -> Result<Self, WorldError> {
+        config.noise.validate().map_err(WorldError::Config)?;
+        if !(config.max_speed_mm_s.is_finite() && config.max_speed_mm_s > 0.0) {
+            return Err(WorldError::Config(format!(
+                "the arm's speed must be positive, not {} mm/s",
+                config.max_speed_mm_s
+            )));
+        }
+        let listener = TcpListener::bind("127.0.0.1:0").await?;
+        let sim_config = SimConfig {
+            initial_pose: config.cell.capture_pose,
+            max_speed_mm_s: config.max_speed_mm_s,
+            ..SimConfig::default()
+        };
+        let controller = SimRobot::start(listener, sim_config, shutdown.child_token())?;
+        let robot =
+            BcapRobot::connect(BcapConfig::new(controller.local_addr().to_string())).await?;
+        robot.take_arm().await?;
+        robot.set_motor(true).await?;
+        let arm = Arc::new(PhysicalArm::new(controller.clone(), &config.noise));
+        let (contacts_tx, contacts) = watch::channel(PenContact {
+            count: 0,
+            x: f64::NAN,
+            y: f64::NAN,
+            ack: Err("no contact yet".into()),
+        });
+        Ok(Self {
+            config,
+            controller,
+            robot,
+            arm,
+            contacts_tx: Arc::new(contacts_tx),
+            contacts,
+            shutdown,
+            tracker: TaskTracker::new(),
+        })
+    }
+
+    /// The ground truth.
+    pub fn cell(&self) -> &Cell {
+        &self.config.cell
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &WorldConfig {
+        &self.config
+    }
+
+    /// The simulated controller (observers, fault injection).
+    pub fn controller(&self) -> &SimRobot {
+        &self.controller
+    }
+
+    /// The b-CAP client connected to the simulated controller.
+    pub fn robot(&self) -> BcapRobot {
+        self.robot.clone()
+    }
+
+    /// The flange as it really is.
+    pub fn arm(&self) -> Arc<PhysicalArm> {
+        self.arm.clone()
+    }
+
+    /// A box around the tablet, from the page's corners up to 300 mm above it,
+    /// grown by 60 mm sideways: where calibration and check moves may go.
+    pub fn workspace(&self) -> Workspace {
+        let cell = &self.config.cell;
+        let [w, h] = self.config.page_size_css;
+        let mut min = [f64::INFINITY; 3];
+        let mut max = [f64::NEG_INFINITY; 3];
+        for (x, y) in [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)] {
+            let p = cell.page_to_base(x, y);
+            for (i, v) in [p.x, p.y, p.z].into_iter().enumerate() {
+                min[i] = min[i].min(v);
+                max[i] = max[i].max(v);
+            }
+        }
+        let capture = cell.capture_pose;
+        Workspace {
+            min: [min[0] - 60.0, min[1] - 60.0, min[2]],
+            max: [
+                max[0] + 60.0,
+                max[1] + 60.0,
+                (max[2] + 300.0).max(capture.z + 50.0),
+            ],
+        }
+    }
+
+    /// The simulated camera: renders from the arm's current real pose.
+    pub fn camera(&self) -> WorldCamera {
+        WorldCamera {
+            arm: self.arm.clone(),
+            cell: self.config.cell.clone(),
+            render: self.config.render_config(),
+            noise: self.config.noise.clone(),
+            captures: 0,
+        }
+    }
+
+    /// The simulated operator, jogging `robot` (the daemon's robot handle,
+    /// guarded or not).
+    pub fn operator(&self, robot: Arc<dyn Robot>) -> SimJogger {
+        SimJogger::new(
+            robot,
+            self.arm.clone(),
+            self.config.cell.clone(),
+            &self.config.noise,
+            self.contacts.clone(),
+        )
+    }
+
+    /// The simulated tablet's contacts (the latest; `count` goes up by one per
+    /// contact).
+    pub fn contacts(&self) -> watch::Receiver<PenContact> {
+        self.contacts.clone()
+    }
+
+    /// The hello the simulated tablet sends: the page size, devicePixelRatio
+    /// from the cell's screen.
+    pub fn tablet_hello(&self) -> Hello {
+        let mut hello = SimTablet::surface_pro_7_hello();
+        let [w, h] = self.config.page_size_css;
+        hello.device_pixel_ratio = self.config.cell.screen.device_pixel_ratio;
+        hello.viewport = Size {
+            width: w,
+            height: h,
+        };
+        hello.screen = hello.viewport;
+        hello
+    }
+
+    /// Connects the simulated tablet to the daemon's tablet WebSocket
+    /// (`ws://host:port/ws/tablet[?token=…]`) and starts watching the pen.
+    ///
+    /// # Errors
+    /// [`WorldError::Tablet`] when the daemon does not welcome it.
+    pub async fn attach_tablet(&self, ws_url: &str) -> Result<(), WorldError> {
+        let tablet = SimTablet::connect(ws_url, self.tablet_hello()).await?;
+        let watcher = PenWatcher {
+            cell: self.config.cell.clone(),
+            page: self.config.page_size_css,
+            arm: self.arm.clone(),
+            poses: self.controller.pose_watch(),
+            contacts: self.contacts_tx.clone(),
+        };
+        self.tracker
+            .spawn(watcher.run(tablet, self.shutdown.child_token()));
+        Ok(())
+    }
+
+    /// Stops the tablet, the client and the controller, and waits for them.
+    pub async fn shutdown(&self) {
+        self.shutdown.cancel();
+        self.robot.shutdown().await;
+        self.tracker.close();
+        self.tracker.wait().await;
+        self.controller.shutdown().await;
+    }
+}
+
+/// The simulated tablet's digitiser: watches the real pen tip.
+#[derive(Debug)]
+struct PenWatcher {
+    cell: Cell,
+    page: [f64; 2],
+    arm: Arc<PhysicalArm>,
+    poses: watch::Receiver<DensoPose>,
+    contacts: Arc<watch::Sender<PenContact>>,
+}
+
+/// A contact the digitiser detected: where the tip crossed the screen plane.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Crossing {
+    x: f64,
+    y: f64,
+}
+
+/// The digitiser's state machine, pure: armed until a contact, re-armed above
+/// [`REARM_HEIGHT_MM`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Digitiser {
+    armed: bool,
+    last: Option<(f64, f64, f64)>,
+}
+
+impl Digitiser {
+    fn new() -> Self {
+        Self {
+            armed: true,
+            last: None,
+        }
+    }
+
+    /// The tip is at page (x, y), `height` mm above the screen: a contact when
+    /// it reaches the plane inside the page while armed. The contact point is
+    /// interpolated to where the path crossed the plane.
+    fn step(&mut self, (x, y, height): (f64, f64, f64), page: [f64; 2]) -> Option<Crossing> {
+        let prev = self.last.replace((x, y, height));
+        if height > REARM_HEIGHT_MM {
+            self.armed = true;
+            return None;
+        }
+        if !self.armed || height > 0.0 {
+            return None;
+        }
+        let (cx, cy) = match prev {
+            Some((px, py, ph)) if ph > 0.0 => {
+                let t = ph / (ph - height);
+                (px + t * (x - px), py + t * (y - py))
+            }
+            _ => (x, y),
+        };
+        if !((0.0..=page[0]).contains(&cx) && (0.0..=page[1]).contains(&cy)) {
+            return None;
+        }
+        self.armed = false;
+        Some(Crossing { x: cx, y: cy })
+    }
+}
+
+impl PenWatcher {
+    fn tip(&self, reported: &DensoPose) -> (f64, f64, f64) {
+        let hand = self.arm.physical(reported);
+        let s = self.cell.base_to_page(&self.cell.pen_tip_in_base(&hand));
+        (s.x, s.y, s.height)
+    }
+
+    async fn run(mut self, mut tablet: SimTablet, shutdown: CancellationToken) {
+        let mut digitiser = Digitiser::new();
+        let now = *self.poses.borrow_and_update();
+        digitiser.step(self.tip(&now), self.page);
+        loop {
+            tokio::select! {
+                () = shutdown.cancelled() => break,
+                changed = self.poses.changed() => {
+                    if changed.is_err() {
+                        break;
+                    }
+                    let reported = *self.poses.borrow_and_update();
+                    let Some(c) = digitiser.step(self.tip(&reported), self.page) else {
+                        continue;
+                    };
+                    let ack = tablet.touch(c.x, c.y).await.map_err(|e| e.to_string());
+                    if let Err(e) = &ack {
+                        tracing::warn!(error = %e, "simulated tablet: contact not acknowledged");
+                    }
+                    self.contacts.send_modify(|p| {
+                        p.count += 1;
+                        p.x = c.x;
+                        p.y = c.y;
+                        p.ack = ack;
+                    });
+                }
+                // Read what the daemon shows, so nothing piles up unread.
+                msg = tablet.recv() => match msg {
+                    Ok(_) | Err(SimTabletError::Timeout(..)) => {}
+                    Err(e) => {
+                        tracing::info!(error = %e, "simulated tablet: disconnected");
+                        break;
+                    }
+                },
+            }
+        }
+        let _ = tablet.close().await;
+    }
+}
+
+/// The simulated hand camera of a [`SimWorld`]: each capture renders the cell
+/// from the flange's real pose now, with the next seed of the camera stream,
+/// then applies the blob jitter and the lens's systematic errors.
+#[derive(Debug)]
+pub struct WorldCamera {
+    arm: Arc<PhysicalArm>,
+    cell: Cell,
+    render: SimCameraConfig,
+    noise: NoiseConfig,
+    captures: u64,
+}
+
+impl WorldCamera {
+    /// Renders one frame with the hand at `hand` and capture number `n`.
+    pub fn render_at(&self, hand: &DensoPose, n: u64) -> Frame {
+        let mut cell = self.cell.clone();
+        cell.capture_pose = *hand;
+        let seed = self.render.seed.wrapping_add(n);
+        if self.noise.blob_jitter_px > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xB10B);
+            let view = cell.clone();
+            for l in &mut cell.layout.landmarks {
+                let du = self.noise.blob_jitter_px * gaussian(&mut rng);
+                let dv = self.noise.blob_jitter_px * gaussian(&mut rng);
+                if let Some((dx, dy)) = page_shift_for_image_shift(&view, (l.x, l.y), (du, dv)) {
+                    l.x += dx;
+                    l.y += dy;
+                }
+            }
+        }
+        let mut frame = render(&cell, &self.render, seed);
+        noise::distort_frame(&mut frame, &self.noise);
+        frame.captured_at = SystemTime::now();
+        frame
+    }
+}
+
+/// The page shift (CSS px) that moves a landmark's image by (du, dv) px, from
+/// the local Jacobian of page → image at the camera's pose.
+fn page_shift_for_image_shift(
+    cell: &Cell,
+    (x, y): (f64, f64),
+    (du, dv): (f64, f64),
+) -> Option<(f64, f64)> {
+    let (u0, v0, _) = cell.image_of_page_point(x, y)?;
+    let (ux, vx, _) = cell.image_of_page_point(x + 1.0, y)?;
+    let (uy, vy, _) = cell.image_of_page_point(x, y + 1.0)?;
+    let j = Matrix2::new(ux - u0, uy - u0, vx - v0, vy - v0);
+    let d = j.try_inverse()? * Vector2::new(du, dv);
+    Some((d.x, d.y))
+}
+
+impl FrameSource for WorldCamera {
+    fn describe(&self) -> String {
+        format!(
+            "simulated {}×{} RGB-D camera on the simulated arm",
+            self.cell.intrinsics.width, self.cell.intrinsics.height
+        )
+    }
+
+    fn capture(&mut self) -> Result<Frame, CameraError> {
+        let hand = self.arm.pose();
+        let n = self.captures;
+        self.captures += 1;
+        Ok(self.render_at(&hand, n))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAGE: [f64; 2] = [1368.0, 912.0];
+
+    #[test]
+    fn one_contact_per_descent_at_the_crossing_point() {
+        let mut d = Digitiser::new();
+        assert_eq!(d.step((100.0, 100.0, 5.0), PAGE), None);
+        let c = d.step((102.0, 100.0, -1.0), PAGE).expect("a contact");
+        // 5 / 6 of the way from 100 to 102.
+        assert!((c.x - (100.0 + 2.0 * 5.0 / 6.0)).abs() < 1e-12 && c.y == 100.0);
+        // Pressing further or wobbling below the re-arm height: no new contact.
+        assert_eq!(d.step((102.0, 100.0, -1.5), PAGE), None);
+        assert_eq!(d.step((102.0, 100.0, 0.3), PAGE), None);
+        assert_eq!(d.step((102.0, 100.0, -0.1), PAGE), None);
+        // Lift clear, come down again: a second contact.
+        assert_eq!(d.step((102.0, 100.0, 2.0), PAGE), None);
+        assert!(d.step((102.0, 100.0, 0.0), PAGE).is_some());
+    }
+
+    #[test]
+    fn no_contact_off_the_page() {
+        let mut d = Digitiser::new();
+        assert_eq!(d.step((-5.0, 100.0, 1.0), PAGE), None);
+        assert_eq!(d.step((-5.0, 100.0, -1.0), PAGE), None);
+        assert_eq!(d.step((1400.0, 100.0, -1.0), PAGE), None);
+    }
+
+    #[test]
+    fn blob_jitter_moves_the_image_by_the_asked_amount() {
+        let cell = Cell::paper();
+        let (x, y) = (720.0, 350.0);
+        let (dx, dy) = page_shift_for_image_shift(&cell, (x, y), (0.5, -0.25)).unwrap();
+        let (u0, v0, _) = cell.image_of_page_point(x, y).unwrap();
+        let (u1, v1, _) = cell.image_of_page_point(x + dx, y + dy).unwrap();
+        assert!((u1 - u0 - 0.5).abs() < 1e-3 && (v1 - v0 + 0.25).abs() < 1e-3);
+    }
+}
