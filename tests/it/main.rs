@@ -13,3 +13,5 @@ mod tablet;
 mod browser;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
+// The whole workflow on the simulated cell: capture, record, calibrate, check.
+mod workflow;

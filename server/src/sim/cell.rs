@@ -161,22 +161,23 @@ impl Cell {
         yp: -31.0,
         at: -0.9,
         bt: 6.5,
-        gt: 28.0,
+        gt: 24.0,
         xt: 190.0,
         yt: 10.0,
     };
 
     /// A second cell that differs from the paper's in every respect the
     /// calibration must find: another camera offset and mounting, a longer pen
-    /// off to the other side, the tablet turned 28° and tilted the other way, a
-    /// 4×4 layout seen from 20 cm. The capture pose is placed over the layout's
-    /// centre, so every landmark is in view.
+    /// off to the other side, the tablet turned 24° and tilted the other way, a
+    /// 4×4 layout seen from 15 cm. The capture pose is placed over the layout's
+    /// centre (the page's centre), so every landmark is in view and the camera
+    /// sees nothing but the screen.
     pub fn alternative() -> Self {
         let layout = Layout::even_grid(
             4,
             4,
-            (424.0, 944.0),
-            (150.0, 510.0),
+            (504.0, 864.0),
+            (296.0, 616.0),
             protocol::layout::GridOrder::Snake,
         );
         Self::centred(
@@ -185,7 +186,7 @@ impl Cell {
             Intrinsics::PAPER_SR300,
             Screen::SURFACE_PRO_7,
             layout,
-            (35.0, 165.0, 200.0),
+            (35.0, 165.0, 150.0),
         )
     }
 
@@ -401,7 +402,19 @@ mod tests {
         let (cx, cy) = cell.layout_centre();
         let (u, v, z) = cell.image_of_page_point(cx, cy).unwrap();
         assert!((u - cell.intrinsics.cx).abs() < 0.01 && (v - cell.intrinsics.cy).abs() < 0.01);
-        assert!((z - 200.0).abs() < 0.5, "depth {z}");
+        assert!((z - 150.0).abs() < 0.5, "depth {z}");
+        // The whole image is screen (a Surface Pro 7 page: 1368 × 912 CSS px).
+        let h = crate::sim::camera::page_to_image(&cell)
+            .try_inverse()
+            .unwrap();
+        for (u, v) in [(0.0, 0.0), (639.0, 0.0), (0.0, 479.0), (639.0, 479.0)] {
+            let q = h * nalgebra::Vector3::new(u, v, 1.0);
+            let (x, y) = (q.x / q.z, q.y / q.z);
+            assert!(
+                (0.0..1368.0).contains(&x) && (0.0..912.0).contains(&y),
+                "image corner ({u}, {v}) sees page ({x}, {y})"
+            );
+        }
         for l in &cell.layout.landmarks {
             let (u, v, _) = cell.image_of_page_point(l.x, l.y).unwrap();
             assert!(

@@ -22,11 +22,11 @@ use crate::robot::{Robot, RobotError, Speed};
 
 /// Height of the pen tip above the screen while the hand travels, mm.
 pub const TRAVEL_HEIGHT_MM: f64 = 25.0;
-/// Height from which the pen is lowered slowly, mm.
+/// Height (along the base's z) from which the pen is lowered slowly, mm.
 pub const APPROACH_HEIGHT_MM: f64 = 3.0;
-/// How far below the screen surface the slow descent aims (the pen's spring
-/// takes it), mm: far enough to be sure of the contact.
-pub const PRESS_DEPTH_MM: f64 = 0.3;
+/// How far below the screen surface the slow descent would go if no touch
+/// stopped it, mm (the pen's spring takes it).
+pub const PRESS_DEPTH_MM: f64 = 1.0;
 /// How long to wait for the tablet to report the touch once the pen is down.
 pub const CONTACT_DEADLINE: Duration = Duration::from_secs(3);
 
@@ -69,20 +69,20 @@ pub enum OperatorError {
     NoContact(u32, Duration),
 }
 
-/// Speeds of the simulated operator, % of the arm's maximum.
+/// Speeds of the simulated operator.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JogSpeeds {
-    /// Lifting and travelling.
+    /// Lifting and travelling, % of the arm's maximum.
     pub travel: Speed,
-    /// The final slow descent.
-    pub descend: Speed,
+    /// The final slow descent, mm/s (whatever the arm's maximum).
+    pub descend_mm_s: f64,
 }
 
 impl Default for JogSpeeds {
     fn default() -> Self {
         Self {
             travel: Speed::percent(30.0).expect("30 % is a valid speed"),
-            descend: Speed::percent(2.0).expect("2 % is a valid speed"),
+            descend_mm_s: 4.0,
         }
     }
 }
@@ -97,17 +97,20 @@ pub struct SimJogger {
     rng: Mutex<ChaCha8Rng>,
     contacts: watch::Receiver<PenContact>,
     speeds: JogSpeeds,
+    max_speed_mm_s: f64,
 }
 
 impl SimJogger {
-    /// An operator driving `robot` on the cell `cell`, whose real flange is
-    /// `arm` and whose tablet reports on `contacts`.
+    /// An operator driving `robot` (whose 100 % is `max_speed_mm_s`) on the
+    /// cell `cell`, whose real flange is `arm` and whose tablet reports on
+    /// `contacts`.
     pub fn new(
         robot: Arc<dyn Robot>,
         arm: Arc<PhysicalArm>,
         cell: Cell,
         noise: &NoiseConfig,
         contacts: watch::Receiver<PenContact>,
+        max_speed_mm_s: f64,
     ) -> Self {
         Self {
             robot,
@@ -119,6 +122,7 @@ impl SimJogger {
             )),
             contacts,
             speeds: JogSpeeds::default(),
+            max_speed_mm_s,
         }
     }
 
@@ -126,6 +130,11 @@ impl SimJogger {
     pub fn with_speeds(mut self, speeds: JogSpeeds) -> Self {
         self.speeds = speeds;
         self
+    }
+
+    fn descend_speed(&self) -> Speed {
+        let p = (100.0 * self.speeds.descend_mm_s / self.max_speed_mm_s).clamp(0.01, 100.0);
+        Speed::percent(p).expect("clamped into (0, 100]")
     }
 
     /// Lifts the pen to the travel height above the screen (along the base's
@@ -170,9 +179,15 @@ impl SimJogger {
             )
         };
         let (ax, ay) = (l.x + ex, l.y + ey);
-        let at = |height: f64| {
-            self.arm
-                .command_for(&self.cell.hand_pose_touching(ax, ay, phi_deg, height))
+        // Over the aimed point, then straight down along the base's z (the
+        // pendant's Z jog): the hand's x, y stay those of the contact however far
+        // the descent overshoots.
+        let touching = self
+            .arm
+            .command_for(&self.cell.hand_pose_touching(ax, ay, phi_deg, 0.0));
+        let at = |up: f64| DensoPose {
+            z: touching.z + up,
+            ..touching
         };
         self.lift().await?;
         self.robot
@@ -184,15 +199,24 @@ impl SimJogger {
         let before = self.contacts.borrow().count;
         let mut contacts = self.contacts.clone();
         self.robot
-            .move_to(at(-PRESS_DEPTH_MM), self.speeds.descend)
+            .start_move(at(-PRESS_DEPTH_MM), self.descend_speed())
             .await?;
-        let contact =
-            tokio::time::timeout(CONTACT_DEADLINE, contacts.wait_for(|c| c.count > before))
+        // Stop as soon as the tablet reports the touch, as a person does.
+        let touched = tokio::select! {
+            c = contacts.wait_for(|c| c.count > before) => c.ok().map(|c| c.clone()),
+            idle = self.robot.wait_idle() => { idle?; None }
+        };
+        self.robot.halt().await?;
+        self.robot.wait_idle().await?;
+        let contact = match touched {
+            Some(c) => c,
+            None => tokio::time::timeout(CONTACT_DEADLINE, contacts.wait_for(|c| c.count > before))
                 .await
                 .ok()
                 .and_then(Result::ok)
                 .map(|c| c.clone())
-                .ok_or(OperatorError::NoContact(landmark_id, CONTACT_DEADLINE))?;
+                .ok_or(OperatorError::NoContact(landmark_id, CONTACT_DEADLINE))?,
+        };
         let hand = self.robot.current_pose().await?;
         Ok(Jog {
             landmark_id,

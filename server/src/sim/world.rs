@@ -318,6 +318,7 @@ impl SimWorld {
             self.config.cell.clone(),
             &self.config.noise,
             self.contacts.clone(),
+            self.config.max_speed_mm_s,
         )
     }
 
