@@ -16,18 +16,25 @@
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
+//! - [`session`]: durable sessions (one directory each, fsynced log, export).
+//! - [`check`]: the touch-error check (plan, guarded motion, report).
+//! - [`devices`]: the robot, camera, simulated operator and motion-guard box the
+//!   daemon is given.
 //!
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
 pub mod calibration;
 pub mod camera;
+pub mod check;
 pub mod cli;
 pub mod daemon;
 pub mod dataset;
+pub mod devices;
 pub mod geometry;
 pub mod http;
 pub mod robot;
+pub mod session;
 pub mod sim;
 pub mod tablet;
 pub mod vision;
