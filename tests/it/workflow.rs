@@ -16,14 +16,16 @@ use std::time::Duration;
 use harness::daemon::TestDaemon;
 use harness::within;
 use protocol::tablet::Phase;
-use tabletcal::calibration::{Calibration, FitSettings, HandOrientation, Model, calibrate};
+use tabletcal::calibration::{Calibration, FitSettings, Model, calibrate};
 use tabletcal::camera::FrameSource;
+use tabletcal::check::{
+    Aim, CheckJob, CheckReport, CheckSettings, StopSignal, Trial, TrialOutcome,
+};
 use tabletcal::daemon::Config;
 use tabletcal::dataset::{
     BlobQuality, Dataset, Delta, ImagePoint, LandmarkRecord, PagePoint, Touch,
 };
-use tabletcal::geometry::DensoPose;
-use tabletcal::robot::{MotionGuard, Robot, Speed};
+use tabletcal::robot::{BoxFuture, MotionGuard, Robot, Speed};
 use tabletcal::sim::cell::{Cell, SixDof};
 use tabletcal::sim::noise::NoiseConfig;
 use tabletcal::sim::operator::landmark_yaw;
@@ -32,33 +34,11 @@ use tabletcal::tablet::TabletHub;
 use tabletcal::vision::{self, DetectorConfig, LandmarkObservation};
 use tokio::sync::broadcast;
 
-/// Check trials per landmark.
-const TRIALS: usize = 5;
-/// The check approaches each target this far above the recorded touch height, mm.
-const CHECK_APPROACH_MM: f64 = 4.0;
-/// … and gives up this far below it (the depth limit), mm.
-const CHECK_DEPTH_LIMIT_MM: f64 = 4.0;
+/// Check trials per landmark (the paper's five).
+const TRIALS: u32 = 5;
 
 fn speed(p: f64) -> Speed {
     Speed::percent(p).expect("a valid speed")
-}
-
-/// One landmark's check result over the trials, mm.
-#[derive(Debug, Clone)]
-struct LandmarkCheck {
-    id: u32,
-    errors_mm: Vec<f64>,
-}
-
-impl LandmarkCheck {
-    fn mean(&self) -> f64 {
-        self.errors_mm.iter().sum::<f64>() / self.errors_mm.len() as f64
-    }
-}
-
-fn mean_of(checks: &[LandmarkCheck]) -> f64 {
-    let all: Vec<f64> = checks.iter().flat_map(|c| c.errors_mm.clone()).collect();
-    all.iter().sum::<f64>() / all.len() as f64
 }
 
 /// The cell, running: daemon, simulated world, the guarded robot the workflow
@@ -204,71 +184,54 @@ async fn record(rig: &Rig, seen: &[LandmarkObservation]) -> anyhow::Result<Datas
     Ok(ds)
 }
 
-/// Where the hand must be, looking down at yaw `phi`, for the pen to touch
-/// what the camera saw at (u, v, depth).
-type Targeting = dyn Fn(&LandmarkRecord, f64) -> [f64; 2] + Send + Sync;
-
-/// The fitted calibration's targets.
-fn fitted(cal: Calibration) -> Box<Targeting> {
-    Box::new(move |l, phi| {
-        cal.hand_target(l.image.u, l.image.v, l.depth_mm, &HandOrientation::Yaw(phi))
-    })
+/// The same calibration with stage-1 parameters `p` and no stage 2: with the
+/// truth's parameters, the oracle (what the check achieves when the model is
+/// exactly right and only the observations are noisy).
+fn with_parameters(cal: &Calibration, p: &[f64; 12]) -> Calibration {
+    let mut c = cal.clone();
+    c.stage1.vector = p.to_vec();
+    c.stage1.kinematics = Model::HTM.kinematics(&c.capture, p);
+    c.stage2 = None;
+    c
 }
 
-/// The ground truth's targets for the same observations (the oracle).
-fn oracle(cell: Cell) -> Box<Targeting> {
-    Box::new(move |l, phi| {
-        let t = cell.intrinsics.deproject(l.image.u, l.image.v, l.depth_mm);
-        let p = cell.base_to_camera(&cell.capture_pose) * t;
-        let s = cell.base_to_page(&p);
-        let hand = cell.hand_pose_touching(s.x, s.y, phi, 0.0);
-        [hand.x, hand.y]
-    })
-}
-
-/// The touch-error check: for every trial and landmark, the robot goes above
-/// the target, descends slowly until the tablet reports the touch (or the depth
-/// limit), records Δ and lifts.
-async fn check(rig: &Rig, ds: &Dataset, target: &Targeting) -> anyhow::Result<Vec<LandmarkCheck>> {
-    rig.hub().set_phase(Phase::Check);
+/// The touch-error check (the console's `check::plan` and `check::run`): for
+/// every landmark and trial the robot goes above the target, descends slowly
+/// until the tablet reports the touch (or the depth limit), halts, records Δ
+/// and lifts.
+async fn check(rig: &Rig, ds: &Dataset, cal: &Calibration) -> anyhow::Result<CheckReport> {
     let n = ds.landmarks.len();
-    let mut results: Vec<LandmarkCheck> = ds
+    let aims: Vec<Aim> = ds
         .landmarks
         .iter()
-        .map(|l| LandmarkCheck {
-            id: l.id,
-            errors_mm: Vec::new(),
+        .enumerate()
+        .map(|(m, l)| Aim {
+            landmark_id: l.id,
+            u: l.image.u,
+            v: l.image.v,
+            depth_mm: l.depth_mm,
+            phi_deg: landmark_yaw(m, n),
+            touched_hand: l.touch.hand,
         })
         .collect();
-    for _trial in 0..TRIALS {
-        for (m, l) in ds.landmarks.iter().enumerate() {
-            let phi = landmark_yaw(m, n);
-            let [x, y] = target(l, phi);
-            let z = l.touch.hand.z;
-            rig.hub().set_active_landmark(Some(l.id))?;
-            let above = DensoPose::downward(x, y, z + 25.0, phi);
-            let approach = DensoPose::downward(x, y, z + CHECK_APPROACH_MM, phi);
-            let limit = DensoPose::downward(x, y, z - CHECK_DEPTH_LIMIT_MM, phi);
-            rig.robot.move_to(above, speed(50.0)).await?;
-            rig.robot.move_to(approach, speed(50.0)).await?;
-            let mut touches = rig.hub().subscribe();
-            rig.robot.start_move(limit, speed(1.0)).await?;
-            let delta = tokio::select! {
-                d = next_delta(&mut touches) => Some(d?),
-                idle = rig.robot.wait_idle() => { idle?; None }
-            };
-            rig.robot.halt().await?;
-            rig.robot.wait_idle().await?;
-            let delta = delta.ok_or_else(|| {
-                anyhow::anyhow!("landmark {}: no touch down to the depth limit", l.id)
-            })?;
-            assert_eq!(delta.landmark_id, l.id);
-            results[m].errors_mm.push(delta.dx_mm.hypot(delta.dy_mm));
-            rig.robot.move_to(above, speed(50.0)).await?;
-        }
-    }
-    rig.hub().set_active_landmark(None)?;
-    Ok(results)
+    let settings = CheckSettings {
+        trials: TRIALS,
+        travel_speed_percent: 50.0,
+        ..CheckSettings::default()
+    };
+    let plan = tabletcal::check::plan(cal, &aims, &settings, &rig.world.workspace())?;
+    let job = CheckJob {
+        robot: rig.robot.clone(),
+        hub: rig.hub(),
+        plan: &plan,
+        settings: &settings,
+        max_speed: speed(100.0),
+        check_no: 1,
+    };
+    let keep =
+        |_trial: Trial| -> BoxFuture<'static, Result<(), String>> { Box::pin(async { Ok(()) }) };
+    let report = tabletcal::check::run(job, &StopSignal::new(), &keep).await?;
+    Ok(report)
 }
 
 /// The ground truth's six-DoF parameters in the calibration's order.
@@ -362,35 +325,50 @@ async fn workflow(cell: Cell, truth: SixDof, noise: NoiseConfig, seed: u64) -> R
     .expect("the fit task ends")
     .expect("the fit succeeds");
 
-    let fitted_checks = within(
+    let t = truth_vector(&truth);
+    let fitted_report = within(
         Duration::from_secs(300),
         "the check",
-        check(&rig, &ds, &*fitted(cal.clone())),
+        check(&rig, &ds, &cal),
     )
     .await
-    .expect("the check touches every landmark");
-    let oracle_checks = within(
+    .expect("the check runs");
+    let oracle_report = within(
         Duration::from_secs(300),
         "the oracle check",
-        check(&rig, &ds, &*oracle(cell.clone())),
+        check(&rig, &ds, &with_parameters(&cal, &t)),
     )
     .await
-    .expect("the oracle check touches every landmark");
+    .expect("the oracle check runs");
+    for r in [&fitted_report, &oracle_report] {
+        assert!(r.complete, "every trial touched: {:?}", r.trials);
+        assert_eq!(r.trials.len(), TRIALS as usize * ds.landmarks.len());
+        assert!(
+            r.trials
+                .iter()
+                .all(|t| matches!(t.outcome, TrialOutcome::Touched { .. }))
+        );
+    }
 
     // The report: per landmark and mean, as the paper's Tables 9 and 12.
-    println!("landmark  fitted mm  oracle mm");
-    for (f, o) in fitted_checks.iter().zip(&oracle_checks) {
-        assert_eq!(f.errors_mm.len(), TRIALS);
-        println!("{:8}  {:9.3}  {:9.3}", f.id, f.mean(), o.mean());
+    println!("landmark  fitted mm  oracle mm  fitted px");
+    for (f, o) in fitted_report.landmarks.iter().zip(&oracle_report.landmarks) {
+        assert_eq!(f.touched, TRIALS);
+        println!(
+            "{:8}  {:9.3}  {:9.3}  {:9.2}",
+            f.landmark_id,
+            f.mean_mm.unwrap_or(f64::NAN),
+            o.mean_mm.unwrap_or(f64::NAN),
+            f.mean_px.unwrap_or(f64::NAN)
+        );
     }
-    let fitted_mm = mean_of(&fitted_checks);
-    let oracle_mm = mean_of(&oracle_checks);
+    let fitted_mm = fitted_report.mean_mm.expect("touches");
+    let oracle_mm = oracle_report.mean_mm.expect("touches");
     println!(
         "mean      {fitted_mm:9.3}  {oracle_mm:9.3}   (stage-1 f2 {:.3} mm, {} trials)",
         cal.stage1.score.f2, TRIALS
     );
 
-    let t = truth_vector(&truth);
     let sigma = observation_noise_mm(&cell, &ds);
     let sigmas = parameter_sigmas(&ds, &t, sigma);
     println!("observation noise {sigma:.4} mm per axis");

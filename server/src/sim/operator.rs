@@ -5,7 +5,8 @@
 //! positioning error is, because they look at the pen, not at the numbers), turn
 //! the hand to the landmark's yaw, and lower it slowly until the tablet reports
 //! the touch. Every motion goes through the [`Robot`] interface (b-CAP), so the
-//! console's record button runs exactly as on hardware.
+//! console's record button runs exactly as on hardware. [`SimJogger`] is the
+//! daemon's [`SimOperator`] in the simulated cell.
 
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
@@ -17,8 +18,9 @@ use tokio::sync::watch;
 use super::cell::Cell;
 use super::noise::{self, NoiseConfig, gaussian};
 use super::world::{PenContact, PhysicalArm};
+use crate::devices::SimOperator;
 use crate::geometry::DensoPose;
-use crate::robot::{Robot, RobotError, Speed};
+use crate::robot::{BoxFuture, Robot, RobotError, Speed};
 
 /// Height of the pen tip above the screen while the hand travels, mm.
 pub const TRAVEL_HEIGHT_MM: f64 = 25.0;
@@ -223,6 +225,17 @@ impl SimJogger {
             aimed_css: [ax, ay],
             contact,
             hand,
+        })
+    }
+}
+
+impl SimOperator for SimJogger {
+    fn jog_to(&self, landmark_id: u32, phi_deg: f64) -> BoxFuture<'_, Result<(), String>> {
+        Box::pin(async move {
+            SimJogger::jog_to(self, landmark_id, phi_deg)
+                .await
+                .map(|_| ())
+                .map_err(|e| e.to_string())
         })
     }
 }
