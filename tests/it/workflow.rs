@@ -33,6 +33,7 @@ use tabletcal::sim::world::{SimWorld, WorldConfig};
 use tabletcal::tablet::TabletHub;
 use tabletcal::vision::{self, DetectorConfig, LandmarkObservation};
 use tokio::sync::broadcast;
+use tokio_util::sync::CancellationToken;
 
 /// Check trials per landmark (the paper's five).
 const TRIALS: u32 = 5;
@@ -445,4 +446,112 @@ async fn whole_workflow_on_a_different_cell_passes_unchanged() {
     )
     .await;
     assert_report(&report);
+}
+
+/// A writer that forwards what `serve --simulate` prints, line by line.
+struct Lines(tokio::sync::mpsc::UnboundedSender<String>, Vec<u8>);
+
+impl std::io::Write for Lines {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.1.extend_from_slice(buf);
+        while let Some(i) = self.1.iter().position(|&b| b == b'\n') {
+            let line: Vec<u8> = self.1.drain(..=i).collect();
+            let _ = self
+                .0
+                .send(String::from_utf8_lossy(&line).trim_end().to_owned());
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serve_simulate_brings_up_the_cell_and_prints_where_to_go() {
+    use clap::Parser;
+    use tabletcal::cli::{Cli, Command};
+
+    let cli = Cli::try_parse_from([
+        "tabletcal",
+        "serve",
+        "--simulate",
+        "--sim-cell",
+        "alternative",
+        "--sim-seed",
+        "3",
+    ])
+    .expect("the flags parse");
+    let Command::Serve(args) = cli.command else {
+        panic!("not serve")
+    };
+    let world = args.sim.world_config().expect("a valid simulated cell");
+    assert_eq!(world.noise.seed, 3);
+    let mut config = args.to_config().expect("a valid configuration");
+    config.layout = world.cell.layout.clone();
+    config.screen = world.cell.screen;
+    let data = std::env::temp_dir().join(format!("tabletcal-it-simulate-{}", std::process::id()));
+    config.data_dir = Some(data.clone());
+    std::fs::create_dir_all(&data).unwrap();
+
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let base = format!("http://{addr}");
+    let shutdown = CancellationToken::new();
+    let (tx, mut lines) = tokio::sync::mpsc::unbounded_channel();
+    let mut out = Lines(tx, Vec::new());
+    let serve = tabletcal::cli::serve::simulate(
+        &args.sim,
+        config,
+        listener,
+        &base,
+        shutdown.clone(),
+        &mut out,
+    );
+    let probe = async {
+        let mut printed = Vec::new();
+        let console = within(Duration::from_secs(20), "the console URL", async {
+            loop {
+                let line = lines.recv().await.expect("serve prints");
+                printed.push(line.clone());
+                if let Some(url) = line.trim().strip_prefix("console:") {
+                    return url.trim().to_owned();
+                }
+            }
+        })
+        .await;
+        assert_eq!(console, format!("{base}/"));
+        assert!(
+            printed
+                .iter()
+                .any(|l| l.contains("16 landmarks") && l.contains("b-CAP")),
+            "{printed:?}"
+        );
+        // By the time the console URL is printed, the simulated tablet is in.
+        let status: serde_json::Value = reqwest::get(format!("{base}/api/status"))
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(
+            status["tablets"].as_array().map(Vec::len),
+            Some(1),
+            "{status}"
+        );
+        assert_eq!(
+            status["show"]["layout"]["landmarks"]
+                .as_array()
+                .map(Vec::len),
+            Some(16)
+        );
+        shutdown.cancel();
+    };
+    let (served, ()) = within(Duration::from_secs(30), "serve --simulate", async {
+        tokio::join!(serve, probe)
+    })
+    .await;
+    served.expect("serve --simulate stops cleanly");
+    let _ = std::fs::remove_dir_all(&data);
 }

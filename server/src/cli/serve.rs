@@ -1,7 +1,8 @@
 //! `tabletcal serve`: runs the daemon (tablet page and its WebSocket so far; the
 //! console, robot and camera come with later issues). Parses flags into a
 //! [`Config`], binds the listener, prints where to point the tablet, and stops
-//! cleanly on Ctrl-C or SIGTERM.
+//! cleanly on Ctrl-C or SIGTERM. With `--simulate` ([`SimulateArgs`],
+//! [`simulate`]) the daemon drives the simulated cell (`crate::sim::world`).
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -14,8 +15,12 @@ use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio_util::sync::CancellationToken;
 
 use super::EXIT_BAD_INPUT;
-use crate::daemon::{self, Config};
+use crate::daemon::{self, Config, Daemon};
 use crate::http::{Access, Limits, Tokens};
+use crate::robot::Speed;
+use crate::sim::cell::Cell;
+use crate::sim::noise::NoiseConfig;
+use crate::sim::world::{SimWorld, WorldConfig};
 
 /// Arguments of `tabletcal serve`.
 #[derive(Debug, clap::Args)]
@@ -75,6 +80,10 @@ pub struct Args {
     /// Tablet connections served at once.
     #[arg(long, default_value_t = 4)]
     pub max_tablets: usize,
+
+    /// The simulated cell (`--simulate` and its options).
+    #[command(flatten)]
+    pub sim: SimulateArgs,
 }
 
 /// `--grid-order` values.
@@ -175,6 +184,19 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             return Ok(ExitCode::from(EXIT_BAD_INPUT));
         }
     };
+    if args.sim.simulate {
+        match args.sim.world_config() {
+            Ok(world) => {
+                // The simulated tablet shows the cell's layout on the cell's screen.
+                config.layout = world.cell.layout.clone();
+                config.screen = world.cell.screen;
+            }
+            Err(err) => {
+                eprintln!("tabletcal serve: {err:#}");
+                return Ok(ExitCode::from(EXIT_BAD_INPUT));
+            }
+        }
+    }
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(args.listen)
@@ -217,7 +239,11 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             tracing::info!("shutting down");
             on_signal.cancel();
         });
-        daemon::run(config, listener, shutdown).await?;
+        if args.sim.simulate {
+            simulate(&args.sim, config, listener, &base, shutdown, out).await?;
+        } else {
+            daemon::run(config, listener, shutdown).await?;
+        }
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)
@@ -244,4 +270,179 @@ async fn shutdown_signal() {
         () = ctrl_c => {}
         () = term => {}
     }
+}
+
+/// `tabletcal serve --simulate` and its options.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimulateArgs {
+    /// Run the whole cell simulated: a DENSO controller on a loopback b-CAP
+    /// port, the hand camera, a tablet that reports the pen's touches, and an
+    /// operator who jogs the arm to each landmark (the console's "jog"
+    /// button). Nothing else is needed: open the console URL it prints, and
+    /// the tablet URL in a second window to watch the touches land.
+    #[arg(long)]
+    pub simulate: bool,
+
+    /// Which simulated cell: `paper` (the paper's fitted cell, 3×3) or
+    /// `alternative` (another camera and pen, tablet turned 24°, 4×4).
+    #[arg(
+        long,
+        value_name = "CELL",
+        default_value = "paper",
+        requires = "simulate"
+    )]
+    pub sim_cell: SimCellArg,
+
+    /// The simulated cell's error sources as JSON (any of: seed,
+    /// depth_noise_mm, depth_dropout, sensor_noise_grey, blob_jitter_px,
+    /// jog_error_css_px, repeatability_mm, depth_scale_bias, radial_k1,
+    /// radial_k2, robot_error_mm, robot_error_wavelength_mm; the rest keep
+    /// their defaults).
+    #[arg(long, value_name = "FILE", requires = "simulate")]
+    pub sim_noise: Option<PathBuf>,
+
+    /// Turn on the systematic errors the models do not contain (+0.5 % depth
+    /// scale, radial distortion k1 = 0.05, a 0.5 mm smooth positioning error).
+    #[arg(long, requires = "simulate")]
+    pub sim_systematic: bool,
+
+    /// Seed of every random error source of the simulated cell.
+    #[arg(long, value_name = "N", requires = "simulate")]
+    pub sim_seed: Option<u64>,
+
+    /// The simulated arm's speed at 100 %, mm/s.
+    #[arg(
+        long,
+        value_name = "MM_PER_S",
+        default_value_t = 250.0,
+        requires = "simulate"
+    )]
+    pub sim_speed: f64,
+}
+
+/// `--sim-cell` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SimCellArg {
+    /// The paper's fitted six-DoF cell, 3×3 layout.
+    Paper,
+    /// A different cell: camera, pen, tablet pose and a 4×4 layout.
+    Alternative,
+}
+
+impl SimulateArgs {
+    /// The simulated cell these flags describe.
+    ///
+    /// # Errors
+    /// A sentence naming the bad flag or file.
+    pub fn world_config(&self) -> anyhow::Result<WorldConfig> {
+        let cell = match self.sim_cell {
+            SimCellArg::Paper => Cell::paper(),
+            SimCellArg::Alternative => Cell::alternative(),
+        };
+        let mut noise = match &self.sim_noise {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read noise file {}", path.display()))?;
+                serde_json::from_str::<NoiseConfig>(&text).with_context(|| {
+                    format!("noise file {} is not a noise configuration", path.display())
+                })?
+            }
+            None if self.sim_systematic => NoiseConfig::with_systematic(),
+            None => NoiseConfig::default(),
+        };
+        if self.sim_systematic && self.sim_noise.is_some() {
+            let systematic = NoiseConfig::with_systematic();
+            noise.depth_scale_bias = systematic.depth_scale_bias;
+            noise.radial_k1 = systematic.radial_k1;
+            noise.robot_error_mm = systematic.robot_error_mm;
+        }
+        if let Some(seed) = self.sim_seed {
+            noise.seed = seed;
+        }
+        noise.validate().map_err(anyhow::Error::msg)?;
+        if !(self.sim_speed.is_finite() && self.sim_speed > 0.0) {
+            anyhow::bail!(
+                "--sim-speed must be a positive number of mm/s, not {}",
+                self.sim_speed
+            );
+        }
+        Ok(WorldConfig {
+            noise,
+            max_speed_mm_s: self.sim_speed,
+            ..WorldConfig::new(cell)
+        })
+    }
+}
+
+/// The `--simulate` path: the simulated cell, the daemon driving it on
+/// `listener` (already bound; `base` is its URL as printed), the simulated
+/// tablet on the daemon's own WebSocket; until `shutdown`. Prints the console
+/// URL once the simulated tablet has joined.
+///
+/// # Errors
+/// When the simulated cell, the data directory or the daemon fail.
+pub async fn simulate(
+    args: &SimulateArgs,
+    mut config: Config,
+    listener: tokio::net::TcpListener,
+    base: &str,
+    shutdown: CancellationToken,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    let world_config = args.world_config()?;
+    if config.data_dir.is_none() {
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!("tabletcal-sim-{stamp}"));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create the data directory {}", dir.display()))?;
+        config.data_dir = Some(dir);
+    }
+    let world = SimWorld::start(world_config, shutdown.child_token())
+        .await
+        .context("cannot start the simulated cell")?;
+    let cap = Speed::percent(50.0).expect("50 % is a valid speed");
+    let devices = world.devices(cap);
+    let addr = listener.local_addr()?;
+    let tablet_token = match &config.access {
+        Access::Tokens(t) => format!("?token={}", t.tablet()),
+        Access::Open => String::new(),
+    };
+    let operator_token = match &config.access {
+        Access::Tokens(t) => format!("?token={}", t.operator()),
+        Access::Open => String::new(),
+    };
+    let data_dir = config.data_dir.clone();
+    let daemon = Daemon::with_devices(config, devices, shutdown.clone())?;
+    let serving = tokio::spawn(daemon.serve(listener));
+    // The simulated tablet joins over loopback whatever address is served.
+    let ws = format!("ws://127.0.0.1:{}/ws/tablet{tablet_token}", addr.port());
+    world
+        .attach_tablet(&ws)
+        .await
+        .context("the simulated tablet could not join the daemon")?;
+    let cell = world.cell();
+    writeln!(
+        out,
+        "  simulated cell: {} landmarks, noise seed {}; DENSO controller (b-CAP) on {}",
+        cell.layout.len(),
+        world.config().noise.seed,
+        world.controller().local_addr()
+    )?;
+    if let Some(dir) = &data_dir {
+        writeln!(out, "  sessions in {}", dir.display())?;
+    }
+    writeln!(out, "  console:     {base}/{operator_token}")?;
+    writeln!(
+        out,
+        "  capture → record (jog) ×{} → calibrate → check; Ctrl-C stops",
+        cell.layout.len()
+    )?;
+    out.flush()?;
+    let result = serving.await.context("the daemon task failed")?;
+    world.shutdown().await;
+    result?;
+    Ok(())
 }

@@ -36,8 +36,9 @@ use super::noise::{self, NoiseConfig, PositioningError, gaussian, settling_offse
 use super::operator::SimJogger;
 use super::tablet::{SimTablet, SimTabletError};
 use crate::camera::{CameraError, Frame, FrameSource};
+use crate::devices::{Devices, SharedCamera};
 use crate::geometry::DensoPose;
-use crate::robot::{BcapConfig, BcapRobot, Robot, RobotError, Workspace};
+use crate::robot::{BcapConfig, BcapRobot, Robot, RobotError, Speed, Workspace};
 
 /// A contact re-arms once the tip is this far above the screen, mm (a real
 /// digitiser has hysteresis too: hover is not contact).
@@ -320,6 +321,21 @@ impl SimWorld {
             self.contacts.clone(),
             self.config.max_speed_mm_s,
         )
+    }
+
+    /// The devices a daemon drives in the simulated cell: the b-CAP robot, the
+    /// camera, the operator, the workspace box around the tablet and a speed
+    /// cap of `max_speed`.
+    pub fn devices(&self, max_speed: Speed) -> Devices {
+        let robot: Arc<dyn Robot> = Arc::new(self.robot());
+        let camera: SharedCamera = Arc::new(Mutex::new(Box::new(self.camera())));
+        Devices {
+            operator: Some(Arc::new(self.operator(robot.clone()))),
+            robot: Some(robot),
+            camera: Some(camera),
+            workspace: self.workspace(),
+            max_speed,
+        }
     }
 
     /// The simulated tablet's contacts (the latest; `count` goes up by one per
