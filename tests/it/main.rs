@@ -15,3 +15,5 @@ mod browser;
 mod vision;
 // The whole workflow on the simulated cell: capture, record, calibrate, check.
 mod workflow;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;
