@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-pub mod serve;
 mod calibrate;
+pub mod serve;
 mod sim_cell;
 mod sim_robot;
 

@@ -21,6 +21,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::SystemTime;
 
 use nalgebra::{Matrix2, Vector2};
+use protocol::bcap::message::fid;
 use protocol::tablet::{Ack, Hello, Size};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -117,14 +118,15 @@ pub struct PhysicalArm {
     controller: SimRobot,
     field: PositioningError,
     repeatability_mm: f64,
+    seed: u64,
     state: Mutex<ArmState>,
 }
 
 #[derive(Debug)]
 struct ArmState {
     offset: [f64; 3],
-    rng: ChaCha8Rng,
-    was_moving: bool,
+    /// The Robot_Move count the offset belongs to.
+    move_no: u64,
 }
 
 impl PhysicalArm {
@@ -133,10 +135,10 @@ impl PhysicalArm {
             controller,
             field: PositioningError::new(noise),
             repeatability_mm: noise.repeatability_mm,
+            seed: noise.stream_seed(noise::stream::REPEATABILITY),
             state: Mutex::new(ArmState {
                 offset: [0.0; 3],
-                rng: ChaCha8Rng::seed_from_u64(noise.stream_seed(noise::stream::REPEATABILITY)),
-                was_moving: false,
+                move_no: 0,
             }),
         }
     }
@@ -145,17 +147,18 @@ impl PhysicalArm {
         self.state.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
-    /// The real flange pose for a pose the controller reported: a new settling
-    /// offset is drawn whenever a new motion has begun.
+    /// The real flange pose for a pose the controller reported. Each move
+    /// settles with its own offset, drawn from the seed and the move's number,
+    /// so a run is reproducible whatever the timing.
     pub fn physical(&self, reported: &DensoPose) -> DensoPose {
-        let moving = self.controller.is_moving();
+        let move_no = self.controller.requests_received(fid::ROBOT_MOVE);
         let offset = {
             let mut s = self.lock();
-            if moving && !s.was_moving {
-                let r = self.repeatability_mm;
-                s.offset = settling_offset(&mut s.rng, r);
+            if move_no != s.move_no {
+                let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ move_no);
+                s.offset = settling_offset(&mut rng, self.repeatability_mm);
+                s.move_no = move_no;
             }
-            s.was_moving = moving;
             s.offset
         };
         self.field.physical(reported, offset)
