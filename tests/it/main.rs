@@ -15,5 +15,9 @@ mod browser;
 mod vision;
 // The whole workflow on the simulated cell: capture, record, calibrate, check.
 mod workflow;
+// The operator console over real sockets: record, the touch-error check, stop.
+mod console;
+// Durable sessions: SIGKILL after every acknowledged record, redo history.
+mod sessions;
 // The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
 mod calibration;

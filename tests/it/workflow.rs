@@ -1,188 +1,183 @@
 //! The whole calibration workflow on the simulated cell, through real sockets:
-//! b-CAP over TCP to the simulated controller, the tablet WebSocket to the
-//! daemon, frames from the simulated camera at the arm's real pose. Capture →
-//! record every landmark (the simulated operator jogs, the tablet reports Δ) →
-//! calibrate → five check trials in which the robot touches every landmark by
-//! itself → a report, compared with the same check run with the true
-//! parameters (the oracle) and with the ground truth.
+//! b-CAP over TCP to the simulated controller, the console's HTTP API and event
+//! WebSocket, the tablet WebSocket (the simulated tablet reports the pen's
+//! touches), frames from the simulated camera at the arm's real pose. Capture →
+//! record every landmark (the console's jog: the simulated operator) →
+//! calibrate → a check of five trials per landmark in which the robot touches
+//! every landmark by itself → the report. The same check run with the true
+//! parameters (the oracle) and the ground truth judge the result.
 //!
 //! The same code runs on the paper's cell and on a second cell that differs in
 //! every respect the calibration must find.
 
-use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::time::Duration;
 
-use harness::daemon::TestDaemon;
+use futures_util::StreamExt;
 use harness::within;
-use protocol::tablet::Phase;
-use tabletcal::calibration::{Calibration, FitSettings, Model, calibrate};
-use tabletcal::camera::FrameSource;
+use serde_json::{Value, json};
+use tabletcal::calibration::{Calibration, Model};
 use tabletcal::check::{
     Aim, CheckJob, CheckReport, CheckSettings, StopSignal, Trial, TrialOutcome,
 };
-use tabletcal::daemon::Config;
-use tabletcal::dataset::{
-    BlobQuality, Dataset, Delta, ImagePoint, LandmarkRecord, PagePoint, Touch,
-};
-use tabletcal::robot::{BoxFuture, MotionGuard, Robot, Speed};
+use tabletcal::daemon::{Config, Daemon};
+use tabletcal::dataset::Dataset;
+use tabletcal::devices::default_phi_deg;
+use tabletcal::robot::{BoxFuture, Robot, Speed};
 use tabletcal::sim::cell::{Cell, SixDof};
 use tabletcal::sim::noise::NoiseConfig;
-use tabletcal::sim::operator::landmark_yaw;
 use tabletcal::sim::world::{SimWorld, WorldConfig};
 use tabletcal::tablet::TabletHub;
-use tabletcal::vision::{self, DetectorConfig, LandmarkObservation};
-use tokio::sync::broadcast;
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 use tokio_util::sync::CancellationToken;
 
 /// Check trials per landmark (the paper's five).
 const TRIALS: u32 = 5;
+/// Longest wait for one HTTP answer (a fit answers when it is done).
+const HTTP_LIMIT: Duration = Duration::from_secs(300);
 
 fn speed(p: f64) -> Speed {
     Speed::percent(p).expect("a valid speed")
 }
 
-/// The cell, running: daemon, simulated world, the guarded robot the workflow
-/// drives.
+/// The check's settings, for the console and the oracle alike. The depth
+/// limit is wider than the default 3 mm: the check predicts the contact height
+/// from a plane through the recorded *hand* positions, and with the pen off
+/// the flange axis and the hand turning from one landmark to the next that
+/// prediction is off by up to |pen offset| × tan(tablet tilt) (3.6 mm on the
+/// second cell).
+fn check_settings() -> CheckSettings {
+    CheckSettings {
+        trials: TRIALS,
+        travel_speed_percent: 50.0,
+        safe_height_mm: 12.0,
+        depth_limit_mm: 8.0,
+        ..CheckSettings::default()
+    }
+}
+
+/// The cell, running: the daemon driving the simulated world, an HTTP client
+/// and the console's event WebSocket.
 struct Rig {
-    daemon: TestDaemon,
+    base: String,
+    hub: TabletHub,
     world: SimWorld,
     robot: Arc<dyn Robot>,
+    http: reqwest::Client,
+    events: WebSocketStream<MaybeTlsStream<TcpStream>>,
+    shutdown: CancellationToken,
+    data_dir: std::path::PathBuf,
 }
 
 impl Rig {
-    async fn start(cell: Cell, noise: NoiseConfig) -> anyhow::Result<Self> {
+    async fn start(cell: Cell, noise: NoiseConfig, name: &str) -> anyhow::Result<Self> {
+        let data_dir = std::env::temp_dir().join(format!(
+            "tabletcal-it-workflow-{name}-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&data_dir);
+        std::fs::create_dir_all(&data_dir)?;
         let config = Config {
             layout: cell.layout.clone(),
             screen: cell.screen,
+            data_dir: Some(data_dir.clone()),
             ..Config::default()
         };
-        let daemon = TestDaemon::start(config).await?;
+        let shutdown = CancellationToken::new();
         let world = SimWorld::start(
             WorldConfig {
                 noise,
-                // A fast arm keeps the test short; motion is still timed and
-                // interpolated, and the slow descents stay slow in mm/s.
+                // As `serve --simulate`: a fast arm; motion is still timed and
+                // interpolated, and the descents stay slow in mm/s.
                 max_speed_mm_s: 2000.0,
                 ..WorldConfig::new(cell)
             },
-            daemon.shutdown.child_token(),
+            shutdown.child_token(),
         )
         .await?;
+        let devices = world.devices(speed(100.0));
+        let robot = devices.robot.clone().expect("the world has a robot");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        let daemon = Daemon::with_devices(config, devices, shutdown.clone())?;
+        let hub = daemon.hub();
+        tokio::spawn(daemon.serve(listener));
         within(
             Duration::from_secs(10),
             "the simulated tablet to join",
-            world.attach_tablet(&daemon.ws("/ws/tablet")),
+            world.attach_tablet(&format!("ws://{addr}/ws/tablet")),
         )
         .await?;
-        let robot: Arc<dyn Robot> = Arc::new(MotionGuard::new(
-            world.robot(),
-            world.workspace(),
-            speed(100.0),
-        ));
-        Ok(Self {
-            daemon,
+        let (events, _) = within(
+            Duration::from_secs(10),
+            "the console WebSocket",
+            tokio_tungstenite::connect_async(format!("ws://{addr}/ws/console")),
+        )
+        .await?;
+        let mut rig = Self {
+            base: format!("http://{addr}"),
+            hub,
             world,
             robot,
+            http: reqwest::Client::new(),
+            events,
+            shutdown,
+            data_dir,
+        };
+        rig.event(|e| e["type"] == "hello").await;
+        Ok(rig)
+    }
+
+    async fn send(&self, req: reqwest::RequestBuilder, what: &str) -> (u16, Value) {
+        let res = within(HTTP_LIMIT, what, req.send())
+            .await
+            .unwrap_or_else(|e| panic!("{what}: {e}"));
+        let status = res.status().as_u16();
+        (status, res.json().await.unwrap_or(Value::Null))
+    }
+
+    /// POSTs `body` to `path`, expecting `want`; returns the answer.
+    async fn post(&self, path: &str, body: Value, want: u16) -> Value {
+        let req = self.http.post(format!("{}{path}", self.base)).json(&body);
+        let (status, v) = self.send(req, path).await;
+        assert_eq!(status, want, "POST {path}: {v}");
+        v
+    }
+
+    async fn get(&self, path: &str) -> Value {
+        let req = self.http.get(format!("{}{path}", self.base));
+        let (status, v) = self.send(req, path).await;
+        assert_eq!(status, 200, "GET {path}: {v}");
+        v
+    }
+
+    /// The next console event that satisfies `want` (others are skipped).
+    async fn event(&mut self, want: impl Fn(&Value) -> bool) -> Value {
+        within(HTTP_LIMIT, "a console event", async {
+            loop {
+                match self.events.next().await {
+                    Some(Ok(Message::Text(t))) => {
+                        let v: Value = serde_json::from_str(&t).expect("events are JSON");
+                        if want(&v) {
+                            return v;
+                        }
+                    }
+                    Some(Ok(_)) => {}
+                    other => panic!("the console WebSocket ended: {other:?}"),
+                }
+            }
         })
-    }
-
-    fn hub(&self) -> &TabletHub {
-        &self.daemon.hub
+        .await
     }
 }
 
-/// Capture: the arm at the capture pose, one frame, the landmarks detected.
-async fn capture(rig: &Rig) -> anyhow::Result<Vec<LandmarkObservation>> {
-    let cell = rig.world.cell().clone();
-    rig.hub().set_phase(Phase::Capture);
-    rig.robot.move_to(cell.capture_pose, speed(50.0)).await?;
-    let mut camera = rig.world.camera();
-    let layout = cell.layout.clone();
-    let detection = tokio::task::spawn_blocking(move || {
-        let frame = camera.capture()?;
-        anyhow::Ok(vision::detect(&frame, &layout, &DetectorConfig::default())?)
-    })
-    .await??;
-    Ok(detection.landmarks)
-}
-
-/// Waits for the next touch on the hub that carries a Δ.
-async fn next_delta(
-    touches: &mut broadcast::Receiver<tabletcal::tablet::Touch>,
-) -> anyhow::Result<protocol::tablet::Delta> {
-    loop {
-        let t = touches.recv().await?;
-        if let Some(d) = t.delta {
-            return Ok(d);
-        }
+impl Drop for Rig {
+    fn drop(&mut self) {
+        self.shutdown.cancel();
+        let _ = std::fs::remove_dir_all(&self.data_dir);
     }
-}
-
-/// Record: the operator jogs to every landmark in order; the tablet's Δ and
-/// the controller's hand pose make the landmark's record.
-async fn record(rig: &Rig, seen: &[LandmarkObservation]) -> anyhow::Result<Dataset> {
-    let cell = rig.world.cell().clone();
-    let operator = rig.world.operator(rig.robot.clone());
-    rig.hub().set_phase(Phase::Touch);
-    let n = cell.layout.len();
-    let mut landmarks = Vec::new();
-    for (m, l) in cell.layout.landmarks.iter().enumerate() {
-        rig.hub().set_active_landmark(Some(l.id))?;
-        let mut touches = rig.hub().subscribe();
-        let jog = within(
-            Duration::from_secs(20),
-            "the operator's jog",
-            operator.jog_to(l.id, landmark_yaw(m, n)),
-        )
-        .await?;
-        let delta = within(
-            Duration::from_secs(5),
-            "the touch on the hub",
-            next_delta(&mut touches),
-        )
-        .await?;
-        assert_eq!(delta.landmark_id, l.id);
-        let hand = rig.robot.current_pose().await?;
-        assert_eq!(hand, jog.hand, "the arm stays put after the touch");
-        let obs = seen
-            .iter()
-            .find(|o| o.id == l.id)
-            .ok_or_else(|| anyhow::anyhow!("landmark {} was not detected", l.id))?;
-        landmarks.push(LandmarkRecord {
-            id: l.id,
-            page: PagePoint { x: l.x, y: l.y },
-            image: ImagePoint { u: obs.u, v: obs.v },
-            depth_mm: obs.depth_mm,
-            blob: Some(BlobQuality {
-                area_px: f64::from(obs.quality.area_px),
-                contrast: obs.quality.contrast,
-                depth_spread_mm: obs.quality.depth_spread_mm,
-            }),
-            touch: Touch {
-                hand,
-                delta: Delta {
-                    dx: delta.dx,
-                    dy: delta.dy,
-                },
-            },
-        });
-    }
-    operator.lift().await?;
-    let ds = Dataset {
-        format: tabletcal::dataset::FORMAT.into(),
-        version: tabletcal::dataset::VERSION,
-        screen: cell.screen,
-        intrinsics: cell.intrinsics,
-        capture_pose: cell.capture_pose,
-        landmarks,
-        bounds: None,
-        meta: Some(serde_json::json!({"source": "tests/it/workflow.rs"})),
-    };
-    ds.validate()?;
-    // What the daemon would write is what `tabletcal calibrate` reads.
-    let ds = Dataset::from_json(&ds.to_json())?;
-    Ok(ds)
 }
 
 /// The same calibration with stage-1 parameters `p` and no stage 2: with the
@@ -196,12 +191,15 @@ fn with_parameters(cal: &Calibration, p: &[f64; 12]) -> Calibration {
     c
 }
 
-/// The touch-error check (the console's `check::plan` and `check::run`): for
-/// every landmark and trial the robot goes above the target, descends slowly
-/// until the tablet reports the touch (or the depth limit), halts, records Δ
-/// and lifts.
-async fn check(rig: &Rig, ds: &Dataset, cal: &Calibration) -> anyhow::Result<CheckReport> {
-    let n = ds.landmarks.len();
+/// The check with calibration `cal` run in-process with the console's own
+/// code (`check::plan`, `check::run`) on the same arm, tablet and recorded
+/// landmarks: used for the oracle, whose calibration the console cannot be
+/// given.
+async fn check_in_process(
+    rig: &Rig,
+    ds: &Dataset,
+    cal: &Calibration,
+) -> anyhow::Result<CheckReport> {
     let aims: Vec<Aim> = ds
         .landmarks
         .iter()
@@ -211,19 +209,15 @@ async fn check(rig: &Rig, ds: &Dataset, cal: &Calibration) -> anyhow::Result<Che
             u: l.image.u,
             v: l.image.v,
             depth_mm: l.depth_mm,
-            phi_deg: landmark_yaw(m, n),
+            phi_deg: default_phi_deg(m),
             touched_hand: l.touch.hand,
         })
         .collect();
-    let settings = CheckSettings {
-        trials: TRIALS,
-        travel_speed_percent: 50.0,
-        ..CheckSettings::default()
-    };
+    let settings = check_settings();
     let plan = tabletcal::check::plan(cal, &aims, &settings, &rig.world.workspace())?;
     let job = CheckJob {
         robot: rig.robot.clone(),
-        hub: rig.hub(),
+        hub: &rig.hub,
         plan: &plan,
         settings: &settings,
         max_speed: speed(100.0),
@@ -231,8 +225,7 @@ async fn check(rig: &Rig, ds: &Dataset, cal: &Calibration) -> anyhow::Result<Che
     };
     let keep =
         |_trial: Trial| -> BoxFuture<'static, Result<(), String>> { Box::pin(async { Ok(()) }) };
-    let report = tabletcal::check::run(job, &StopSignal::new(), &keep).await?;
-    Ok(report)
+    Ok(tabletcal::check::run(job, &StopSignal::new(), &keep).await?)
 }
 
 /// The ground truth's six-DoF parameters in the calibration's order.
@@ -296,59 +289,81 @@ struct Report {
     parameters: Vec<(String, f64, f64, f64)>,
 }
 
-async fn workflow(cell: Cell, truth: SixDof, noise: NoiseConfig, seed: u64) -> Report {
-    let rig = Rig::start(cell.clone(), noise)
+async fn workflow(cell: Cell, truth: SixDof, noise: NoiseConfig, seed: u64, name: &str) -> Report {
+    let mut rig = Rig::start(cell.clone(), noise, name)
         .await
         .expect("the simulated cell starts");
-    let seen = within(Duration::from_secs(60), "the capture", capture(&rig))
-        .await
-        .expect("every landmark is detected");
-    assert_eq!(seen.len(), cell.layout.len());
-    let ds = within(Duration::from_secs(300), "recording", record(&rig, &seen))
-        .await
-        .expect("every landmark is recorded");
+    let session = rig.post("/api/sessions", json!({"label": name}), 201).await;
+    let id = session["id"].as_str().expect("a session id").to_owned();
+    let s = format!("/api/sessions/{id}");
 
-    let problem = ds.problem();
-    let intrinsics = ds.intrinsics;
-    let cal = within(
-        Duration::from_secs(300),
-        "the calibration",
-        tokio::task::spawn_blocking(move || {
-            calibrate(
-                &problem,
-                &intrinsics,
-                &FitSettings::fast(Model::HTM, seed),
-                &mut |_| ControlFlow::Continue(()),
-            )
-        }),
-    )
-    .await
-    .expect("the fit task ends")
-    .expect("the fit succeeds");
+    // Capture: the arm starts at the capture pose.
+    let capture = rig.post(&format!("{s}/capture"), json!({}), 200).await;
+    assert_eq!(capture["problems"], json!([]), "{capture}");
 
+    // Record: the console's jog (the simulated operator) puts the pen on each
+    // landmark; the tablet's touch arrives on the event socket; record.
+    for l in &cell.layout.landmarks {
+        let body = json!({"landmark_id": l.id});
+        rig.post(&format!("{s}/jog"), body.clone(), 200).await;
+        let touch = rig
+            .event(|e| e["type"] == "touch" && e["touch"]["delta"]["landmark_id"] == l.id)
+            .await;
+        let dx = touch["touch"]["delta"]["dx"].as_f64().expect("Δx");
+        assert!(dx.abs() < 15.0, "a human-like jog error, not {dx} px");
+        rig.post(&format!("{s}/record"), body, 200).await;
+    }
+
+    // Calibrate.
+    rig.post(&format!("{s}/calibrate"), json!({"seed": seed}), 200)
+        .await;
+    let cal: Calibration = serde_json::from_value(rig.get(&format!("{s}/calibration.json")).await)
+        .expect("the calibration file parses");
+    let ds = Dataset::from_json(&rig.get(&format!("{s}/dataset.json")).await.to_string())
+        .expect("the exported dataset is valid");
+    assert_eq!(ds.landmarks.len(), cell.layout.len());
+
+    // Check: five trials per landmark, the robot alone.
+    let settings = serde_json::to_value(check_settings()).expect("settings serialise");
+    rig.post(&format!("{s}/check"), json!({"settings": settings}), 202)
+        .await;
+    let done = rig.event(|e| e["type"] == "check_done").await;
+    let fitted_report: CheckReport =
+        serde_json::from_value(done["report"].clone()).expect("a check report");
+    // Kept in the session (compared to the last bits serde_json's default
+    // float parsing keeps).
+    let kept: CheckReport = serde_json::from_value(rig.get(&format!("{s}/checks/latest")).await)
+        .expect("the kept report parses");
+    assert_eq!(kept.trials.len(), fitted_report.trials.len());
+    let (a, b) = (
+        kept.mean_mm.unwrap_or(0.0),
+        fitted_report.mean_mm.unwrap_or(1.0),
+    );
+    assert!((a - b).abs() < 1e-9, "kept {a} vs announced {b}");
+
+    // The oracle: the same check with the true parameters.
     let t = truth_vector(&truth);
-    let fitted_report = within(
-        Duration::from_secs(300),
-        "the check",
-        check(&rig, &ds, &cal),
-    )
-    .await
-    .expect("the check runs");
     let oracle_report = within(
         Duration::from_secs(300),
         "the oracle check",
-        check(&rig, &ds, &with_parameters(&cal, &t)),
+        check_in_process(&rig, &ds, &with_parameters(&cal, &t)),
     )
     .await
     .expect("the oracle check runs");
     for r in [&fitted_report, &oracle_report] {
         assert!(r.complete, "every trial touched: {:?}", r.trials);
         assert_eq!(r.trials.len(), TRIALS as usize * ds.landmarks.len());
-        assert!(
-            r.trials
-                .iter()
-                .all(|t| matches!(t.outcome, TrialOutcome::Touched { .. }))
-        );
+        for t in &r.trials {
+            assert!(
+                matches!(t.outcome, TrialOutcome::Touched { .. }),
+                "landmark {} trial {}: {:?}, stopped at {:?}, target {:?}",
+                t.landmark_id,
+                t.trial,
+                t.outcome,
+                t.stopped_at,
+                t.target
+            );
+        }
     }
 
     // The report: per landmark and mean, as the paper's Tables 9 and 12.
@@ -431,6 +446,7 @@ async fn whole_workflow_on_the_papers_cell_matches_the_oracle_and_the_truth() {
         SixDof::PAPER_OPTIMUM,
         NoiseConfig::default(),
         1,
+        "paper",
     )
     .await;
     assert_report(&report);
@@ -443,6 +459,7 @@ async fn whole_workflow_on_a_different_cell_passes_unchanged() {
         Cell::ALTERNATIVE_SIX_DOF,
         NoiseConfig::default(),
         1,
+        "alternative",
     )
     .await;
     assert_report(&report);
@@ -507,6 +524,10 @@ async fn serve_simulate_brings_up_the_cell_and_prints_where_to_go() {
         listener,
         &base,
         shutdown.clone(),
+        tabletcal::cli::serve::SimGuard {
+            workspace: None,
+            max_speed: speed(10.0),
+        },
         &mut out,
     );
     let probe = async {
