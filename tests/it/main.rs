@@ -19,6 +19,8 @@ mod calibration;
 mod vision;
 // Using a calibration: targets, exports and import, pen re-calibration, drift check.
 mod usage;
+// The whole workflow on the simulated cell: capture, record, calibrate, check.
+mod workflow;
 // The operator console over real sockets: record, the touch-error check, stop.
 mod console;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
