@@ -969,6 +969,7 @@ impl Console {
         };
         let logged = {
             let s = s.clone();
+            let start = start.clone();
             blocking(move || {
                 lock(&s).append(Entry::CheckStart(start))?;
                 Ok(())
@@ -1026,10 +1027,17 @@ impl Console {
             shutdown_stop.abort();
             console.end_check();
             match outcome {
-                Ok(report) => console.emit(Event::CheckDone {
-                    session: sid,
-                    report,
-                }),
+                Ok(report) => {
+                    // The report as kept (from the trials read back from the
+                    // log), so that it equals what GET …/checks/N returns.
+                    let kept = blocking(move || Ok(report_of(&lock(&s), &start)))
+                        .await
+                        .unwrap_or(report);
+                    console.emit(Event::CheckDone {
+                        session: sid,
+                        report: kept,
+                    });
+                }
                 Err(e) => console.emit(Event::Error {
                     message: format!("the check did not start: {e}"),
                 }),
