@@ -493,6 +493,10 @@ async fn the_check_touches_every_landmark_and_reports_the_error() {
     assert_eq!(report["trials"].as_array().unwrap().len(), n);
     assert_eq!(report["landmarks"].as_array().unwrap().len(), n);
     let mean_px = report["mean_px"].as_f64().unwrap();
+    println!(
+        "check on the simulated cell: mean touching error {mean_px:.3} px = {:.4} mm over {n} landmarks",
+        report["mean_mm"].as_f64().unwrap()
+    );
     assert!(
         mean_px < 3.0,
         "the simulated cell is noise-light: {mean_px} px"
