@@ -16,6 +16,8 @@
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
+//! - [`usage`]: using a calibration: pixel-to-target, exports and import, pen
+//!   re-calibration after a tool change, the drift check (pure).
 //! - [`console`]: the operator console: REST API, event WebSocket, orchestration.
 //! - [`session`]: durable sessions (one directory each, fsynced log, export).
 //! - [`check`]: the touch-error check (plan, guarded motion, report).
@@ -39,4 +41,5 @@ pub mod robot;
 pub mod session;
 pub mod sim;
 pub mod tablet;
+pub mod usage;
 pub mod vision;

@@ -11,11 +11,15 @@ mod bcap;
 mod tablet;
 // The real tablet page in headless Chromium (DevTools protocol).
 mod browser;
+// Calibration quality: held-out error, uncertainty, warnings, model comparison.
+mod quality;
+// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
+mod calibration;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
+// Using a calibration: targets, exports and import, pen re-calibration, drift check.
+mod usage;
 // The operator console over real sockets: record, the touch-error check, stop.
 mod console;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
 mod sessions;
-// The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
-mod calibration;

@@ -69,14 +69,8 @@ async fn a_pen_touch_comes_back_as_delta_in_px_and_mm_to_page_and_subscribers() 
     assert_eq!(touch.pointer_type, PointerType::Pen);
 
     t.close().await.unwrap();
-    let mut connected = d.hub.watch_connected();
-    within(
-        LIMIT,
-        "the hub to forget the tablet",
-        connected.wait_for(|n| *n == 0),
-    )
-    .await
-    .unwrap();
+    d.wait_for_tablets(0, LIMIT, "the hub to forget the tablet")
+        .await;
     assert!(d.hub.status().tablets.is_empty());
 }
 
@@ -135,13 +129,34 @@ async fn unknown_and_malformed_messages_get_typed_errors_and_the_connection_stay
     assert_eq!(ack.delta, None);
 }
 
+/// Connects with `hello` and expects the daemon to refuse: an error frame with
+/// `code`, or a close frame whose reason mentions `reason`.
+async fn assert_refused(d: &TestDaemon, hello: Hello, code: ErrorCode, reason: &str) {
+    let err = within(
+        LIMIT,
+        "the refusal",
+        SimTablet::connect(&d.ws("/ws/tablet"), hello),
+    )
+    .await
+    .unwrap_err();
+    match err {
+        SimTabletError::Rejected(e) => assert_eq!(e.code, code),
+        SimTabletError::Closed(Some(r)) => assert!(r.contains(reason), "{r}"),
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
 #[tokio::test]
 async fn a_message_before_hello_or_a_wrong_version_is_refused_with_a_reason() {
     let d = TestDaemon::start(Config::default()).await.unwrap();
     // A contact first.
-    let (mut ws, _) = tokio_tungstenite::connect_async(d.ws("/ws/tablet"))
-        .await
-        .unwrap();
+    let (mut ws, _) = within(
+        LIMIT,
+        "the WebSocket",
+        tokio_tungstenite::connect_async(d.ws("/ws/tablet")),
+    )
+    .await
+    .unwrap();
     ws.send(Message::Text(
         include_str!("../../fixtures/tablet/contact.json").into(),
     ))
@@ -154,18 +169,7 @@ async fn a_message_before_hello_or_a_wrong_version_is_refused_with_a_reason() {
     // Another protocol version.
     let mut hello: Hello = SimTablet::surface_pro_7_hello();
     hello.protocol = PROTOCOL_VERSION + 1;
-    let err = within(
-        LIMIT,
-        "the refusal",
-        SimTablet::connect(&d.ws("/ws/tablet"), hello),
-    )
-    .await
-    .unwrap_err();
-    match err {
-        SimTabletError::Rejected(e) => assert_eq!(e.code, ErrorCode::UnsupportedVersion),
-        SimTabletError::Closed(Some(reason)) => assert!(reason.contains("version"), "{reason}"),
-        other => panic!("unexpected {other:?}"),
-    }
+    assert_refused(&d, hello, ErrorCode::UnsupportedVersion, "version").await;
     assert!(d.hub.status().tablets.is_empty());
 }
 
@@ -221,18 +225,13 @@ async fn tablets_beyond_the_limit_are_refused_with_a_reason() {
     };
     let d = TestDaemon::start(config).await.unwrap();
     let _first = tablet(&d).await;
-    let err = within(
-        LIMIT,
-        "the refusal",
-        SimTablet::connect(&d.ws("/ws/tablet"), SimTablet::surface_pro_7_hello()),
+    assert_refused(
+        &d,
+        SimTablet::surface_pro_7_hello(),
+        ErrorCode::TooManyTablets,
+        "too many",
     )
-    .await
-    .unwrap_err();
-    match err {
-        SimTabletError::Rejected(e) => assert_eq!(e.code, ErrorCode::TooManyTablets),
-        SimTabletError::Closed(Some(reason)) => assert!(reason.contains("too many"), "{reason}"),
-        other => panic!("unexpected {other:?}"),
-    }
+    .await;
 }
 
 #[tokio::test]
@@ -242,7 +241,8 @@ async fn lan_mode_refuses_requests_and_websockets_without_the_token() {
         ..Config::default()
     };
     let d = TestDaemon::start(config).await.unwrap();
-    let client = reqwest::Client::new();
+    // Every request has a deadline.
+    let client = reqwest::Client::builder().timeout(LIMIT).build().unwrap();
     for path in ["/", "/tablet", "/tablet.js", "/api/status"] {
         let res = client.get(d.http(path)).send().await.unwrap();
         assert_eq!(res.status(), reqwest::StatusCode::UNAUTHORIZED, "{path}");
@@ -254,11 +254,18 @@ async fn lan_mode_refuses_requests_and_websockets_without_the_token() {
         .unwrap();
     assert_eq!(res.status(), reqwest::StatusCode::OK);
 
-    match tokio_tungstenite::connect_async(d.ws("/ws/tablet")).await {
+    let refusal = |url: String| {
+        within(
+            LIMIT,
+            "the WebSocket refusal",
+            tokio_tungstenite::connect_async(url),
+        )
+    };
+    match refusal(d.ws("/ws/tablet")).await {
         Err(tungstenite::Error::Http(res)) => assert_eq!(res.status(), 401),
         other => panic!("a websocket without a token was not refused: {other:?}"),
     }
-    match tokio_tungstenite::connect_async(d.ws("/ws/tablet?token=nope")).await {
+    match refusal(d.ws("/ws/tablet?token=nope")).await {
         Err(tungstenite::Error::Http(res)) => assert_eq!(res.status(), 401),
         other => panic!("a websocket with a wrong token was not refused: {other:?}"),
     }

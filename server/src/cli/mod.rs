@@ -9,10 +9,15 @@ use clap::{Parser, Subcommand};
 
 mod calibrate;
 mod detect;
+mod drift_check;
+mod export;
+pub mod quality;
+mod recalibrate_pen;
 pub mod serve;
 mod sim_capture;
 mod sim_cell;
 mod sim_robot;
+mod target;
 
 /// Exit status for bad input (a broken dataset, an invalid flag value).
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -43,16 +48,32 @@ pub enum Command {
     /// Run the daemon: the tablet page at /tablet and its WebSocket (the
     /// operator console, robot and camera come later).
     Serve(serve::Args),
+    /// Judge a calibration: held-out (leave-one-out) touching error, parameter
+    /// standard errors, the predicted error map and identifiability warnings;
+    /// `--compare` ranks the models by held-out error and recommends one.
+    Quality(quality::Args),
+    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
+    /// affine corrections) and print the paper's tables, residuals and the
+    /// predicted touching error.
+    Calibrate(calibrate::Args),
+    /// The hand pose that puts the tool tip on an image point (u, v) with
+    /// depth, or a camera-frame point, from a saved calibration.
+    Target(target::Args),
+    /// Export a calibration: named-transform JSON, ROS static-transform YAML,
+    /// the camera-in-hand 4×4, DENSO tool data for the pen.
+    Export(export::Args),
+    /// After a tool change: fit only the new pen's offset from a few touches,
+    /// keeping the camera and tablet of an earlier calibration.
+    RecalibratePen(recalibrate_pen::Args),
+    /// Plan or evaluate a quick drift check (2–3 touches and a fresh image):
+    /// does the calibration still hold, and did the tablet, camera or tool move?
+    DriftCheck(drift_check::Args),
     /// Detect the landmarks in a saved capture folder (colour.png, depth.png,
     /// camera.json): one (u, v, depth) per landmark id, or what went wrong with
     /// which landmark; writes overlay.png beside the capture.
     Detect(detect::Args),
     /// Save the simulated camera's capture frame as a capture folder.
     SimCapture(sim_capture::Args),
-    /// Fit a recorded dataset (two-stage: DE on the six-DoF or DH model, then two
-    /// affine corrections) and print the paper's tables, residuals and the
-    /// predicted touching error.
-    Calibrate(calibrate::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -61,9 +82,14 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::SimCell(args) => sim_cell::run(&args, out),
         Command::SimRobot(args) => sim_robot::run(&args, out),
         Command::Serve(args) => serve::run(&args, out),
+        Command::Quality(args) => quality::run(&args, out),
+        Command::Calibrate(args) => calibrate::run(&args, out),
         Command::Detect(args) => detect::run(&args, out),
         Command::SimCapture(args) => sim_capture::run(&args, out),
-        Command::Calibrate(args) => calibrate::run(&args, out),
+        Command::Target(args) => target::run(&args, out),
+        Command::Export(args) => export::run(&args, out),
+        Command::RecalibratePen(args) => recalibrate_pen::run(&args, out),
+        Command::DriftCheck(args) => drift_check::run(&args, out),
     };
     match result {
         Ok(code) => code,

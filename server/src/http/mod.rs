@@ -10,6 +10,7 @@
 pub mod assets;
 pub mod auth;
 mod tablet_ws;
+pub mod target;
 
 use std::sync::Arc;
 
@@ -57,6 +58,8 @@ pub struct AppState {
     pub limits: Limits,
     /// Cancelled when the daemon shuts down: WebSocket sessions close then.
     pub shutdown: CancellationToken,
+    /// The calibration the target endpoint aims with (empty until loaded).
+    pub calibration: target::ActiveCalibration,
     /// The robot, camera and guard box (none of them by default).
     pub devices: Devices,
     /// The operator console (sessions, capture, record, calibrate, check).
@@ -78,6 +81,7 @@ impl AppState {
             access: Arc::new(access),
             limits,
             shutdown,
+            calibration: target::ActiveCalibration::default(),
             devices: Devices::none(),
             tablet_slots: Arc::new(Semaphore::new(limits.max_tablets)),
         }
@@ -101,7 +105,9 @@ impl AppState {
 /// - `GET /`: the operator console, and its API (see [`crate::console::routes`]);
 /// - `GET /tablet`, `/tablet.js`, `/tablet.css`: the tablet page;
 /// - `GET /ws/tablet`: the tablet WebSocket (`protocol::tablet`);
-/// - `GET /api/status`: [`HubStatus`] as JSON.
+/// - `GET /api/status`: [`HubStatus`] as JSON;
+/// - `PUT`/`GET /api/target/calibration`, `POST /api/target`: the run-time target
+///   ([`target`], operator token).
 pub fn routes() -> Router<AppState> {
     Router::new()
         .merge(crate::console::routes::routes())
@@ -110,6 +116,7 @@ pub fn routes() -> Router<AppState> {
         .route("/tablet.css", get(assets::tablet_css))
         .route("/ws/tablet", get(tablet_ws::tablet_ws))
         .route("/api/status", get(status))
+        .merge(target::routes())
 }
 
 /// Puts `routes` behind token auth and the body-size limit, and gives them `state`.

@@ -488,12 +488,15 @@ impl SimController {
             .iter()
             .map(|(a, b)| wrap_deg(a - b).abs())
             .fold(0.0, f64::max);
-        let secs = linear.max(angular) / rate;
+        // A finite but absurd target (1e300 mm) overflows the distance or the
+        // duration: refuse it rather than panic on a client's numbers.
+        let duration = Duration::try_from_secs_f64(linear.max(angular) / rate)
+            .map_err(|_| HResult::E_INVALIDARG)?;
         self.motion = Some(Motion {
             from,
             to,
             start: now,
-            duration: Duration::from_secs_f64(secs),
+            duration,
         });
         self.moves_accepted += 1;
         self.settle(now);
@@ -665,6 +668,25 @@ mod tests {
         )
     }
 
+    /// A controller at (0, 0, 300) with `max_speed_mm_s`, a session that holds
+    /// the arm with the motor on, and the time it was set up.
+    fn armed(max_speed_mm_s: f64) -> (SimController, ConnId, i32, Instant) {
+        let mut c = SimController::new(SimConfig {
+            initial_pose: DensoPose::new(0.0, 0.0, 300.0, 180.0, 0.0, 180.0),
+            max_speed_mm_s,
+            fig: 5.0,
+        });
+        let t0 = Instant::now();
+        let (conn, robot) = session(&mut c, t0);
+        assert_eq!(
+            exec(&mut c, conn, robot, "TakeArm", Variant::Empty, t0),
+            empty()
+        );
+        let on = Variant::Array(Array::I4(vec![1, 0]));
+        assert_eq!(exec(&mut c, conn, robot, "Motor", on, t0), empty());
+        (c, conn, robot, t0)
+    }
+
     fn mv(target: [f64; 6], option: &str, robot: i32) -> Request {
         Request::RobotMove {
             robot,
@@ -672,6 +694,21 @@ mod tests {
             pose: Variant::bstr(MovePose::p(target, Pass::Encoder).to_pac_string()),
             option: option.into(),
         }
+    }
+
+    #[test]
+    fn a_target_too_far_to_time_is_refused_not_a_panic() {
+        let (mut c, conn, robot, t0) = armed(200.0);
+        for x in [1e300, 1e30] {
+            let r = c.handle(
+                conn,
+                &mv([x, 0.0, 300.0, 180.0, 0.0, 180.0], "NEXT", robot),
+                t0,
+            );
+            assert_eq!(r, Outcome::Reply(HResult::E_INVALIDARG, None), "x = {x}");
+        }
+        assert!(!c.is_moving(t0));
+        assert_eq!(c.moves_accepted(), 0);
     }
 
     #[test]
@@ -722,15 +759,7 @@ mod tests {
 
     #[test]
     fn halt_stops_the_arm_where_it_is() {
-        let mut c = SimController::new(SimConfig {
-            initial_pose: DensoPose::new(0.0, 0.0, 300.0, 180.0, 0.0, 180.0),
-            max_speed_mm_s: 100.0,
-            fig: 5.0,
-        });
-        let t0 = Instant::now();
-        let (conn, robot) = session(&mut c, t0);
-        exec(&mut c, conn, robot, "TakeArm", Variant::Empty, t0);
-        exec(&mut c, conn, robot, "Motor", Variant::I4(1), t0);
+        let (mut c, conn, robot, t0) = armed(100.0);
         c.handle(
             conn,
             &mv([0.0, 0.0, 200.0, 180.0, 0.0, 180.0], "NEXT", robot),
