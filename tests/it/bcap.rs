@@ -569,12 +569,12 @@ async fn a_halt_jumps_the_queue_of_waiting_requests() {
     }
 }
 
-#[tokio::test]
-async fn a_move_while_another_request_is_pending_fails_fast_as_busy() {
-    // House style B3: UI-driven motion must not queue behind other requests.
-    let sim = sim(100.0).await;
-    let r = armed(&sim).await;
-    sim.set_reply_delay(Duration::from_millis(300));
+/// Starts a pose query and returns once the simulator has received it (its
+/// reply held back by the simulator's reply delay).
+async fn query_in_flight(
+    sim: &SimRobot,
+    r: &BcapRobot,
+) -> tokio::task::JoinHandle<Result<DensoPose, RobotError>> {
     let before = sim.requests_received(fid::ROBOT_EXECUTE);
     let query = tokio::spawn({
         let r = r.clone();
@@ -586,6 +586,16 @@ async fn a_move_while_another_request_is_pending_fails_fast_as_busy() {
         }
     })
     .await;
+    query
+}
+
+#[tokio::test]
+async fn a_move_while_another_request_is_pending_fails_fast_as_busy() {
+    // House style B3: UI-driven motion must not queue behind other requests.
+    let sim = sim(100.0).await;
+    let r = armed(&sim).await;
+    sim.set_reply_delay(Duration::from_millis(300));
+    let query = query_in_flight(&sim, &r).await;
     let err = r
         .start_move(DensoPose { z: 300.0, ..HOME }, slow())
         .await
@@ -617,17 +627,7 @@ async fn a_move_behind_a_quick_query_waits_for_it() {
     let sim = sim(100.0).await;
     let r = armed(&sim).await;
     sim.set_reply_delay(Duration::from_millis(20));
-    let before = sim.requests_received(fid::ROBOT_EXECUTE);
-    let query = tokio::spawn({
-        let r = r.clone();
-        async move { r.current_pose().await }
-    });
-    within(LIMIT, "the query in flight", async {
-        while sim.requests_received(fid::ROBOT_EXECUTE) == before {
-            tokio::time::sleep(Duration::from_millis(1)).await;
-        }
-    })
-    .await;
+    let query = query_in_flight(&sim, &r).await;
     assert!(!query.is_finished(), "the query is still in flight");
     within(
         LIMIT,
