@@ -22,6 +22,15 @@ const LIMIT: Duration = Duration::from_secs(10);
 /// The pose of the captured CurPos reply, so replayed replies match bytes.
 const HOME: DensoPose = DensoPose::new(350.0, 0.0, 400.0, 180.0, 0.0, 180.0);
 
+/// The next packet on `conn` within [`LIMIT`]; a closed link or a timeout
+/// fails the test, naming `what` was awaited.
+async fn next_packet(conn: &mut Connection<TcpStream>, what: &str) -> Packet {
+    within(LIMIT, what, conn.read_packet())
+        .await
+        .unwrap()
+        .unwrap_or_else(|| panic!("{what}: the link closed"))
+}
+
 async fn sim(max_speed_mm_s: f64) -> SimRobot {
     let config = SimConfig {
         initial_pose: HOME,
@@ -107,10 +116,7 @@ async fn captured_official_client_session_gets_the_replies_it_accepted() {
         );
         let req = unhex(packets[name]["hex"].as_str().unwrap());
         conn.get_mut().write_all(&req).await.unwrap();
-        let reply = within(LIMIT, name, conn.read_packet())
-            .await
-            .unwrap()
-            .unwrap();
+        let reply = next_packet(&mut conn, name).await;
         let expected = unhex(packets[&format!("{name}_reply")]["hex"].as_str().unwrap());
         if name == "Variable_GetValue" {
             // The arm has moved to (300, 0, 300) by now; the capture's fake
@@ -360,18 +366,12 @@ async fn the_simulator_answers_a_pipelined_request_busy() {
         .to_packet(serial);
         conn.get_mut().write_all(&p.to_bytes()).await.unwrap();
     }
-    let first = within(LIMIT, "busy reply", conn.read_packet())
-        .await
-        .unwrap()
-        .unwrap();
+    let first = next_packet(&mut conn, "busy reply").await;
     assert_eq!(
         Response::from_packet(first).unwrap(),
         Response::error(2, HResult::E_BUSY_PROC)
     );
-    let second = within(LIMIT, "real reply", conn.read_packet())
-        .await
-        .unwrap()
-        .unwrap();
+    let second = next_packet(&mut conn, "real reply").await;
     assert_eq!(
         Response::from_packet(second).unwrap(),
         Response::ok(1, None)
@@ -482,10 +482,7 @@ async fn an_undecodable_frame_closes_the_connection() {
         args: vec![],
     };
     conn.get_mut().write_all(&bad.to_bytes()).await.unwrap();
-    let reply = within(LIMIT, "error reply", conn.read_packet())
-        .await
-        .unwrap()
-        .unwrap();
+    let reply = next_packet(&mut conn, "error reply").await;
     assert_eq!(
         Response::from_packet(reply).unwrap(),
         Response::error(9, HResult::E_INVALIDARG)

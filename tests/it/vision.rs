@@ -40,6 +40,17 @@ fn problems(err: VisionError) -> Vec<LandmarkProblem> {
     }
 }
 
+/// Detects `frame` against `layout` with the default detector, expecting it
+/// to fail on exactly one landmark, `id`: that problem and the error's text.
+fn only_problem(frame: &Frame, layout: &Layout, id: u32) -> (Problem, String) {
+    let err = detect(frame, layout, &DetectorConfig::default()).unwrap_err();
+    let text = err.to_string();
+    let mut p = problems(err);
+    assert_eq!(p.len(), 1, "{text}");
+    assert_eq!(p[0].id, id, "{text}");
+    (p.remove(0).problem, text)
+}
+
 #[test]
 fn noiseless_centres_are_within_a_tenth_of_a_pixel() {
     for layout in [Layout::paper(), five_by_five()] {
@@ -180,12 +191,8 @@ fn a_landmark_the_page_did_not_draw_is_named_missing() {
     let mut drawn = cell.clone();
     drawn.layout.landmarks.retain(|l| l.id != 4);
     let frame = render(&drawn, &SimCameraConfig::default(), 5);
-    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
-    let text = err.to_string();
-    let p = problems(err);
-    assert_eq!(p.len(), 1, "{text}");
-    assert_eq!(p[0].id, 4);
-    let Problem::Missing { predicted } = p[0].problem else {
+    let (problem, text) = only_problem(&frame, &cell.layout, 4);
+    let Problem::Missing { predicted } = problem else {
         panic!("{text}");
     };
     let t = truth(&cell, 4);
@@ -210,12 +217,8 @@ fn a_speck_beside_a_landmark_makes_it_ambiguous() {
         ..SimCameraConfig::default()
     };
     let frame = render(&cell, &config, 5);
-    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
-    let text = err.to_string();
-    let p = problems(err);
-    assert_eq!(p.len(), 1, "{text}");
-    assert_eq!(p[0].id, 2, "{text}");
-    assert!(matches!(p[0].problem, Problem::Ambiguous { .. }), "{text}");
+    let (problem, text) = only_problem(&frame, &cell.layout, 2);
+    assert!(matches!(problem, Problem::Ambiguous { .. }), "{text}");
     assert!(text.contains("reflection or a speck"), "{text}");
 }
 
@@ -243,12 +246,8 @@ fn a_landmark_under_the_pen_is_named_covered() {
     let cell = Cell::paper();
     let config = pen_over(&cell, 7);
     let frame = render(&cell, &config, 5);
-    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
-    let text = err.to_string();
-    let p = problems(err);
-    assert_eq!(p.len(), 1, "{text}");
-    assert_eq!(p[0].id, 7);
-    assert!(matches!(p[0].problem, Problem::Covered { .. }), "{text}");
+    let (problem, text) = only_problem(&frame, &cell.layout, 7);
+    assert!(matches!(problem, Problem::Covered { .. }), "{text}");
     assert!(text.contains("landmark 7: covered"), "{text}");
 }
 
@@ -265,13 +264,9 @@ fn a_depth_hole_at_a_landmark_is_named() {
         ..SimCameraConfig::default()
     };
     let frame = render(&cell, &config, 5);
-    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
-    let text = err.to_string();
-    let p = problems(err);
-    assert_eq!(p.len(), 1, "{text}");
-    assert_eq!(p[0].id, 5);
+    let (problem, text) = only_problem(&frame, &cell.layout, 5);
     assert!(
-        matches!(p[0].problem, Problem::DepthHole { valid: 0, .. }),
+        matches!(problem, Problem::DepthHole { valid: 0, .. }),
         "{text}"
     );
     assert!(text.contains("landmark 5: depth hole"), "{text}");
@@ -510,12 +505,8 @@ fn a_landmark_drawn_off_its_place_is_named_misplaced() {
         }
     }
     let frame = render(&drawn, &SimCameraConfig::default(), 9);
-    let err = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap_err();
-    let text = err.to_string();
-    let p = problems(err);
-    assert_eq!(p.len(), 1, "{text}");
-    assert_eq!(p[0].id, 3, "{text}");
-    let Problem::Misplaced { residual_px, .. } = p[0].problem else {
+    let (problem, text) = only_problem(&frame, &cell.layout, 3);
+    let Problem::Misplaced { residual_px, .. } = problem else {
         panic!("{text}");
     };
     assert!(residual_px > 4.0, "{text}");
