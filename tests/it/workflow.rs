@@ -42,18 +42,15 @@ fn speed(p: f64) -> Speed {
     Speed::percent(p).expect("a valid speed")
 }
 
-/// The check's settings, for the console and the oracle alike. The depth
-/// limit is wider than the default 3 mm: the check predicts the contact height
-/// from a plane through the recorded *hand* positions, and with the pen off
-/// the flange axis and the hand turning from one landmark to the next that
-/// prediction is off by up to |pen offset| × tan(tablet tilt) (3.6 mm on the
-/// second cell).
+/// The check's settings, for the console and the oracle alike: the default
+/// 3 mm depth limit holds on both cells because the contact height comes from
+/// a plane through the pen tips (not the hand positions) at the recorded
+/// touches.
 fn check_settings() -> CheckSettings {
     CheckSettings {
         trials: TRIALS,
         travel_speed_percent: 50.0,
         safe_height_mm: 12.0,
-        depth_limit_mm: 8.0,
         ..CheckSettings::default()
     }
 }

@@ -3,8 +3,8 @@
 //!
 //! This file is the pure part: the [`Plan`] (for each recorded landmark the
 //! hand target from the calibration at the landmark's hand yaw, the contact
-//! height from a plane through the recorded touches, the poses above and at
-//! the depth limit, and the box they must stay in), the trial records and the
+//! height from a plane through the pen tips at the recorded touches, the poses
+//! above and at the depth limit, and the box they must stay in), the trial records and the
 //! [`CheckReport`]. [`run`] moves the arm (async, over `dyn Robot` and the
 //! hub's touches, every target through the motion guard).
 
@@ -13,6 +13,7 @@ mod run;
 use protocol::tablet::Delta;
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::fit::rotation_block;
 use crate::calibration::{Calibration, HandOrientation};
 use crate::geometry::DensoPose;
 use crate::robot::Workspace;
@@ -88,7 +89,8 @@ pub struct Plan {
     /// The box every pose must lie in: the configured workspace intersected
     /// with the recorded touches' box (plus margin).
     pub workspace: Workspace,
-    /// The contact plane z = a + b·x + c·y through the recorded touches.
+    /// The contact plane z = a + b·x + c·y: the hand height at a touch as a
+    /// function of the pen tip's base x, y, through the recorded touches.
     pub plane: [f64; 3],
 }
 
@@ -139,22 +141,22 @@ pub enum CheckError {
     NoTablet,
 }
 
-/// Least-squares plane z = a + b·x + c·y through the hand poses; with fewer
-/// than three points or collinear points, the mean height (a flat plane).
-pub fn contact_plane(hands: &[DensoPose]) -> [f64; 3] {
-    let n = hands.len() as f64;
-    if hands.is_empty() {
+/// Least-squares plane z = a + b·x + c·y through `points` (x, y, z); with
+/// fewer than three points or collinear points, the mean height (a flat plane).
+pub fn contact_plane(points: &[[f64; 3]]) -> [f64; 3] {
+    let n = points.len() as f64;
+    if points.is_empty() {
         return [0.0, 0.0, 0.0];
     }
-    let mean_z = hands.iter().map(|h| h.z).sum::<f64>() / n;
-    if hands.len() < 3 {
+    let mean_z = points.iter().map(|p| p[2]).sum::<f64>() / n;
+    if points.len() < 3 {
         return [mean_z, 0.0, 0.0];
     }
-    let mx = hands.iter().map(|h| h.x).sum::<f64>() / n;
-    let my = hands.iter().map(|h| h.y).sum::<f64>() / n;
+    let mx = points.iter().map(|p| p[0]).sum::<f64>() / n;
+    let my = points.iter().map(|p| p[1]).sum::<f64>() / n;
     let (mut sxx, mut sxy, mut syy, mut sxz, mut syz) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for h in hands {
-        let (x, y, z) = (h.x - mx, h.y - my, h.z - mean_z);
+    for p in points {
+        let (x, y, z) = (p[0] - mx, p[1] - my, p[2] - mean_z);
         sxx += x * x;
         sxy += x * y;
         syy += y * y;
@@ -169,6 +171,19 @@ pub fn contact_plane(hands: &[DensoPose]) -> [f64; 3] {
     let b = (sxz * syy - syz * sxy) / det;
     let c = (syz * sxx - sxz * sxy) / det;
     [mean_z - b * mx - c * my, b, c]
+}
+
+/// Where the pen tip of `calibration` was at a recorded touch (base x, y) and
+/// the hand's height there: the tablet's surface seen through the pen. The
+/// plane must go through the tips, not the hand positions: with the pen off
+/// the flange axis and the hand turning from touch to touch, a plane through
+/// the hand positions is off by up to |pen offset| × tan(tablet tilt).
+fn touched_tip(calibration: &Calibration, hand: &DensoPose) -> [f64; 3] {
+    let pen = calibration
+        .stage1
+        .kinematics
+        .pen_offset(&rotation_block(hand));
+    [hand.x + pen[0], hand.y + pen[1], hand.z]
 }
 
 fn intersect(a: &Workspace, b: &Workspace) -> Workspace {
@@ -193,8 +208,10 @@ pub fn plan(
         return Err(CheckError::NothingToCheck);
     }
     let hands: Vec<DensoPose> = aims.iter().map(|a| a.touched_hand).collect();
-    let plane = contact_plane(&hands);
+    let tips: Vec<[f64; 3]> = hands.iter().map(|h| touched_tip(calibration, h)).collect();
+    let plane = contact_plane(&tips);
     let z_at = |x: f64, y: f64| plane[0] + plane[1] * x + plane[2] * y;
+    let pen = &calibration.stage1.kinematics;
     let targets: Vec<PlannedTarget> = aims
         .iter()
         .map(|a| {
@@ -205,7 +222,8 @@ pub fn plan(
                 }
                 CheckStage::Final => calibration.hand_target(a.u, a.v, a.depth_mm, &orientation),
             };
-            let contact_z = z_at(xy[0], xy[1]);
+            let tip = pen.pen_offset(&orientation.block());
+            let contact_z = z_at(xy[0] + tip[0], xy[1] + tip[1]);
             PlannedTarget {
                 landmark_id: a.landmark_id,
                 phi_deg: a.phi_deg,
@@ -230,7 +248,7 @@ pub fn plan(
     let fold = |f: fn(f64, f64) -> f64, init: f64, g: &dyn Fn(&DensoPose) -> f64| {
         hands.iter().map(g).fold(init, f)
     };
-    let zs: Vec<f64> = hands.iter().map(|h| z_at(h.x, h.y)).collect();
+    let zs: Vec<f64> = tips.iter().map(|t| z_at(t[0], t[1])).collect();
     let zmin = zs.iter().copied().fold(f64::INFINITY, f64::min);
     let zmax = zs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let recorded = Workspace {
@@ -426,18 +444,70 @@ mod tests {
 
     #[test]
     fn the_contact_plane_recovers_a_tilted_screen() {
-        let hands: Vec<DensoPose> = [(290.0, 0.0), (350.0, 10.0), (400.0, 60.0), (300.0, 80.0)]
+        let points: Vec<[f64; 3]> = [(290.0, 0.0), (350.0, 10.0), (400.0, 60.0), (300.0, 80.0)]
             .iter()
-            .map(|&(x, y)| DensoPose::downward(x, y, 200.0 + 0.2 * x - 0.1 * y, 90.0))
+            .map(|&(x, y)| [x, y, 200.0 + 0.2 * x - 0.1 * y])
             .collect();
-        let p = contact_plane(&hands);
+        let p = contact_plane(&points);
         assert!(
             (p[0] - 200.0).abs() < 1e-9 && (p[1] - 0.2).abs() < 1e-12,
             "{p:?}"
         );
         assert!((p[2] + 0.1).abs() < 1e-12, "{p:?}");
-        let flat = contact_plane(&hands[..2]);
+        let flat = contact_plane(&points[..2]);
         assert_eq!(flat[1..], [0.0, 0.0]);
+    }
+
+    #[test]
+    fn the_contact_height_follows_the_pen_tip_not_the_hand() {
+        // The paper's calibration (pen ≈ 32 mm off the flange axis) over a
+        // screen tilted 0.2 / −0.1 mm per mm: each recorded hand height is
+        // the screen's height under the pen tip, and the check aims at yaws
+        // other than the recorded ones.
+        use crate::calibration::{FitSettings, Model, calibrate};
+        use crate::dataset::Dataset;
+        let ds = Dataset::from_json(include_str!("../../../fixtures/sato2023.json")).unwrap();
+        let problem = ds.problem();
+        let c = calibrate(
+            &problem,
+            &ds.intrinsics,
+            &FitSettings::fast(Model::HTM, 1),
+            &mut |_| std::ops::ControlFlow::Continue(()),
+        )
+        .unwrap();
+        let screen = |x: f64, y: f64| 170.0 + 0.2 * x - 0.1 * y;
+        let k = &c.stage1.kinematics;
+        let aims: Vec<Aim> = ds
+            .landmarks
+            .iter()
+            .map(|l| {
+                let mut hand = l.touch.hand;
+                let pen = k.pen_offset(&rotation_block(&hand));
+                hand.z = screen(hand.x + pen[0], hand.y + pen[1]);
+                Aim {
+                    landmark_id: l.id,
+                    u: l.image.u,
+                    v: l.image.v,
+                    depth_mm: l.depth_mm,
+                    phi_deg: 45.0,
+                    touched_hand: hand,
+                }
+            })
+            .collect();
+        let everywhere = Workspace {
+            min: [-1e4; 3],
+            max: [1e4; 3],
+        };
+        let plan = plan(&c, &aims, &CheckSettings::default(), &everywhere).unwrap();
+        let mut worst: f64 = 0.0;
+        for t in &plan.targets {
+            let pen = k.pen_offset(&HandOrientation::Yaw(t.phi_deg).block());
+            let want = screen(t.xy[0] + pen[0], t.xy[1] + pen[1]);
+            worst = worst.max((t.contact_z - want).abs());
+        }
+        // A plane through the hand positions would be off by up to
+        // |pen| · |∇z| ≈ 32 · 0.22 ≈ 7 mm here.
+        assert!(worst < 1e-9, "contact height off by {worst} mm");
     }
 
     fn trial(id: u32, n: u32, outcome: TrialOutcome) -> Trial {
