@@ -13,6 +13,7 @@ use tokio_util::sync::CancellationToken;
 
 use crate::console::Console;
 use crate::devices::Devices;
+use crate::http::listener::CappedListener;
 use crate::http::{self, Access, AppState, Limits};
 use crate::session::{SessionError, SessionStore};
 use crate::tablet::{HubError, TabletHub};
@@ -138,6 +139,7 @@ impl Daemon {
             return Err(DaemonError::OpenOnNetwork(addr));
         }
         let shutdown = self.state.shutdown.clone();
+        let listener = CappedListener::new(listener, self.state.limits.max_connections);
         let app = http::router(self.state);
         tracing::info!(%addr, "serving");
         axum::serve(listener, app)

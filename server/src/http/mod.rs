@@ -1,6 +1,7 @@
 //! The daemon's HTTP face: the axum router (tablet page and its assets, the
 //! tablet WebSocket, a status API), token auth for LAN mode, and the limits on
-//! request size, message size and tablet connections.
+//! request size, message size, tablet connections and connections in all
+//! ([`listener`]).
 //!
 //! [`router`] builds the whole app from an [`AppState`] and binds nothing, so
 //! route tests call it with `tower::ServiceExt::oneshot` and no socket. Later
@@ -9,6 +10,7 @@
 
 pub mod assets;
 pub mod auth;
+pub mod listener;
 mod tablet_ws;
 pub mod target;
 
@@ -35,6 +37,9 @@ pub struct Limits {
     pub max_message_bytes: usize,
     /// Largest HTTP request body, bytes.
     pub max_body_bytes: usize,
+    /// TCP connections served at once (browsers keep several open per page);
+    /// further ones wait in the kernel's backlog until one closes.
+    pub max_connections: usize,
 }
 
 impl Default for Limits {
@@ -43,6 +48,7 @@ impl Default for Limits {
             max_tablets: 4,
             max_message_bytes: protocol::tablet::MAX_MESSAGE_BYTES,
             max_body_bytes: 64 * 1024,
+            max_connections: 128,
         }
     }
 }
