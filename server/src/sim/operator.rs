@@ -15,9 +15,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::watch;
 
-use super::cell::Cell;
 use super::noise::{self, NoiseConfig, gaussian};
-use super::world::{PenContact, PhysicalArm};
+use super::world::{PenContact, PhysicalArm, Truth};
 use crate::devices::SimOperator;
 use crate::geometry::DensoPose;
 use crate::robot::{BoxFuture, Robot, RobotError, Speed};
@@ -94,7 +93,7 @@ impl Default for JogSpeeds {
 pub struct SimJogger {
     robot: Arc<dyn Robot>,
     arm: Arc<PhysicalArm>,
-    cell: Cell,
+    truth: Truth,
     jog_error_css_px: f64,
     rng: Mutex<ChaCha8Rng>,
     contacts: watch::Receiver<PenContact>,
@@ -104,12 +103,12 @@ pub struct SimJogger {
 
 impl SimJogger {
     /// An operator driving `robot` (whose 100 % is `max_speed_mm_s`) on the
-    /// cell `cell`, whose real flange is `arm` and whose tablet reports on
+    /// cell `truth` (as it is at each jog), whose real flange is `arm` and whose tablet reports on
     /// `contacts`.
     pub fn new(
         robot: Arc<dyn Robot>,
         arm: Arc<PhysicalArm>,
-        cell: Cell,
+        truth: Truth,
         noise: &NoiseConfig,
         contacts: watch::Receiver<PenContact>,
         max_speed_mm_s: f64,
@@ -117,7 +116,7 @@ impl SimJogger {
         Self {
             robot,
             arm,
-            cell,
+            truth,
             jog_error_css_px: noise.jog_error_css_px,
             rng: Mutex::new(ChaCha8Rng::seed_from_u64(
                 noise.stream_seed(noise::stream::OPERATOR),
@@ -147,7 +146,9 @@ impl SimJogger {
     pub async fn lift(&self) -> Result<(), OperatorError> {
         let reported = self.robot.current_pose().await?;
         let real = self.arm.physical(&reported);
-        let tip = self.cell.base_to_page(&self.cell.pen_tip_in_base(&real));
+        let tip = self
+            .truth
+            .with(|cell| cell.base_to_page(&cell.pen_tip_in_base(&real)));
         if tip.height < TRAVEL_HEIGHT_MM {
             // The screen's normal is nearly vertical: climbing a little more than
             // the missing height along z clears it.
@@ -168,8 +169,8 @@ impl SimJogger {
     /// # Errors
     /// [`OperatorError`]: unknown landmark, a robot failure, or no touch.
     pub async fn jog_to(&self, landmark_id: u32, phi_deg: f64) -> Result<Jog, OperatorError> {
-        let l = *self
-            .cell
+        let cell = self.truth.get();
+        let l = *cell
             .layout
             .get(landmark_id)
             .ok_or(OperatorError::UnknownLandmark(landmark_id))?;
@@ -186,7 +187,7 @@ impl SimJogger {
         // the descent overshoots.
         let touching = self
             .arm
-            .command_for(&self.cell.hand_pose_touching(ax, ay, phi_deg, 0.0));
+            .command_for(&cell.hand_pose_touching(ax, ay, phi_deg, 0.0));
         let at = |up: f64| DensoPose {
             z: touching.z + up,
             ..touching

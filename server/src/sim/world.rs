@@ -12,12 +12,16 @@
 //! - the camera ([`WorldCamera`]): renders what the hand camera sees from the
 //!   arm's *current* pose, so a capture away from the capture pose looks wrong,
 //!   as it would on a real cell;
-//! - the operator ([`crate::sim::operator::SimJogger`]), built on the above.
+//! - the operator ([`crate::sim::operator::SimJogger`]), built on the above;
+//! - the cell as it is *now* ([`Truth`]): the configured cell until a test
+//!   changes it on purpose ([`SimWorld::change_pen`] after a tool change,
+//!   [`SimWorld::move_tablet`] for a knocked tablet); the tablet, the camera
+//!   and the operator all read it, so the change is seen the way a real one is.
 //!
 //! Owns tasks and sockets; the geometry and the error models are pure
 //! ([`crate::sim::cell`], [`crate::sim::noise`]).
 
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
 use std::time::SystemTime;
 
 use nalgebra::{Matrix2, Vector2};
@@ -176,6 +180,35 @@ impl PhysicalArm {
     }
 }
 
+/// The cell as it is now, shared by the simulated tablet, camera and operator.
+/// It starts as the configured cell; only the test knobs of [`SimWorld`]
+/// change it (a calibration is judged against the cell it was made on, so a
+/// change is a fault the drift check and the pen re-calibration must find).
+#[derive(Debug, Clone)]
+pub struct Truth(Arc<RwLock<Cell>>);
+
+impl Truth {
+    /// The truth `cell`, unchanged so far.
+    pub fn new(cell: Cell) -> Self {
+        Self(Arc::new(RwLock::new(cell)))
+    }
+
+    /// Computes with the cell as it is now (a read lock, no clone).
+    pub fn with<T>(&self, f: impl FnOnce(&Cell) -> T) -> T {
+        f(&self.0.read().unwrap_or_else(PoisonError::into_inner))
+    }
+
+    /// A copy of the cell as it is now.
+    pub fn get(&self) -> Cell {
+        self.with(Cell::clone)
+    }
+
+    /// Changes the cell (plain data: a panic elsewhere leaves it usable).
+    pub fn modify(&self, f: impl FnOnce(&mut Cell)) {
+        f(&mut self.0.write().unwrap_or_else(PoisonError::into_inner));
+    }
+}
+
 /// The latest pen contact the simulated tablet reported.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PenContact {
@@ -194,12 +227,14 @@ pub struct PenContact {
 #[derive(Debug)]
 pub struct SimWorld {
     config: WorldConfig,
+    truth: Truth,
     controller: SimRobot,
     robot: BcapRobot,
     arm: Arc<PhysicalArm>,
     contacts_tx: Arc<watch::Sender<PenContact>>,
     contacts: watch::Receiver<PenContact>,
     shutdown: CancellationToken,
+    tablet_stop: CancellationToken,
     tracker: TaskTracker,
 }
 
@@ -241,20 +276,45 @@ impl SimWorld {
             ack: Err("no contact yet".into()),
         });
         Ok(Self {
+            truth: Truth::new(config.cell.clone()),
             config,
             controller,
             robot,
             arm,
             contacts_tx: Arc::new(contacts_tx),
             contacts,
+            tablet_stop: shutdown.child_token(),
             shutdown,
             tracker: TaskTracker::new(),
         })
     }
 
-    /// The ground truth.
+    /// The ground truth as configured (before any [`SimWorld::change_pen`]
+    /// or [`SimWorld::move_tablet`]).
     pub fn cell(&self) -> &Cell {
         &self.config.cell
+    }
+
+    /// The ground truth as it is now.
+    pub fn truth(&self) -> Cell {
+        self.truth.get()
+    }
+
+    /// Test knob, a tool change: the pen tip is now at `pen_tip` in the hand
+    /// frame (mm). The tablet reports contacts of the new tip from the next
+    /// pose on, and the simulated operator jogs with it (they look at the pen).
+    pub fn change_pen(&self, pen_tip: [f64; 3]) {
+        self.truth.modify(|c| c.pen_tip = pen_tip);
+    }
+
+    /// Test knob, a knocked tablet: the tablet moves by (`dx_mm`, `dy_mm`) in
+    /// the base frame, without turning. The page keeps its landmarks, so the
+    /// camera sees them shifted and a touch at the old targets misses them.
+    pub fn move_tablet(&self, dx_mm: f64, dy_mm: f64) {
+        self.truth.modify(|c| {
+            c.base_to_tablet.x += dx_mm;
+            c.base_to_tablet.y += dy_mm;
+        });
     }
 
     /// The configuration.
@@ -306,7 +366,7 @@ impl SimWorld {
     pub fn camera(&self) -> WorldCamera {
         WorldCamera {
             arm: self.arm.clone(),
-            cell: self.config.cell.clone(),
+            truth: self.truth.clone(),
             render: self.config.render_config(),
             noise: self.config.noise.clone(),
             captures: 0,
@@ -319,7 +379,7 @@ impl SimWorld {
         SimJogger::new(
             robot,
             self.arm.clone(),
-            self.config.cell.clone(),
+            self.truth.clone(),
             &self.config.noise,
             self.contacts.clone(),
             self.config.max_speed_mm_s,
@@ -369,15 +429,21 @@ impl SimWorld {
     pub async fn attach_tablet(&self, ws_url: &str) -> Result<(), WorldError> {
         let tablet = SimTablet::connect(ws_url, self.tablet_hello()).await?;
         let watcher = PenWatcher {
-            cell: self.config.cell.clone(),
+            truth: self.truth.clone(),
             page: self.config.page_size_css,
             arm: self.arm.clone(),
             poses: self.controller.pose_watch(),
             contacts: self.contacts_tx.clone(),
         };
         self.tracker
-            .spawn(watcher.run(tablet, self.shutdown.child_token()));
+            .spawn(watcher.run(tablet, self.tablet_stop.child_token()));
         Ok(())
+    }
+
+    /// Test knob, a lost tablet: the simulated tablet closes its connection
+    /// to the daemon and stops reporting contacts (the rest keeps running).
+    pub fn detach_tablet(&self) {
+        self.tablet_stop.cancel();
     }
 
     /// Stops the tablet, the client and the controller, and waits for them.
@@ -393,7 +459,7 @@ impl SimWorld {
 /// The simulated tablet's digitiser: watches the real pen tip.
 #[derive(Debug)]
 struct PenWatcher {
-    cell: Cell,
+    truth: Truth,
     page: [f64; 2],
     arm: Arc<PhysicalArm>,
     poses: watch::Receiver<DensoPose>,
@@ -453,7 +519,9 @@ impl Digitiser {
 impl PenWatcher {
     fn tip(&self, reported: &DensoPose) -> (f64, f64, f64) {
         let hand = self.arm.physical(reported);
-        let s = self.cell.base_to_page(&self.cell.pen_tip_in_base(&hand));
+        let s = self
+            .truth
+            .with(|cell| cell.base_to_page(&cell.pen_tip_in_base(&hand)));
         (s.x, s.y, s.height)
     }
 
@@ -503,7 +571,7 @@ impl PenWatcher {
 #[derive(Debug)]
 pub struct WorldCamera {
     arm: Arc<PhysicalArm>,
-    cell: Cell,
+    truth: Truth,
     render: SimCameraConfig,
     noise: NoiseConfig,
     captures: u64,
@@ -512,7 +580,7 @@ pub struct WorldCamera {
 impl WorldCamera {
     /// Renders one frame with the hand at `hand` and capture number `n`.
     pub fn render_at(&self, hand: &DensoPose, n: u64) -> Frame {
-        let mut cell = self.cell.clone();
+        let mut cell = self.truth.get();
         cell.capture_pose = *hand;
         let seed = self.render.seed.wrapping_add(n);
         if self.noise.blob_jitter_px > 0.0 {
@@ -553,7 +621,8 @@ impl FrameSource for WorldCamera {
     fn describe(&self) -> String {
         format!(
             "simulated {}×{} RGB-D camera on the simulated arm",
-            self.cell.intrinsics.width, self.cell.intrinsics.height
+            self.truth.with(|c| c.intrinsics.width),
+            self.truth.with(|c| c.intrinsics.height)
         )
     }
 
