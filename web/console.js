@@ -5,7 +5,7 @@
 
 const Q = window.TABLETCAL_QUERY || "";
 const $ = (id) => document.getElementById(id);
-const state = { session: null, view: null, active: null, status: null };
+const state = { session: null, view: null, active: null, status: null, penStep: null, busy: null };
 
 function url(path) { return path + Q; }
 
@@ -46,6 +46,7 @@ function showStatus(s) {
   set("dev-tablet", s.tablets ? `tablet: ${s.tablets} connected` : "tablet: not connected", s.tablets > 0);
   showPose(s.hand_pose, s.robot_error);
   $("jog-btn").hidden = !s.simulated_operator;
+  $("pen-jog-btn").hidden = !s.simulated_operator;
   if (s.tablet_token) {
     const u = `${location.origin}/tablet?token=${s.tablet_token}`;
     $("tablet-url").href = u;
@@ -124,8 +125,99 @@ function render() {
   // Calibrations.
   const cal = v.calibrations[v.calibrations.length - 1];
   if (cal) showCalibration(cal);
+  const fitted = v.calibrations.filter((c) => !c.origin);
+  const lastFit = fitted[fitted.length - 1];
+  if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
+    api("GET", `${base}/calibrations/${lastFit.n}/quality`).then(showQuality, (e) => say(e.message));
+  } else if (state.busy !== "quality") {
+    $("quality-result").innerHTML = "";
+  }
   const chk = v.checks[v.checks.length - 1];
   if (chk) showCheck(chk);
+  renderPen(v, base);
+  const d = v.drifts[v.drifts.length - 1];
+  if (d) showDrift(d);
+}
+
+function renderPen(v, base) {
+  const start = v.pen_starts[v.pen_starts.length - 1];
+  const tb = $("pen-steps").querySelector("tbody");
+  tb.innerHTML = "";
+  if (!start) { $("pen-result").textContent = ""; return; }
+  start.steps.forEach((st, k) => {
+    const t = v.pen_touches.find((x) => x.step === k);
+    const tr = document.createElement("tr");
+    if (state.penStep === k) tr.className = "active";
+    tr.innerHTML = `<td>${k + 1}</td><td>${st.landmark_id}</td><td>${fmt(st.phi_deg, 1)}° (RZ ${fmt(180 - st.phi_deg, 1)}°)</td>` +
+      `<td>${t ? `(${fmt(t.delta.dx, 1)}, ${fmt(t.delta.dy, 1)}) px` : "–"}</td><td></td>`;
+    const b = document.createElement("button");
+    b.textContent = t ? "Redo" : "Select";
+    b.className = "pen-select";
+    b.onclick = () => act(async () => {
+      state.active = await api("POST", `${base}/pen/select`, { step: k });
+      state.penStep = k;
+      showActive();
+      $("pen-record-btn").disabled = false;
+      render();
+    });
+    tr.lastChild.appendChild(b);
+    tb.appendChild(tr);
+  });
+  const fit = v.pen_fits.filter((f) => f.pen_no === start.pen_no).pop();
+  if (fit) showPenFit(fit);
+  else $("pen-result").innerHTML = `<p>Pen re-calibration ${start.pen_no} of calibration ${start.base_calibration_n}: ` +
+    `${v.pen_touches.length} of ${start.steps.length} touches recorded.</p>`;
+}
+
+function showPenFit(r) {
+  const f = r.fit;
+  $("pen-result").innerHTML =
+    `<p>New pen (calibration ${r.calibration_n}, from calibration ${r.base_calibration_n}): ` +
+    `x<sub>p</sub> ${fmt(f.pen[0], 3)} ± ${fmt(f.standard_error[0], 3)} mm, y<sub>p</sub> ${fmt(f.pen[1], 3)} ± ${fmt(f.standard_error[1], 3)} mm ` +
+    `(was ${fmt(f.previous_pen[0], 3)}, ${fmt(f.previous_pen[1], 3)} mm). ` +
+    `Residual touching error ${fmt(f.mean_mm, 3)} mm over ${f.residuals_mm.length} touches spanning ${fmt(f.yaw_spread_deg, 0)}° of yaw ` +
+    `(${f.residuals_mm.map((x) => fmt(x, 3)).join(", ")} mm). The check and the target endpoint now use calibration ${r.calibration_n}.</p>`;
+}
+
+function showQuality(q) {
+  const r = q.report, h = r.hold_out;
+  const row = (name, m) => m ? `<tr><td>${name}</td><td>${fmt(m.mm, 3)} ± ${fmt(m.se_mm, 3)}</td><td>${fmt(m.px, 2)}</td></tr>` : "";
+  let html = `<h3>Quality of calibration ${q.record.calibration_n}</h3>` +
+    `<table class="quality-errors"><thead><tr><th>touching error</th><th>mm</th><th>px</th></tr></thead><tbody>` +
+    row(`held-out (${h.scheme === "leave_one_out" ? "leave-one-out" : h.scheme.k_fold.k + "-fold"}), stage 1`, h.stage1) +
+    row("held-out, stages 1 + 2", h.stage2) +
+    `<tr><td>in-sample (the fit's own landmarks)</td><td>${fmt(q.in_sample_mm, 3)}</td><td>${fmt(q.in_sample_px, 2)}</td></tr>` +
+    `</tbody></table><p id="quality-advice">${esc(q.advice)}</p>`;
+  const warns = r.warnings.filter((w) => !w.known);
+  html += warns.length
+    ? `<ul class="problems">${warns.map((w) => `<li>${esc(w.message)}</li>`).join("")}</ul>`
+    : "<p>No identifiability warnings.</p>";
+  html += `<table class="quality-se"><thead><tr><th>stage-1 parameter</th><th>value</th><th>1σ</th></tr></thead><tbody>`;
+  for (const p of r.stage1_uncertainty.parameters) {
+    html += `<tr><td>${esc(p.name)}</td><td>${fmt(p.value, 3)} ${esc(p.unit)}</td><td>${p.se === null ? "not identifiable" : "± " + fmt(p.se, 3)}${p.at_bound ? " (at bound)" : ""}</td></tr>`;
+  }
+  html += "</tbody></table>";
+  if (q.record.map_file) html += `<img id="quality-map" alt="predicted touching-error map" src="${url(`/api/sessions/${state.session}/calibrations/${q.record.calibration_n}/quality/map.svg`)}">`;
+  $("quality-result").innerHTML = html;
+}
+
+function showDrift(d) {
+  let html = `<p>Drift check ${d.drift_no} of calibration ${d.calibration_n}` +
+    (d.capture_n ? ` (with capture ${d.capture_n})` : " (no fresh capture: camera not checked)") + ":</p>";
+  if (d.report) {
+    html += `<p class="${d.report.holds ? "verdict-ok" : "verdict-bad"}" id="drift-verdict">${d.report.holds ? "The calibration holds." : "Something moved."}</p>`;
+    html += `<ul>${d.report.verdict.map((x) => `<li>${esc(x)}</li>`).join("")}</ul>`;
+  } else {
+    html += `<p class="problems" id="drift-verdict">${esc(d.error || "no verdict")}</p>`;
+  }
+  html += "<table><thead><tr><th>landmark</th><th>yaw φ</th><th>|Δ| px</th><th>|Δ| mm</th></tr></thead><tbody>";
+  for (const t of d.trials) {
+    const o = t.outcome;
+    html += `<tr><td>${t.landmark_id}</td><td>${fmt(t.target.phi_deg, 0)}°</td>` +
+      (o.status === "touched" ? `<td>${fmt(o.error_px)}</td><td>${fmt(o.error_mm, 3)}</td>` : `<td colspan="2">${o.status === "no_touch" ? "no touch" : esc(o.reason)}</td>`) + "</tr>";
+  }
+  html += "</tbody></table>";
+  $("drift-result").innerHTML = html;
 }
 
 function esc(s) { return String(s).replace(/[&<>]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;" }[c])); }
@@ -181,9 +273,24 @@ function onEvent(e) {
       break;
     }
     case "landmark": state.active = e.landmark; showActive(); break;
-    case "captured": case "recorded": case "calibrated":
+    case "captured": case "recorded": case "calibrated": case "pen_started": case "pen_recorded": case "pen_fitted":
       if (e.session === state.session) openSession(state.session);
       break;
+    case "assessing":
+      state.busy = "quality";
+      $("quality-result").innerHTML = `<p class="busy">Assessing calibration ${e.calibration_n}: held-out refits, standard errors, the error map…</p>`;
+      break;
+    case "assessed":
+      state.busy = null;
+      if (e.session === state.session) openSession(state.session);
+      break;
+    case "drift_trial": {
+      const t = e.trial, o = t.outcome;
+      $("drift-result").innerHTML = `<p class="busy">Drift check: landmark ${t.landmark_id} at ${fmt(t.target.phi_deg, 0)}°: ` +
+        (o.status === "touched" ? `|Δ| = ${fmt(o.error_px)} px = ${fmt(o.error_mm, 3)} mm` : esc(o.status === "no_touch" ? "no touch" : o.reason)) + "</p>";
+      break;
+    }
+    case "drift_done": if (e.session === state.session) showDrift(e.record); break;
     case "progress":
       $("progress").hidden = false;
       $("progress-text").textContent = `stage ${e.stage}, generation ${e.generation}, best ${fmt(e.best, 4)} mm`;
@@ -228,12 +335,61 @@ $("jog-btn").onclick = () => act(async () => {
 });
 $("calibrate-btn").onclick = () => act(async () => {
   $("progress").hidden = false;
+  $("calibrate-btn").disabled = true;
+  let r;
   try {
-    await api("POST", `/api/sessions/${state.session}/calibrate`, {
+    r = await api("POST", `/api/sessions/${state.session}/calibrate`, {
       model: $("model").value, stage2: $("stage2").checked, seed: Number($("seed").value) || 0,
     });
-  } finally { $("progress").hidden = true; }
+  } finally { $("progress").hidden = true; $("calibrate-btn").disabled = false; state.busy = null; }
+  if (r.quality) showQuality(r.quality);
+  else if (r.quality_error) say(r.quality_error);
   await openSession(state.session);
+});
+$("pen-source").onchange = () => {
+  const src = $("pen-source").value;
+  $("pen-session-label").hidden = src !== "session";
+  $("pen-file").hidden = src !== "file";
+};
+$("pen-start-btn").onclick = () => act(async () => {
+  const src = $("pen-source").value;
+  const body = { touches: Number($("pen-touches").value) || 3 };
+  const n = $("pen-calibration").value.trim();
+  if (n) body.calibration = Number(n);
+  if (src === "session") body.session = $("pen-session").value.trim();
+  if (src === "file") {
+    const f = $("pen-file").files[0];
+    if (!f) throw new Error("choose a calibration file first");
+    body.calibration_json = JSON.parse(await f.text());
+  }
+  const s = await api("POST", `/api/sessions/${state.session}/pen/start`, body);
+  state.penStep = null;
+  say(`Pen re-calibration ${s.pen_no}: touch ${s.steps.length} landmarks at the yaws shown.`, true);
+  await openSession(state.session);
+});
+$("pen-record-btn").onclick = () => act(async () => {
+  if (state.penStep === null) throw new Error("select a step first");
+  const t = await api("POST", `/api/sessions/${state.session}/pen/record`, { step: state.penStep });
+  say(`Recorded step ${t.step + 1} (landmark ${t.touch.target.landmark}).`, true);
+  await openSession(state.session);
+});
+$("pen-jog-btn").onclick = () => act(async () => {
+  if (state.penStep === null) throw new Error("select a step first");
+  await api("POST", `/api/sessions/${state.session}/pen/jog`, { step: state.penStep });
+});
+$("pen-fit-btn").onclick = () => act(async () => {
+  const r = await api("POST", `/api/sessions/${state.session}/pen/fit`);
+  showPenFit(r.record);
+  say(`New pen kept as calibration ${r.calibration.n}.`, true);
+  await openSession(state.session);
+});
+$("drift-btn").onclick = () => act(async () => {
+  $("drift-btn").disabled = true;
+  $("drift-result").innerHTML = `<p class="busy">Drift check running: the robot touches by itself; STOP halts it.</p>`;
+  try {
+    const d = await api("POST", `/api/sessions/${state.session}/drift`, { touches: Number($("drift-touches").value) });
+    showDrift(d);
+  } finally { $("drift-btn").disabled = false; }
 });
 $("check-btn").onclick = () => act(async () => {
   const settings = { trials: Number($("trials").value) || 5, stage: $("check-stage").value };

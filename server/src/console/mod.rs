@@ -6,6 +6,12 @@
 //! - [`routes`]: the REST API and the console WebSocket (`/ws/console`).
 //! - [`plots`]: SVG plots of landmarks and residuals (the paper's Figs. 3, 6, 7).
 //! - [`assets`]: the embedded `web/console.*` files.
+//! - [`quality_report`]: the calibrate step's quality report (held-out error,
+//!   standard errors, warnings, the predicted touching-error map), kept
+//!   beside each fitted calibration.
+//! - [`pen_recal`]: re-calibrating only the pen after a tool change.
+//! - [`drift_check`]: autonomous touches that say whether a calibration still
+//!   holds and which part moved.
 //!
 //! Every refusal is an [`ApiError`] with a sentence for the operator. Sample
 //! files are written (and fsynced) on blocking threads before a request is
@@ -13,7 +19,10 @@
 //! last console disconnecting, or the daemon shutting down give it.
 
 pub mod assets;
+pub mod drift_check;
+pub mod pen_recal;
 pub mod plots;
+pub mod quality_report;
 pub mod routes;
 
 use std::collections::HashMap;
@@ -35,11 +44,14 @@ use crate::devices::{Devices, default_phi_deg};
 use crate::geometry::DensoPose;
 use crate::robot::{BoxFuture, MotionGuard};
 use crate::session::{
-    CalibrationRecord, CaptureRecord, CheckStart, Entry, SeenLandmark, Session, SessionError,
-    SessionInfo, SessionStore, TouchRecord,
+    CalibrationRecord, CaptureRecord, CheckStart, DriftRecord, Entry, PenFitRecord, PenStart,
+    PenTouchRecord, QualityRecord, SeenLandmark, Session, SessionError, SessionInfo, SessionStore,
+    TouchRecord,
 };
 use crate::tablet::{TabletHub, Touch};
 use crate::vision::{self, DetectorConfig};
+use protocol::tablet::Delta;
+use quality_report::QualityView;
 
 /// How far from the landmark a touch may be and still be recorded, mm.
 pub const MAX_TOUCH_DISTANCE_MM: f64 = 5.0;
@@ -168,6 +180,55 @@ pub enum Event {
         /// Best fitness so far, mm.
         best: f64,
     },
+    /// The quality report of a fresh fit is being computed (held-out refits).
+    Assessing {
+        /// The session.
+        session: String,
+        /// The calibration assessed.
+        calibration_n: u32,
+    },
+    /// The quality report was kept.
+    Assessed {
+        /// The session.
+        session: String,
+        /// What was kept.
+        quality: QualityRecord,
+    },
+    /// A pen re-calibration began.
+    PenStarted {
+        /// The session.
+        session: String,
+        /// Its plan.
+        start: PenStart,
+    },
+    /// A pen re-calibration touch was recorded (durably).
+    PenRecorded {
+        /// The session.
+        session: String,
+        /// The touch.
+        touch: PenTouchRecord,
+    },
+    /// A pen re-calibration was fitted and its calibration kept.
+    PenFitted {
+        /// The session.
+        session: String,
+        /// The fit.
+        record: PenFitRecord,
+    },
+    /// A drift-check touch ended.
+    DriftTrial {
+        /// The session.
+        session: String,
+        /// The touch.
+        trial: Trial,
+    },
+    /// A drift check ended (and was kept).
+    DriftDone {
+        /// The session.
+        session: String,
+        /// The record with the verdict.
+        record: DriftRecord,
+    },
     /// A fit finished.
     Calibrated {
         /// The session.
@@ -219,6 +280,8 @@ pub enum Job {
     Checking,
     /// The simulated operator jogs.
     Jogging,
+    /// A drift check's autonomous touches.
+    DriftChecking,
 }
 
 #[derive(Debug, Default)]
@@ -284,6 +347,11 @@ pub struct CalibrateRequest {
     pub stage2: bool,
     /// The DE seed.
     pub seed: u64,
+    /// Compute the quality report after the fit (default on).
+    pub quality: bool,
+    /// Seeds per held-out refit (the best is kept; default
+    /// [`crate::calibration::quality::DEFAULT_RESTARTS`]).
+    pub quality_restarts: usize,
 }
 
 impl Default for CalibrateRequest {
@@ -292,8 +360,26 @@ impl Default for CalibrateRequest {
             model: ModelKind::Htm,
             stage2: true,
             seed: 1,
+            quality: true,
+            quality_restarts: crate::calibration::quality::DEFAULT_RESTARTS,
         }
     }
+}
+
+/// What a fit answers: the calibration kept and, unless it was switched off
+/// or could not be made, its quality report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Calibrated {
+    /// The log record.
+    pub record: CalibrationRecord,
+    /// The calibration.
+    pub calibration: Calibration,
+    /// The quality report.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub quality: Option<QualityView>,
+    /// Why there is no quality report, in words.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub quality_error: Option<String>,
 }
 
 /// Request body of a check.
@@ -325,6 +411,16 @@ pub struct SessionView {
     pub calibrations: Vec<CalibrationRecord>,
     /// Every check's report.
     pub checks: Vec<CheckReport>,
+    /// Every quality report's summary.
+    pub qualities: Vec<QualityRecord>,
+    /// Every pen re-calibration's plan.
+    pub pen_starts: Vec<PenStart>,
+    /// The touches in force of the latest pen re-calibration, by step.
+    pub pen_touches: Vec<PenTouchRecord>,
+    /// Every pen re-calibration's fit.
+    pub pen_fits: Vec<PenFitRecord>,
+    /// Every drift check.
+    pub drifts: Vec<DriftRecord>,
 }
 
 /// One row of the record step.
@@ -485,6 +581,7 @@ impl Console {
                     Job::Calibrating => "a fit",
                     Job::Checking => "the check",
                     Job::Jogging => "a jog",
+                    Job::DriftChecking => "the drift check",
                 }
             ))),
             None => Ok(()),
@@ -612,6 +709,19 @@ impl Console {
         let s = self.session(session)?;
         let layout = lock(&s).info().layout.clone();
         let active = Self::active_landmark(&layout, id)?;
+        self.activate(session, &layout, active)
+    }
+
+    /// Makes `active` the landmark the tablet marks and Δ is measured
+    /// against (earlier touches no longer count) and tells every console.
+    fn activate(
+        &self,
+        session: &str,
+        layout: &Layout,
+        active: ActiveLandmark,
+    ) -> Result<ActiveLandmark, ApiError> {
+        let id = active.id;
+        let layout = layout.clone();
         if self.hub.show().layout != layout {
             self.hub
                 .set_layout(layout)
@@ -715,37 +825,7 @@ impl Console {
     /// written.
     pub async fn record(&self, session: &str, id: u32) -> Result<TouchRecord, ApiError> {
         let s = self.session(session)?;
-        self.robot()?;
-        self.tablet_connected()?;
-        let (active, touch) = {
-            let live = lock(&self.live);
-            (live.active.clone(), live.last_touch.clone())
-        };
-        let active = match active {
-            Some((sid, a)) if sid == session && a.id == id => a,
-            _ => {
-                return Err(ApiError::conflict(format!(
-                    "landmark {id} is not the one being recorded: select it first (the tablet then marks it)"
-                )));
-            }
-        };
-        let Some((touch, _)) = touch else {
-            return Err(ApiError::conflict(format!(
-                "no touch on landmark {id} yet: jog the pen onto it until the tablet reports the contact"
-            )));
-        };
-        let Some(delta) = touch.delta.filter(|d| d.landmark_id == id) else {
-            return Err(ApiError::conflict(format!(
-                "no touch on landmark {id} yet: jog the pen onto it until the tablet reports the contact"
-            )));
-        };
-        let dist_mm = delta.dx_mm.hypot(delta.dy_mm);
-        if dist_mm > MAX_TOUCH_DISTANCE_MM {
-            return Err(ApiError::conflict(format!(
-                "touch too far from landmark {id}: Δ = ({:.1}, {:.1}) px = {dist_mm:.1} mm, more than {MAX_TOUCH_DISTANCE_MM} mm; jog closer and touch again",
-                delta.dx, delta.dy
-            )));
-        }
+        let (active, touch, delta) = self.touch_on(session, id, None)?;
         let hand = self.read_pose().await?;
         let record = blocking(move || {
             let mut session = lock(&s);
@@ -772,6 +852,59 @@ impl Console {
         Ok(record)
     }
 
+    /// The last touch on landmark `id`, the one being recorded in `session`
+    /// (at hand yaw `phi_deg` when given), and its Δ, when it is close enough
+    /// to record.
+    ///
+    /// # Errors
+    /// In words: robot or tablet not connected, another landmark (or yaw)
+    /// selected, no touch yet, touch too far.
+    fn touch_on(
+        &self,
+        session: &str,
+        id: u32,
+        phi_deg: Option<f64>,
+    ) -> Result<(ActiveLandmark, Touch, Delta), ApiError> {
+        self.robot()?;
+        self.tablet_connected()?;
+        let (active, touch) = {
+            let live = lock(&self.live);
+            (live.active.clone(), live.last_touch.clone())
+        };
+        let active = match active {
+            Some((sid, a))
+                if sid == session
+                    && a.id == id
+                    && phi_deg.is_none_or(|p| (p - a.phi_deg).abs() < 1e-9) =>
+            {
+                a
+            }
+            _ => {
+                return Err(ApiError::conflict(format!(
+                    "landmark {id} is not the one being recorded: select it first (the tablet then marks it)"
+                )));
+            }
+        };
+        let no_touch = || {
+            ApiError::conflict(format!(
+                "no touch on landmark {id} yet: jog the pen onto it until the tablet reports the contact"
+            ))
+        };
+        let (touch, _) = touch.ok_or_else(no_touch)?;
+        let delta = touch
+            .delta
+            .filter(|d| d.landmark_id == id)
+            .ok_or_else(no_touch)?;
+        let dist_mm = delta.dx_mm.hypot(delta.dy_mm);
+        if dist_mm > MAX_TOUCH_DISTANCE_MM {
+            return Err(ApiError::conflict(format!(
+                "touch too far from landmark {id}: Δ = ({:.1}, {:.1}) px = {dist_mm:.1} mm, more than {MAX_TOUCH_DISTANCE_MM} mm; jog closer and touch again",
+                delta.dx, delta.dy
+            )));
+        }
+        Ok((active, touch, delta))
+    }
+
     /// The simulated operator jogs the pen onto landmark `id` (simulated cell).
     ///
     /// # Errors
@@ -789,17 +922,23 @@ impl Console {
         Ok(active)
     }
 
-    /// Fits the session's current samples, streaming progress; keeps and
-    /// returns the calibration.
+    /// Fits the session's current samples, streaming progress; keeps the
+    /// calibration, then (unless switched off) computes and keeps its quality
+    /// report, all on a blocking thread while the console shows the job.
     ///
     /// # Errors
-    /// Busy, not enough samples, the fit failed, or the file cannot be written.
+    /// Busy, not enough samples, the fit failed, or the file cannot be
+    /// written. A quality report that cannot be made does not fail the fit:
+    /// the answer says why in `quality_error`.
     pub async fn calibrate(
         self: &Arc<Self>,
         session: &str,
         req: CalibrateRequest,
-    ) -> Result<(CalibrationRecord, Calibration), ApiError> {
+    ) -> Result<Calibrated, ApiError> {
         let s = self.session(session)?;
+        if req.quality && req.quality_restarts == 0 {
+            return Err(ApiError::bad_request("quality_restarts must be at least 1"));
+        }
         let _job = self.begin(Job::Calibrating)?;
         let console = self.clone();
         let sid = session.to_owned();
@@ -817,6 +956,7 @@ impl Console {
                 req.seed,
             );
             settings.run_stage2 = req.stage2;
+            let started = Instant::now();
             let mut last = Instant::now() - Duration::from_secs(1);
             let calibration =
                 calibration::calibrate(&problem, &dataset.intrinsics, &settings, &mut |p| {
@@ -836,27 +976,64 @@ impl Console {
                     }
                 })
                 .map_err(|e| ApiError::conflict(format!("the fit failed: {e}")))?;
-            let mut session = lock(&s);
-            let n = session.next_calibration_no();
-            let file = session.save_calibration(n, &calibration)?;
-            let record = CalibrationRecord {
-                n,
-                file,
-                model: req.model,
-                stage2: calibration.stage2.is_some(),
-                final_total_mm: calibration.final_score().total,
-                landmarks: dataset.landmarks.iter().map(|l| l.id).collect(),
+            let fit_seconds = started.elapsed().as_secs_f64();
+            let record = {
+                let mut session = lock(&s);
+                let n = session.next_calibration_no();
+                let file = session.save_calibration(n, &calibration)?;
+                let record = CalibrationRecord {
+                    n,
+                    file,
+                    model: req.model,
+                    stage2: calibration.stage2.is_some(),
+                    final_total_mm: calibration.final_score().total,
+                    landmarks: dataset.landmarks.iter().map(|l| l.id).collect(),
+                    origin: None,
+                };
+                match session.append(Entry::Calibration(record))? {
+                    Entry::Calibration(c) => c.clone(),
+                    _ => unreachable!("append returns what was appended"),
+                }
             };
-            match session.append(Entry::Calibration(record))? {
-                Entry::Calibration(c) => Ok((c.clone(), calibration)),
-                _ => unreachable!("append returns what was appended"),
-            }
+            console.emit(Event::Calibrated {
+                session: sid.clone(),
+                calibration: record.clone(),
+            });
+            let (quality, quality_error) = if req.quality {
+                console.emit(Event::Assessing {
+                    session: sid.clone(),
+                    calibration_n: record.n,
+                });
+                let job = quality_report::Assessment {
+                    session_id: &sid,
+                    calibration_n: record.n,
+                    problem: &problem,
+                    intrinsics: &dataset.intrinsics,
+                    calibration: &calibration,
+                    fit_seconds,
+                    restarts: req.quality_restarts,
+                };
+                match quality_report::assess_and_keep(&s, &job) {
+                    Ok(view) => {
+                        console.emit(Event::Assessed {
+                            session: sid.clone(),
+                            quality: view.record.clone(),
+                        });
+                        (Some(view), None)
+                    }
+                    Err(e) => (None, Some(e.message)),
+                }
+            } else {
+                (None, None)
+            };
+            Ok(Calibrated {
+                record,
+                calibration,
+                quality,
+                quality_error,
+            })
         })
         .await?;
-        self.emit(Event::Calibrated {
-            session: session.to_owned(),
-            calibration: result.0.clone(),
-        });
         Ok(result)
     }
 
@@ -1203,6 +1380,21 @@ fn view_of(session: &Session) -> SessionView {
             .checks()
             .map(|start| report_of(session, start))
             .collect(),
+        qualities: session.qualities().cloned().collect(),
+        pen_starts: session.pen_starts().cloned().collect(),
+        pen_touches: session
+            .pen_starts()
+            .last()
+            .map(|p| {
+                session
+                    .pen_touches(p.pen_no)
+                    .into_values()
+                    .copied()
+                    .collect()
+            })
+            .unwrap_or_default(),
+        pen_fits: session.pen_fits().cloned().collect(),
+        drifts: session.drifts().cloned().collect(),
         info,
     }
 }

@@ -18,6 +18,15 @@
 //! | POST | `/api/sessions/{id}/calibrate` | `{"model": "htm"/"dh", "stage2": true, "seed": 1}` |
 //! | GET | `/api/sessions/{id}/calibrations/{n}` (or `latest`) | a calibration |
 //! | GET | `/api/sessions/{id}/calibrations/{n}/plots/{name}.svg` | `camera-tablet`, `hand-stage1`, `hand-stage2` |
+//! | GET | `/api/sessions/{id}/calibrations/{n}/quality` | its quality report: held-out error, standard errors, warnings, advice |
+//! | GET | `/api/sessions/{id}/calibrations/{n}/quality/map.svg` | its predicted touching-error map |
+//! | POST | `/api/sessions/{id}/pen/start` | `{"calibration": n, "session": id, "calibration_json": {…}, "touches": 3}`: a pen re-calibration's plan |
+//! | POST | `/api/sessions/{id}/pen/select` | `{"step": k}`: the step's landmark and yaw become the one being recorded |
+//! | POST | `/api/sessions/{id}/pen/jog` | `{"step": k}`: the simulated operator jogs there (sim only) |
+//! | POST | `/api/sessions/{id}/pen/record` | `{"step": k}`: hand pose + last Δ, durable |
+//! | POST | `/api/sessions/{id}/pen/fit` | fit the new pen, keep the calibration with it (and aim with it) |
+//! | POST | `/api/sessions/{id}/drift` | `{"calibration": n, "touches": 3, …}`: the drift check's touches and verdict |
+//! | GET | `/api/sessions/{id}/drifts/{n}` (or `latest`) | a drift check |
 //! | POST | `/api/sessions/{id}/check` | `{"calibration": n, "settings": {…}}`: start the touch-error check |
 //! | GET | `/api/sessions/{id}/checks/{n}` (or `latest`) | a check's report |
 //! | GET | `/api/sessions/{id}/dataset.json` | export (also written beside the captures) |
@@ -31,7 +40,8 @@ use axum::Json;
 use axum::Router;
 use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
-use axum::extract::{Path, State};
+use axum::extract::{FromRequestParts, Path, State};
+use axum::http::request::Parts;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -39,6 +49,8 @@ use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use tokio::sync::broadcast::error::RecvError;
 
+use super::drift_check::DriftRequest;
+use super::pen_recal::{PenStartRequest, PenStepRequest};
 use super::plots::{PlotKind, plot};
 use super::{ApiError, CalibrateRequest, CheckRequest, Console, NewSession, assets};
 use crate::http::{Access, AppState, RequireOperator};
@@ -64,6 +76,21 @@ pub fn routes() -> Router<AppState> {
             "/api/sessions/{id}/calibrations/{n}/plots/{name}",
             get(calibration_plot),
         )
+        .route(
+            "/api/sessions/{id}/calibrations/{n}/quality",
+            get(calibration_quality),
+        )
+        .route(
+            "/api/sessions/{id}/calibrations/{n}/quality/map.svg",
+            get(calibration_quality_map),
+        )
+        .route("/api/sessions/{id}/pen/start", post(pen_start))
+        .route("/api/sessions/{id}/pen/select", post(pen_select))
+        .route("/api/sessions/{id}/pen/jog", post(pen_jog))
+        .route("/api/sessions/{id}/pen/record", post(pen_record))
+        .route("/api/sessions/{id}/pen/fit", post(pen_fit))
+        .route("/api/sessions/{id}/drift", post(drift))
+        .route("/api/sessions/{id}/drifts/{n}", get(drift_record))
         .route("/api/sessions/{id}/check", post(check))
         .route("/api/sessions/{id}/checks/{n}", get(check_report))
         .route("/api/sessions/{id}/dataset.json", get(export))
@@ -73,6 +100,54 @@ pub fn routes() -> Router<AppState> {
 }
 
 type ApiResult = Result<Response, ApiError>;
+
+/// An operator's request about one session: the token checked (a tablet's
+/// gets 403), the console, the session id from the path and, where the route
+/// has one, the number after it (`latest` → `None`). Every session handler
+/// starts from this instead of repeating the extractors.
+struct SessionCall {
+    console: Arc<Console>,
+    state: AppState,
+    id: String,
+    n: Option<u32>,
+}
+
+#[derive(Deserialize)]
+struct SessionPath {
+    id: String,
+    #[serde(default)]
+    n: Option<String>,
+}
+
+impl FromRequestParts<AppState> for SessionCall {
+    type Rejection = Response;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, Response> {
+        RequireOperator::from_request_parts(parts, state).await?;
+        let Path(path) = Path::<SessionPath>::from_request_parts(parts, state)
+            .await
+            .map_err(IntoResponse::into_response)?;
+        let n = match &path.n {
+            Some(n) => number(n).map_err(IntoResponse::into_response)?,
+            None => None,
+        };
+        Ok(Self {
+            console: state.console.clone(),
+            state: state.clone(),
+            id: path.id,
+            n,
+        })
+    }
+}
+
+/// 200 with `value` as JSON.
+fn ok(value: impl serde::Serialize) -> ApiResult {
+    Ok(Json(value).into_response())
+}
+
+fn svg(text: String) -> ApiResult {
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], text).into_response())
+}
 
 fn body<T: DeserializeOwned + Default>(bytes: &Bytes) -> Result<T, ApiError> {
     if bytes.iter().all(u8::is_ascii_whitespace) {
@@ -101,6 +176,10 @@ fn landmark(bytes: &Bytes) -> Result<u32, ApiError> {
     body::<LandmarkBody>(bytes)?
         .landmark_id
         .ok_or_else(|| ApiError::bad_request("say which landmark: {\"landmark_id\": m}"))
+}
+
+fn step(bytes: &Bytes) -> Result<Option<usize>, ApiError> {
+    Ok(body::<PenStepRequest>(bytes)?.step)
 }
 
 fn console(state: &AppState) -> &Arc<Console> {
@@ -142,7 +221,7 @@ async fn tablet_qr(
 }
 
 async fn list_sessions(_: RequireOperator, State(state): State<AppState>) -> ApiResult {
-    Ok(Json(console(&state).list_sessions().await?).into_response())
+    ok(console(&state).list_sessions().await?)
 }
 
 async fn new_session(_: RequireOperator, State(state): State<AppState>, b: Bytes) -> ApiResult {
@@ -151,28 +230,19 @@ async fn new_session(_: RequireOperator, State(state): State<AppState>, b: Bytes
     Ok((StatusCode::CREATED, Json(info)).into_response())
 }
 
-async fn view(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> ApiResult {
-    Ok(Json(console(&state).view(&id).await?).into_response())
+async fn view(c: SessionCall) -> ApiResult {
+    ok(c.console.view(&c.id).await?)
 }
 
-async fn capture(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> ApiResult {
-    Ok(Json(console(&state).capture(&id).await?).into_response())
+async fn capture(c: SessionCall) -> ApiResult {
+    ok(c.console.capture(&c.id).await?)
 }
 
 async fn capture_file(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path((id, n, file)): Path<(String, u32, String)>,
+    c: SessionCall,
+    Path((_, n, file)): Path<(String, u32, String)>,
 ) -> ApiResult {
-    let bytes = console(&state).capture_file(&id, n, &file).await?;
+    let bytes = c.console.capture_file(&c.id, n, &file).await?;
     let ctype = if file.ends_with(".png") {
         "image/png"
     } else {
@@ -181,60 +251,31 @@ async fn capture_file(
     Ok(([(header::CONTENT_TYPE, ctype)], bytes).into_response())
 }
 
-async fn select_landmark(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    b: Bytes,
-) -> ApiResult {
-    let m = landmark(&b)?;
-    Ok(Json(console(&state).select_landmark(&id, m).await?).into_response())
+async fn select_landmark(c: SessionCall, b: Bytes) -> ApiResult {
+    ok(c.console.select_landmark(&c.id, landmark(&b)?).await?)
 }
 
-async fn record(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    b: Bytes,
-) -> ApiResult {
-    let m = landmark(&b)?;
-    Ok(Json(console(&state).record(&id, m).await?).into_response())
+async fn record(c: SessionCall, b: Bytes) -> ApiResult {
+    ok(c.console.record(&c.id, landmark(&b)?).await?)
 }
 
-async fn jog(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    b: Bytes,
-) -> ApiResult {
-    let m = landmark(&b)?;
-    Ok(Json(console(&state).jog(&id, m).await?).into_response())
+async fn jog(c: SessionCall, b: Bytes) -> ApiResult {
+    ok(c.console.jog(&c.id, landmark(&b)?).await?)
 }
 
-async fn calibrate(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    b: Bytes,
-) -> ApiResult {
+async fn calibrate(c: SessionCall, b: Bytes) -> ApiResult {
     let req: CalibrateRequest = body(&b)?;
-    let (record, calibration) = console(&state).calibrate(&id, req).await?;
-    Ok(Json(serde_json::json!({ "record": record, "calibration": calibration })).into_response())
+    ok(c.console.calibrate(&c.id, req).await?)
 }
 
-async fn calibration(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path((id, n)): Path<(String, String)>,
-) -> ApiResult {
-    let (record, calibration) = console(&state).calibration(&id, number(&n)?).await?;
-    Ok(Json(serde_json::json!({ "record": record, "calibration": calibration })).into_response())
+async fn calibration(c: SessionCall) -> ApiResult {
+    let (record, calibration) = c.console.calibration(&c.id, c.n).await?;
+    ok(serde_json::json!({ "record": record, "calibration": calibration }))
 }
 
 async fn calibration_plot(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path((id, n, name)): Path<(String, String, String)>,
+    c: SessionCall,
+    Path((_, _, name)): Path<(String, String, String)>,
 ) -> ApiResult {
     let kind = name
         .strip_suffix(".svg")
@@ -244,22 +285,57 @@ async fn calibration_plot(
                 "no plot {name:?}: camera-tablet.svg, hand-stage1.svg or hand-stage2.svg"
             ))
         })?;
-    let (_, calibration) = console(&state).calibration(&id, number(&n)?).await?;
-    Ok((
-        [(header::CONTENT_TYPE, "image/svg+xml")],
-        plot(&calibration, kind),
-    )
-        .into_response())
+    let (_, calibration) = c.console.calibration(&c.id, c.n).await?;
+    svg(plot(&calibration, kind))
 }
 
-async fn check(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    b: Bytes,
-) -> ApiResult {
+async fn calibration_quality(c: SessionCall) -> ApiResult {
+    ok(c.console.quality(&c.id, c.n).await?)
+}
+
+async fn calibration_quality_map(c: SessionCall) -> ApiResult {
+    svg(c.console.quality_map(&c.id, c.n).await?)
+}
+
+async fn pen_start(c: SessionCall, b: Bytes) -> ApiResult {
+    let req: PenStartRequest = body(&b)?;
+    ok(c.console.start_pen(&c.id, req).await?)
+}
+
+async fn pen_select(c: SessionCall, b: Bytes) -> ApiResult {
+    ok(c.console.select_pen_step(&c.id, step(&b)?).await?)
+}
+
+async fn pen_jog(c: SessionCall, b: Bytes) -> ApiResult {
+    ok(c.console.jog_pen_step(&c.id, step(&b)?).await?)
+}
+
+async fn pen_record(c: SessionCall, b: Bytes) -> ApiResult {
+    ok(c.console.record_pen_step(&c.id, step(&b)?).await?)
+}
+
+/// Fits the pen, keeps the calibration and makes it the one the target
+/// endpoint aims with.
+async fn pen_fit(c: SessionCall) -> ApiResult {
+    let (fitted, calibration) = c.console.fit_pen(&c.id).await?;
+    if let Ok(map) = crate::usage::TargetMap::from_calibration(&calibration) {
+        c.state.calibration.set(map);
+    }
+    ok(fitted)
+}
+
+async fn drift(c: SessionCall, b: Bytes) -> ApiResult {
+    let req: DriftRequest = body(&b)?;
+    ok(c.console.drift_check(&c.id, req).await?)
+}
+
+async fn drift_record(c: SessionCall) -> ApiResult {
+    ok(c.console.drift_record(&c.id, c.n).await?)
+}
+
+async fn check(c: SessionCall, b: Bytes) -> ApiResult {
     let req: CheckRequest = body(&b)?;
-    let (check_no, targets) = console(&state).start_check(&id, req).await?;
+    let (check_no, targets) = c.console.start_check(&c.id, req).await?;
     Ok((
         StatusCode::ACCEPTED,
         Json(serde_json::json!({ "check_no": check_no, "targets": targets })),
@@ -267,20 +343,13 @@ async fn check(
         .into_response())
 }
 
-async fn check_report(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path((id, n)): Path<(String, String)>,
-) -> ApiResult {
-    Ok(Json(console(&state).check_report(&id, number(&n)?).await?).into_response())
+async fn check_report(c: SessionCall) -> ApiResult {
+    ok(c.console.check_report(&c.id, c.n).await?)
 }
 
-async fn export(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> ApiResult {
-    let text = console(&state).export(&id).await?;
+async fn export(c: SessionCall) -> ApiResult {
+    let text = c.console.export(&c.id).await?;
+    let id = &c.id;
     Ok((
         [
             (header::CONTENT_TYPE, "application/json".to_owned()),
@@ -294,14 +363,11 @@ async fn export(
         .into_response())
 }
 
-async fn calibration_file(
-    _: RequireOperator,
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> ApiResult {
-    let (record, calibration) = console(&state).calibration(&id, None).await?;
+async fn calibration_file(c: SessionCall) -> ApiResult {
+    let (record, calibration) = c.console.calibration(&c.id, None).await?;
     let text = serde_json::to_string_pretty(&calibration)
         .map_err(|e| ApiError::internal(e.to_string()))?;
+    let id = &c.id;
     Ok((
         [
             (header::CONTENT_TYPE, "application/json".to_owned()),
@@ -444,13 +510,19 @@ mod tests {
     }
 
     /// Every endpoint that moves the robot or changes what it will do.
-    const MOVING: [(&str, &str, &str); 6] = [
+    const MOVING: [(&str, &str, &str); 12] = [
         ("POST", "/api/sessions/001/capture", ""),
         ("POST", "/api/sessions/001/landmark", r#"{"landmark_id":0}"#),
         ("POST", "/api/sessions/001/record", r#"{"landmark_id":0}"#),
         ("POST", "/api/sessions/001/jog", r#"{"landmark_id":0}"#),
         ("POST", "/api/sessions/001/calibrate", "{}"),
         ("POST", "/api/sessions/001/check", "{}"),
+        ("POST", "/api/sessions/001/pen/start", "{}"),
+        ("POST", "/api/sessions/001/pen/select", r#"{"step":0}"#),
+        ("POST", "/api/sessions/001/pen/jog", r#"{"step":0}"#),
+        ("POST", "/api/sessions/001/pen/record", r#"{"step":0}"#),
+        ("POST", "/api/sessions/001/pen/fit", ""),
+        ("POST", "/api/sessions/001/drift", "{}"),
     ];
 
     #[tokio::test]
@@ -592,6 +664,27 @@ mod tests {
         assert!(body.contains(r#"src="/console.js?token=op""#), "{body}");
         assert!(body.contains(r#"href="/tablet?token=tab""#), "{body}");
         assert!(!body.contains("/tablet?token=op"), "{body}");
+        // The quality report, the pen re-calibration and the drift check have their controls.
+        for id in [
+            "quality-result",
+            "pen-start-btn",
+            "pen-steps",
+            "pen-record-btn",
+            "pen-fit-btn",
+            "drift-btn",
+            "drift-result",
+        ] {
+            assert!(body.contains(&format!("id=\"{id}\"")), "{id}");
+        }
+        for wired in [
+            "/pen/start",
+            "/pen/record",
+            "/pen/fit",
+            "/drift",
+            "/quality",
+        ] {
+            assert!(super::assets::CONSOLE_JS.contains(wired), "{wired}");
+        }
         let (s, body) = call(&app, "GET", "/console.js", Some("op"), "").await;
         assert_eq!(
             (s, body.as_str()),

@@ -4,9 +4,10 @@
 //! | file | content |
 //! |---|---|
 //! | `session.json` | [`SessionInfo`]: id, label, creation time, layout and screen |
-//! | `log.jsonl` | every [`Entry`] (captures, touches, calibrations, check trials), one JSON line each, fsynced before it is acknowledged ([`log`]) |
+//! | `log.jsonl` | every [`Entry`] (captures, touches, calibrations, quality reports, check trials, pen re-calibrations, drift checks), one JSON line each, fsynced before it is acknowledged ([`log`]) |
 //! | `captures/NNN/` | each capture's frame in the `camera::file` layout (`colour.png`, `depth.png`, `camera.json`) plus `overlay.png` |
-//! | `calibration-NNN.json` | each fitted [`Calibration`] |
+//! | `calibration-NNN.json` | each [`Calibration`]: fitted, pen re-calibrated or imported |
+//! | `quality-NNN.json`, `quality-NNN-map.svg` | calibration NNN's quality report (held-out error, standard errors, warnings) and its predicted touching-error map |
 //! | `dataset.json` | the export: the `dataset` format `tabletcal calibrate` reads |
 //!
 //! Nothing is overwritten or deleted: a redo of a landmark appends a new touch
@@ -32,6 +33,8 @@ use crate::camera::Frame;
 use crate::check::{CheckSettings, Trial};
 use crate::dataset::{self, Dataset, ImagePoint, LandmarkRecord, PagePoint};
 use crate::geometry::{DensoPose, Intrinsics};
+use crate::usage::drift::{DriftReport, PlannedTouch};
+use crate::usage::pen::{PenFit, PenTouch};
 pub use log::{Log, LogError};
 
 /// Name of the session description file.
@@ -149,6 +152,138 @@ pub struct CalibrationRecord {
     pub final_total_mm: f64,
     /// The landmarks it was fitted on.
     pub landmarks: Vec<u32>,
+    /// Where it came from when it was not fitted here (`None`: fitted on this
+    /// session's samples).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin: Option<CalibrationOrigin>,
+}
+
+/// How a calibration that was not fitted on the session's samples came about.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum CalibrationOrigin {
+    /// Copied in from another session or a file (to re-calibrate its pen).
+    Imported {
+        /// The session it came from (`None`: a file).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        session: Option<String>,
+        /// Its number there.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        calibration_n: Option<u32>,
+    },
+    /// Calibration `base` of this session with only the pen re-fitted
+    /// (pen re-calibration `pen_no`).
+    PenRefit {
+        /// The calibration whose camera, tablet and stage 2 it keeps.
+        base: u32,
+        /// The pen re-calibration.
+        pen_no: u32,
+    },
+}
+
+/// A quality report kept beside calibration `calibration_n`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QualityRecord {
+    /// The calibration assessed.
+    pub calibration_n: u32,
+    /// The whole report (`quality::QualityReport`), relative to the session directory.
+    pub file: String,
+    /// The predicted touching-error map as SVG, when one was made.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map_file: Option<String>,
+    /// Held-out mean touching error, stage 1, mm.
+    pub held_out_stage1_mm: f64,
+    /// Held-out mean touching error, stages 1 + 2, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_stage2_mm: Option<f64>,
+    /// Warnings that are not known model symmetries.
+    pub problems: usize,
+}
+
+/// One step of a pen re-calibration: which landmark, at which hand yaw.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PenStep {
+    /// The landmark to touch.
+    pub landmark_id: u32,
+    /// The hand yaw to touch it at, degrees (the paper's φ; DENSO RZ = 180 − φ).
+    pub phi_deg: f64,
+}
+
+/// The start of a pen re-calibration after a tool change.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PenStart {
+    /// 1, 2, … in the session.
+    pub pen_no: u32,
+    /// The calibration (of this session) whose pen is replaced.
+    pub base_calibration_n: u32,
+    /// The touches to make.
+    pub steps: Vec<PenStep>,
+    /// When it started, ms since the Unix epoch.
+    pub started_at_unix_ms: u64,
+}
+
+/// A touch of a pen re-calibration (redo: a later touch of the same step
+/// supersedes it).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PenTouchRecord {
+    /// The pen re-calibration.
+    pub pen_no: u32,
+    /// 0-based step of its plan.
+    pub step: usize,
+    /// The touch: the landmark aimed at, the hand pose read from the
+    /// controller, the tablet's Δ in CSS px.
+    pub touch: PenTouch,
+    /// The hand yaw asked for, degrees.
+    pub phi_deg: f64,
+    /// Δ = contact − landmark, CSS px and mm, as the tablet reported it.
+    pub delta: Delta,
+    /// When it was recorded, ms since the Unix epoch.
+    pub recorded_at_unix_ms: u64,
+}
+
+/// The result of a pen re-calibration: the fit and the calibration it made.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PenFitRecord {
+    /// The pen re-calibration.
+    pub pen_no: u32,
+    /// The calibration whose pen was replaced.
+    pub base_calibration_n: u32,
+    /// The new calibration (same camera, tablet and stage 2; the new pen).
+    pub calibration_n: u32,
+    /// The fit: new and old pen, standard errors, per-touch residuals.
+    pub fit: PenFit,
+}
+
+/// A drift check: the autonomous touches and what they say.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriftRecord {
+    /// 1, 2, … in the session.
+    pub drift_no: u32,
+    /// The calibration checked.
+    pub calibration_n: u32,
+    /// The capture compared with the calibration's image (`None`: the camera
+    /// was not checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capture_n: Option<u32>,
+    /// The planned touches (landmark, yaw, the calibration's hand target).
+    pub planned: Vec<PlannedTouch>,
+    /// Every touch as it ran (per-touch Δ, where the arm stopped); the
+    /// trials' `check_no` is this drift check's number.
+    pub trials: Vec<Trial>,
+    /// The verdict, when the touches allowed one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<DriftReport>,
+    /// Why there is no verdict.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// When it ended, ms since the Unix epoch.
+    pub finished_at_unix_ms: u64,
 }
 
 /// The start of a touch-error check.
@@ -179,6 +314,16 @@ pub enum Entry {
     CheckStart(CheckStart),
     /// One check trial, whatever its outcome.
     CheckTrial(Trial),
+    /// A calibration's quality report (kept beside it).
+    Quality(QualityRecord),
+    /// A pen re-calibration began.
+    PenStart(PenStart),
+    /// One of its touches.
+    PenTouch(PenTouchRecord),
+    /// It was fitted.
+    PenFit(PenFitRecord),
+    /// A drift check ended.
+    Drift(DriftRecord),
 }
 
 /// Why a session operation failed.
@@ -422,6 +567,81 @@ impl Session {
             Entry::CheckStart(c) => Some(c),
             _ => None,
         })
+    }
+
+    /// Every quality report, oldest first.
+    pub fn qualities(&self) -> impl Iterator<Item = &QualityRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::Quality(q) => Some(q),
+            _ => None,
+        })
+    }
+
+    /// Every pen re-calibration start, oldest first.
+    pub fn pen_starts(&self) -> impl Iterator<Item = &PenStart> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::PenStart(p) => Some(p),
+            _ => None,
+        })
+    }
+
+    /// The touch in force for each step of pen re-calibration `pen_no` (the
+    /// latest per step), by step.
+    pub fn pen_touches(&self, pen_no: u32) -> BTreeMap<usize, &PenTouchRecord> {
+        let mut out = BTreeMap::new();
+        for e in &self.entries {
+            if let Entry::PenTouch(t) = e {
+                if t.pen_no == pen_no {
+                    out.insert(t.step, t);
+                }
+            }
+        }
+        out
+    }
+
+    /// Every pen re-calibration fit, oldest first.
+    pub fn pen_fits(&self) -> impl Iterator<Item = &PenFitRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::PenFit(p) => Some(p),
+            _ => None,
+        })
+    }
+
+    /// Every drift check, oldest first.
+    pub fn drifts(&self) -> impl Iterator<Item = &DriftRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::Drift(d) => Some(d),
+            _ => None,
+        })
+    }
+
+    /// The number the next pen re-calibration gets.
+    pub fn next_pen_no(&self) -> u32 {
+        self.pen_starts().map(|p| p.pen_no).max().unwrap_or(0) + 1
+    }
+
+    /// The number the next drift check gets.
+    pub fn next_drift_no(&self) -> u32 {
+        self.drifts().map(|d| d.drift_no).max().unwrap_or(0) + 1
+    }
+
+    /// Writes `bytes` durably as `name` in the session directory (a report
+    /// beside a calibration); returns the name.
+    ///
+    /// # Errors
+    /// [`SessionError::Log`].
+    pub fn save_file(&self, name: &str, bytes: &[u8]) -> Result<String, SessionError> {
+        log::write_atomic(&self.dir.join(name), bytes)?;
+        Ok(name.to_owned())
+    }
+
+    /// Reads a file of the session directory (as [`Session::save_file`] wrote it).
+    ///
+    /// # Errors
+    /// [`SessionError::Log`] naming the file.
+    pub fn read_file(&self, name: &str) -> Result<Vec<u8>, SessionError> {
+        let path = self.dir.join(name);
+        std::fs::read(&path).map_err(io(&path))
     }
 
     /// The number the next capture gets.

@@ -1,0 +1,331 @@
+//! The drift check (issue 9) as a console button: two or three autonomous
+//! touches of landmarks at the calibration's own hand targets, at yaws far
+//! apart ([`crate::usage::drift::plan`]), run by the touch-error check's
+//! machinery ([`crate::check::run`]: every pose through the motion guard,
+//! halted at once by the stop button, a lost console or a lost tablet), then
+//! [`crate::usage::drift::check`] on the touches and, when a capture was
+//! taken since the calibration, on the fresh image: whether the calibration
+//! still holds and which part moved (tablet, camera, pen).
+//!
+//! The whole run (plan, every touch, the verdict or why there is none) is
+//! kept in the session log as one [`DriftRecord`] when it ends.
+
+use std::sync::Arc;
+
+use serde::Deserialize;
+
+use super::{ApiError, Console, Event, Job, blocking, lock, now_unix_ms};
+use crate::check::{
+    self, Aim, CheckJob, CheckSettings, Plan, PlannedTarget, StopSignal, Trial, TrialOutcome,
+};
+use crate::geometry::DensoPose;
+use crate::robot::{BoxFuture, MotionGuard};
+use crate::session::{DriftRecord, Entry, Session};
+use crate::usage::TargetMap;
+use crate::usage::drift::{self, PlannedTouch, Sighting, Thresholds};
+use crate::usage::pen::{PenTouch, TouchTarget};
+
+/// Request body of a drift check.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DriftRequest {
+    /// Which calibration (default: the latest).
+    pub calibration: Option<u32>,
+    /// Touches: 2 or 3 (default 3).
+    pub touches: Option<usize>,
+    /// The capture to compare with the calibration's image (default: the
+    /// latest usable capture taken after the calibration; none: the camera
+    /// is not checked).
+    pub capture: Option<u32>,
+    /// Heights, speeds and margin of the touches (trials is always 1).
+    pub settings: Option<CheckSettings>,
+    /// Flag limits (default: [`Thresholds::default`]).
+    pub thresholds: Option<Thresholds>,
+}
+
+/// The landmarks of the capture `n`, or of the latest usable capture logged
+/// after calibration `calibration_n` (`None`: there is none).
+fn fresh_image(
+    session: &Session,
+    calibration_n: u32,
+    n: Option<u32>,
+    map: &TargetMap,
+) -> Result<Option<(u32, Vec<Sighting>)>, ApiError> {
+    let capture = match n {
+        Some(n) => Some(
+            session
+                .captures()
+                .find(|c| c.n == n)
+                .ok_or_else(|| ApiError::not_found(format!("there is no capture {n}")))?,
+        ),
+        None => {
+            let after = session
+                .entries()
+                .iter()
+                .position(|e| matches!(e, Entry::Calibration(c) if c.n == calibration_n))
+                .unwrap_or(0);
+            session.entries()[after..]
+                .iter()
+                .rev()
+                .find_map(|e| match e {
+                    Entry::Capture(c) if c.is_usable() => Some(c),
+                    _ => None,
+                })
+        }
+    };
+    Ok(capture.map(|c| {
+        let seen = c
+            .landmarks
+            .iter()
+            .filter(|l| map.landmark(l.id).is_some())
+            .map(|l| Sighting {
+                id: l.id,
+                u: l.u,
+                v: l.v,
+                depth: l.depth_mm,
+            })
+            .collect();
+        (c.n, seen)
+    }))
+}
+
+/// The check plan for the drift touches: the contact plane and the box from
+/// the session's recorded touches (as the touch-error check), the targets at
+/// the drift plan's hand positions and yaws.
+fn drift_plan(base: &Plan, touches: &[PlannedTouch], settings: &CheckSettings) -> Plan {
+    let z_at = |x: f64, y: f64| base.plane[0] + base.plane[1] * x + base.plane[2] * y;
+    let targets = touches
+        .iter()
+        .map(|p| {
+            let [x, y] = p.hand_xy;
+            let contact_z = z_at(x, y);
+            PlannedTarget {
+                landmark_id: p.id,
+                phi_deg: p.yaw_deg,
+                xy: p.hand_xy,
+                contact_z,
+                above: DensoPose::downward(x, y, contact_z + settings.safe_height_mm, p.yaw_deg),
+                bottom: DensoPose::downward(x, y, contact_z - settings.depth_limit_mm, p.yaw_deg),
+            }
+        })
+        .collect();
+    Plan {
+        targets,
+        workspace: base.workspace,
+        plane: base.plane,
+    }
+}
+
+/// The touches as [`drift::check`] takes them: the landmark, where the arm
+/// stopped on the contact, the tablet's Δ.
+fn pen_touches(trials: &[Trial]) -> Vec<PenTouch> {
+    trials
+        .iter()
+        .filter_map(|t| match (&t.outcome, t.stopped_at) {
+            (TrialOutcome::Touched { delta, .. }, Some(hand)) => Some(PenTouch {
+                target: TouchTarget::Landmark(t.landmark_id),
+                hand,
+                delta_css: [delta.dx, delta.dy],
+            }),
+            _ => None,
+        })
+        .collect()
+}
+
+impl Console {
+    /// Runs a drift check and answers with its record once it has ended and
+    /// is kept. The touches run in a task of their own: a dropped request
+    /// does not stop them, the stop button, a lost console or tablet do.
+    ///
+    /// # Errors
+    /// Robot or tablet not connected, no console watching, busy, no
+    /// calibration or recorded touches, a bad setting, or a target outside
+    /// the motion guard's box (then nothing is sent to the robot).
+    pub async fn drift_check(
+        self: &Arc<Self>,
+        session: &str,
+        req: DriftRequest,
+    ) -> Result<DriftRecord, ApiError> {
+        let robot = self.robot()?;
+        self.tablet_connected()?;
+        if *self.consoles.borrow() == 0 {
+            return Err(ApiError::conflict(
+                "no console is connected: the drift check only runs while a console watches it (it halts if the console goes)",
+            ));
+        }
+        let n_touches = req.touches.unwrap_or(3);
+        if !(2..=3).contains(&n_touches) {
+            return Err(ApiError::bad_request(format!(
+                "a drift check makes 2 or 3 touches, not {n_touches}"
+            )));
+        }
+        let s = self.session(session)?;
+        let (record, calibration) = self.calibration(session, req.calibration).await?;
+        let map = TargetMap::from_calibration(&calibration)
+            .map_err(|e| ApiError::conflict(format!("this calibration cannot aim: {e}")))?;
+        let settings = CheckSettings {
+            trials: 1,
+            ..req.settings.unwrap_or_default()
+        };
+        let (aims, drift_no, image) = {
+            let session = lock(&s);
+            let touches = session.current_touches();
+            let aims: Vec<Aim> = touches
+                .values()
+                .map(|t| Aim {
+                    landmark_id: t.landmark_id,
+                    u: 0.0,
+                    v: 0.0,
+                    depth_mm: 1.0,
+                    phi_deg: t.phi_deg,
+                    touched_hand: t.hand,
+                })
+                .collect();
+            let image = fresh_image(&session, record.n, req.capture, &map)?;
+            (aims, session.next_drift_no(), image)
+        };
+        // The recorded touches give the contact plane and the box.
+        let base = check::plan(&calibration, &aims, &settings, &self.devices.workspace)
+            .map_err(|e| ApiError::conflict(e.to_string()))?;
+        let planned = drift::plan(&map, n_touches);
+        let plan = drift_plan(&base, &planned, &settings);
+        let current = self.read_pose().await?;
+        let guard = MotionGuard::new(robot.clone(), plan.workspace, self.devices.max_speed);
+        check::verify(&guard, &plan, &settings, &current)
+            .map_err(|e| ApiError::conflict(format!("nothing was sent to the robot: {e}")))?;
+        drop(guard);
+        let stop = StopSignal::new();
+        {
+            let mut live = lock(&self.live);
+            if let Some(running) = live.job {
+                return Err(ApiError::conflict(format!(
+                    "busy: {running:?} is running; wait for it or press stop"
+                )));
+            }
+            live.job = Some(Job::DriftChecking);
+            live.check_stop = Some(stop.clone());
+            live.active = None;
+        }
+        let console = self.clone();
+        let sid = session.to_owned();
+        let thresholds = req.thresholds.unwrap_or_default();
+        let calibration_n = record.n;
+        let task = tokio::spawn(async move {
+            let persist_console = console.clone();
+            let persist_sid = sid.clone();
+            let persist = move |trial: Trial| -> BoxFuture<'static, Result<(), String>> {
+                persist_console.emit(Event::DriftTrial {
+                    session: persist_sid.clone(),
+                    trial,
+                });
+                Box::pin(async { Ok(()) })
+            };
+            let shutdown_stop = {
+                let stop = stop.clone();
+                let token = console.shutdown.clone();
+                tokio::spawn(async move {
+                    token.cancelled().await;
+                    stop.stop("the daemon is shutting down");
+                })
+            };
+            let job = CheckJob {
+                robot,
+                hub: &console.hub,
+                plan: &plan,
+                settings: &settings,
+                max_speed: console.devices.max_speed,
+                check_no: drift_no,
+            };
+            let outcome = check::run(job, &stop, &persist).await;
+            shutdown_stop.abort();
+            console.end_check();
+            let (trials, verdict) = match outcome {
+                Ok(report) => {
+                    let touches = pen_touches(&report.trials);
+                    let image = image.as_ref().map_or(&[][..], |(_, i)| i.as_slice());
+                    let verdict = if report.complete {
+                        drift::check(&map, &touches, image, &thresholds)
+                            .map_err(|e| format!("no verdict from these touches: {e}"))
+                    } else {
+                        Err(format!(
+                            "the drift check did not finish ({}): no verdict",
+                            report
+                                .trials
+                                .iter()
+                                .find_map(|t| match &t.outcome {
+                                    TrialOutcome::Incomplete { reason } => Some(reason.as_str()),
+                                    _ => None,
+                                })
+                                .unwrap_or("a touch found no contact")
+                        ))
+                    };
+                    (report.trials, verdict)
+                }
+                Err(e) => (
+                    Vec::new(),
+                    Err(format!("the drift check did not start: {e}")),
+                ),
+            };
+            let (report, error) = match verdict {
+                Ok(r) => (Some(r), None),
+                Err(e) => (None, Some(e)),
+            };
+            let record = DriftRecord {
+                drift_no,
+                calibration_n,
+                capture_n: image.map(|(n, _)| n),
+                planned,
+                trials,
+                report,
+                error,
+                finished_at_unix_ms: now_unix_ms(),
+            };
+            let kept = {
+                let record = record.clone();
+                blocking(move || match lock(&s).append(Entry::Drift(record))? {
+                    Entry::Drift(d) => Ok(d.clone()),
+                    _ => unreachable!("append returns what was appended"),
+                })
+                .await
+            };
+            match kept {
+                Ok(record) => {
+                    console.emit(Event::DriftDone {
+                        session: sid,
+                        record: record.clone(),
+                    });
+                    Ok(record)
+                }
+                Err(e) => {
+                    console.emit(Event::Error {
+                        message: format!("the drift check's record could not be kept: {e}"),
+                    });
+                    Err(e)
+                }
+            }
+        });
+        task.await
+            .map_err(|e| ApiError::internal(format!("the drift check's task failed: {e}")))?
+    }
+
+    /// Drift check `n` (`None`: the latest).
+    ///
+    /// # Errors
+    /// No such session or drift check.
+    pub async fn drift_record(
+        &self,
+        session: &str,
+        n: Option<u32>,
+    ) -> Result<DriftRecord, ApiError> {
+        let s = self.session(session)?;
+        blocking(move || {
+            lock(&s)
+                .drifts()
+                .filter(|d| n.is_none_or(|n| d.drift_no == n))
+                .last()
+                .cloned()
+                .ok_or_else(|| ApiError::not_found("no drift check yet"))
+        })
+        .await
+    }
+}
