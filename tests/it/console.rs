@@ -1,12 +1,14 @@
-//! The operator console over real sockets: the simulated DENSO controller
-//! (b-CAP on 127.0.0.1:0) driven through `BcapRobot`, the simulated camera,
-//! a simulated tablet whose pen contacts come from the simulated arm's pose,
-//! the daemon's REST API and the console WebSocket.
+//! The operator console over real sockets: the simulated cell of
+//! `sim::world` (the DENSO controller on b-CAP at 127.0.0.1:0 driven through
+//! `BcapRobot`, the camera rendering from the arm's real pose, the tablet
+//! whose pen contacts come from the arm's pose, the simulated operator), the
+//! daemon's REST API and the console WebSocket. The cell is noise-free here
+//! (`NoiseConfig::none`): these tests are about the console's behaviour; the
+//! workflow tests measure the calibration under noise.
 //!
-//! Also the helpers `sessions` uses (a simulated cell, a console client).
+//! Also the helpers `sessions` uses (a simulated controller, a console client).
 
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
@@ -14,17 +16,15 @@ use futures_util::{SinkExt, StreamExt};
 use harness::within;
 use protocol::bcap::message::fid;
 use serde_json::{Value, json};
-use tabletcal::camera::FrameSource;
 use tabletcal::daemon::{Config, Daemon};
-use tabletcal::devices::{Devices, default_phi_deg};
+use tabletcal::devices::default_phi_deg;
 use tabletcal::geometry::DensoPose;
 use tabletcal::robot::{BcapConfig, BcapRobot, Robot, Speed, Workspace};
-use tabletcal::sim::camera::{SimCamera, SimCameraConfig};
 use tabletcal::sim::cell::Cell;
 use tabletcal::sim::controller::{SimConfig, SimRobot};
-use tabletcal::sim::tablet::SimTablet;
+use tabletcal::sim::noise::NoiseConfig;
+use tabletcal::sim::world::{SimWorld, WorldConfig};
 use tokio::net::TcpStream;
-use tokio::task::JoinHandle;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 use tokio_util::sync::CancellationToken;
@@ -32,6 +32,8 @@ use tokio_util::sync::CancellationToken;
 pub(crate) const LIMIT: Duration = Duration::from_secs(20);
 /// The simulated arm's speed at 100 %: fast, so the tests are.
 pub(crate) const SIM_MAX_MM_S: f64 = 2000.0;
+/// Longest wait for an answer that includes a fit (and its held-out refits).
+const FIT_LIMIT: Duration = Duration::from_secs(300);
 
 /// A fresh, empty folder under the system temp dir.
 pub(crate) fn temp_dir(name: &str) -> PathBuf {
@@ -46,7 +48,8 @@ pub(crate) fn temp_dir(name: &str) -> PathBuf {
     d
 }
 
-/// The simulated controller at the cell's capture pose and a b-CAP client to it.
+/// The simulated controller at the cell's capture pose and a b-CAP client to
+/// it (for tests that run the daemon as a child process).
 pub(crate) async fn sim_robot(cell: &Cell) -> (SimRobot, BcapRobot) {
     let sim = SimRobot::bind(
         "127.0.0.1:0",
@@ -91,31 +94,41 @@ pub(crate) fn tablet_box(cell: &Cell) -> Workspace {
     }
 }
 
-/// A running daemon over a simulated cell.
+/// A running daemon over the simulated cell: the one set-up every test here
+/// shares.
 pub(crate) struct Rig {
     pub cell: Cell,
+    pub world: SimWorld,
     pub sim: SimRobot,
     pub robot: BcapRobot,
     pub addr: std::net::SocketAddr,
     pub shutdown: CancellationToken,
-    pub contacts: JoinHandle<()>,
     pub http: reqwest::Client,
     pub data_dir: PathBuf,
 }
 
 impl Rig {
+    /// The paper's cell, noise-free, with the motion guard's box `workspace`
+    /// (default: [`tablet_box`]).
     pub(crate) async fn start(workspace: Option<Workspace>) -> Rig {
         let cell = Cell::paper();
-        let (sim, robot) = sim_robot(&cell).await;
-        let camera: Box<dyn FrameSource> =
-            Box::new(SimCamera::new(cell.clone(), SimCameraConfig::default()));
-        let devices = Devices {
-            robot: Some(Arc::new(robot.clone())),
-            camera: Some(Arc::new(std::sync::Mutex::new(camera))),
-            operator: None,
-            workspace: workspace.unwrap_or_else(|| tablet_box(&cell)),
-            max_speed: Speed::percent(50.0).unwrap(),
-        };
+        let shutdown = CancellationToken::new();
+        let world = within(
+            LIMIT,
+            "the simulated cell",
+            SimWorld::start(
+                WorldConfig {
+                    noise: NoiseConfig::none(),
+                    max_speed_mm_s: SIM_MAX_MM_S,
+                    ..WorldConfig::new(cell.clone())
+                },
+                shutdown.child_token(),
+            ),
+        )
+        .await
+        .unwrap();
+        let mut devices = world.devices(Speed::percent(50.0).unwrap());
+        devices.workspace = workspace.unwrap_or_else(|| tablet_box(&cell));
         let data_dir = temp_dir("console");
         let config = Config {
             data_dir: Some(data_dir.clone()),
@@ -123,27 +136,22 @@ impl Rig {
         };
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
-        let shutdown = CancellationToken::new();
         let daemon = Daemon::with_devices(config, devices, shutdown.clone()).unwrap();
         tokio::spawn(daemon.serve(listener));
-        let tablet = within(
+        within(
             LIMIT,
             "the tablet connects",
-            SimTablet::connect(
-                &format!("ws://{addr}/ws/tablet"),
-                SimTablet::surface_pro_7_hello(),
-            ),
+            world.attach_tablet(&format!("ws://{addr}/ws/tablet")),
         )
         .await
         .unwrap();
-        let contacts = tokio::spawn(pen_contacts(cell.clone(), sim.clone(), tablet));
         Rig {
             cell,
-            sim,
-            robot,
+            sim: world.controller().clone(),
+            robot: world.robot(),
+            world,
             addr,
             shutdown,
-            contacts,
             http: reqwest::Client::new(),
             data_dir,
         }
@@ -165,6 +173,14 @@ impl Rig {
         (status, res.json().await.unwrap_or(Value::Null))
     }
 
+    pub(crate) async fn get_text(&self, path: &str) -> (u16, String) {
+        let res = within(LIMIT, path, self.http.get(self.url(path)).send())
+            .await
+            .unwrap();
+        let status = res.status().as_u16();
+        (status, res.text().await.unwrap_or_default())
+    }
+
     pub(crate) async fn console(&self) -> ConsoleClient {
         ConsoleClient::connect(&format!("ws://{}/ws/console", self.addr)).await
     }
@@ -181,12 +197,18 @@ impl Rig {
         let (s, info) = self.post("/api/sessions", json!({"label": "it"})).await;
         assert_eq!(s, 201, "{info}");
         let id = info["id"].as_str().unwrap().to_owned();
+        self.capture(&id).await;
+        id
+    }
+
+    /// A capture (the arm where it is), every landmark found.
+    pub(crate) async fn capture(&self, id: &str) -> Value {
         let (s, cap) = self
             .post(&format!("/api/sessions/{id}/capture"), json!({}))
             .await;
         assert_eq!(s, 200, "{cap}");
         assert_eq!(cap["problems"], json!([]), "{cap}");
-        id
+        cap
     }
 
     /// Records every landmark the way an operator would: select it, jog the
@@ -227,64 +249,74 @@ impl Rig {
                 .await
                 .unwrap();
         }
-        // Back up high, as after a session of jogging.
+        self.to_capture_pose().await;
+    }
+
+    /// Back up high at the capture pose, as after a session of jogging.
+    pub(crate) async fn to_capture_pose(&self) {
         self.robot
             .move_to(self.cell.capture_pose, Speed::percent(50.0).unwrap())
             .await
             .unwrap();
     }
 
-    pub(crate) async fn calibrate(&self, id: &str) {
+    /// Fits (seed 7); the quality report's refits take one seed each here,
+    /// to keep the tests that only need a calibration quick.
+    pub(crate) async fn calibrate(&self, id: &str) -> Value {
+        self.calibrate_with(id, json!({"seed": 7, "quality_restarts": 1}))
+            .await
+    }
+
+    /// Fits with the request body `body`.
+    pub(crate) async fn calibrate_with(&self, id: &str, body: Value) -> Value {
         let (s, v) = within(
-            Duration::from_secs(120),
+            FIT_LIMIT,
             "the fit",
-            self.post(&format!("/api/sessions/{id}/calibrate"), json!({"seed": 7})),
+            self.post(&format!("/api/sessions/{id}/calibrate"), body),
         )
         .await;
         assert_eq!(s, 200, "{v}");
+        v
+    }
+
+    /// Runs a touch-error check of calibration `n` (`None`: the latest) with
+    /// one trial per landmark; returns its report.
+    pub(crate) async fn check(
+        &self,
+        id: &str,
+        n: Option<u32>,
+        console: &mut ConsoleClient,
+    ) -> Value {
+        let (s, v) = self
+            .post(
+                &format!("/api/sessions/{id}/check"),
+                json!({"calibration": n, "settings": {"trials": 1, "safe_height_mm": 3.0, "descent_speed_percent": 0.5}}),
+            )
+            .await;
+        assert_eq!(s, 202, "{v}");
+        let done = within(
+            Duration::from_secs(60),
+            "the check",
+            console.until(|e| e["type"] == "check_done"),
+        )
+        .await;
+        done["report"].clone()
     }
 }
 
 impl Drop for Rig {
     fn drop(&mut self) {
         self.shutdown.cancel();
-        self.contacts.abort();
     }
 }
 
 pub(crate) async fn post(http: &reqwest::Client, url: &str, body: Value) -> (u16, Value) {
     // Generous: a fit answers when it is done.
-    let res = within(
-        Duration::from_secs(120),
-        url,
-        http.post(url).json(&body).send(),
-    )
-    .await
-    .unwrap();
+    let res = within(FIT_LIMIT, url, http.post(url).json(&body).send())
+        .await
+        .unwrap();
     let status = res.status().as_u16();
     (status, res.json().await.unwrap_or(Value::Null))
-}
-
-/// The simulated tablet's pen sensor: reports a contact where the simulated
-/// pen tip meets the screen (edge-triggered, re-armed when it lifts).
-async fn pen_contacts(cell: Cell, sim: SimRobot, mut tablet: SimTablet) {
-    let mut poses = sim.pose_watch();
-    let mut down = false;
-    loop {
-        let pose = *poses.borrow_and_update();
-        let at = cell.base_to_page(&cell.pen_tip_in_base(&pose));
-        if at.height <= 0.0 && !down {
-            down = true;
-            if tablet.touch(at.x, at.y).await.is_err() {
-                return;
-            }
-        } else if at.height > 0.05 {
-            down = false;
-        }
-        if poses.changed().await.is_err() {
-            return;
-        }
-    }
 }
 
 /// A console WebSocket client.
@@ -474,20 +506,7 @@ async fn ready_for_check(rig: &Rig) -> (String, ConsoleClient) {
 async fn the_check_touches_every_landmark_and_reports_the_error() {
     let rig = Rig::start(None).await;
     let (id, mut console) = ready_for_check(&rig).await;
-    let (s, v) = rig
-        .post(
-            &format!("/api/sessions/{id}/check"),
-            json!({"settings": {"trials": 1, "safe_height_mm": 3.0, "descent_speed_percent": 0.5}}),
-        )
-        .await;
-    assert_eq!(s, 202, "{v}");
-    let done = within(
-        Duration::from_secs(60),
-        "the check",
-        console.until(|e| e["type"] == "check_done"),
-    )
-    .await;
-    let report = &done["report"];
+    let report = &rig.check(&id, None, &mut console).await;
     assert_eq!(report["complete"], true, "{report}");
     let n = rig.cell.layout.len();
     assert_eq!(report["trials"].as_array().unwrap().len(), n);
@@ -623,8 +642,8 @@ async fn losing_the_tablet_mid_check_halts_the_arm() {
         }
     })
     .await;
-    // The tablet's connection goes (its task owns the simulated tablet).
-    rig.contacts.abort();
+    // The tablet's connection goes.
+    rig.world.detach_tablet();
     let done = console.until(|e| e["type"] == "check_done").await;
     let report = &done["report"];
     assert_eq!(report["complete"], false);
@@ -740,6 +759,386 @@ async fn the_console_page_walks_through_capture_and_record() {
         .unwrap();
     b.wait_for(
         "document.getElementById('message').textContent.includes('too few')",
+        wait,
+    )
+    .await
+    .unwrap();
+    b.close().await.unwrap();
+}
+
+fn message(v: &Value) -> &str {
+    v["error"].as_str().unwrap_or_default()
+}
+
+/// Issue 8: the calibrate step answers with the quality report, keeps it
+/// beside the calibration, and its held-out error is what `assess_fitted`
+/// says on the exported dataset.
+#[tokio::test]
+async fn the_calibrate_step_keeps_a_quality_report_equal_to_assess_fitted_on_the_export() {
+    use tabletcal::calibration::Calibration;
+    use tabletcal::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
+    use tabletcal::dataset::Dataset;
+
+    let rig = Rig::start(None).await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    rig.record_all(&id, &mut console).await;
+    // The default request: the quality report with its default restarts.
+    let v = rig.calibrate_with(&id, json!({"seed": 7})).await;
+    console
+        .until(|e| e["type"] == "assessing" && e["calibration_n"] == 1)
+        .await;
+    let q = &v["quality"];
+    assert!(q.is_object(), "{v}");
+    let report: QualityReport = serde_json::from_value(q["report"].clone()).unwrap();
+    let h = &report.hold_out;
+    let s2 = h.stage2.expect("stage 2 ran");
+    println!(
+        "quality on the simulated cell: held-out stage 1 {:.4} mm ({:.3} px), stages 1+2 {:.4} mm ({:.3} px); in-sample {:.4} mm",
+        h.stage1.mm,
+        h.stage1.px,
+        s2.mm,
+        s2.px,
+        q["in_sample_mm"].as_f64().unwrap()
+    );
+    assert!(
+        q["advice"]
+            .as_str()
+            .unwrap()
+            .starts_with("Trust the held-out"),
+        "{q}"
+    );
+    assert_eq!(h.landmarks.len(), rig.cell.layout.len());
+    // On disk beside the calibration, and in the log.
+    let dir = rig.data_dir.join(&id);
+    let on_disk: QualityReport =
+        serde_json::from_slice(&std::fs::read(dir.join("quality-001.json")).unwrap()).unwrap();
+    assert_eq!(on_disk, report);
+    let svg = std::fs::read_to_string(dir.join("quality-001-map.svg")).unwrap();
+    assert!(svg.starts_with("<svg"), "{}", &svg[..80.min(svg.len())]);
+    let log = std::fs::read_to_string(dir.join("log.jsonl")).unwrap();
+    assert_eq!(log.matches("\"kind\":\"quality\"").count(), 1);
+    // Over the API.
+    let (s, back) = rig
+        .get(&format!("/api/sessions/{id}/calibrations/1/quality"))
+        .await;
+    assert_eq!(s, 200, "{back}");
+    assert_eq!(back["report"], q["report"]);
+    let (s, served) = rig
+        .get_text(&format!(
+            "/api/sessions/{id}/calibrations/latest/quality/map.svg"
+        ))
+        .await;
+    assert_eq!((s, served.as_str()), (200, svg.as_str()));
+    // Independently, from the exported dataset and the kept calibration.
+    let (s, _) = rig.get(&format!("/api/sessions/{id}/dataset.json")).await;
+    assert_eq!(s, 200);
+    let ds = Dataset::load(&dir.join("dataset.json")).unwrap();
+    let cal: Calibration = serde_json::from_value(v["calibration"].clone()).unwrap();
+    let expected = tokio::task::spawn_blocking(move || {
+        quality::assess_fitted(
+            &ds.problem(),
+            &ds.intrinsics,
+            &cal.settings,
+            &cal,
+            0.0,
+            &Options {
+                restarts: DEFAULT_RESTARTS,
+                ..Options::default()
+            },
+        )
+        .unwrap()
+    })
+    .await
+    .unwrap();
+    let e = &expected.hold_out;
+    assert!((e.stage1.mm - h.stage1.mm).abs() < 1e-9, "{e:?} vs {h:?}");
+    assert!((e.stage2.unwrap().mm - s2.mm).abs() < 1e-9);
+    for (a, b) in e.landmarks.iter().zip(&h.landmarks) {
+        assert_eq!(a.id, b.id);
+        assert!((a.stage1_mm - b.stage1_mm).abs() < 1e-9, "{a:?} vs {b:?}");
+    }
+    assert_eq!(expected.stage1_uncertainty, report.stage1_uncertainty);
+}
+
+/// Runs the steps of the latest pen re-calibration with the simulated
+/// operator: select, jog at the step's yaw, wait for the touch, record.
+async fn touch_pen_steps(rig: &Rig, id: &str, steps: &[Value], console: &mut ConsoleClient) {
+    for (k, st) in steps.iter().enumerate() {
+        let landmark = st["landmark_id"].clone();
+        let (s, v) = rig
+            .post(&format!("/api/sessions/{id}/pen/jog"), json!({"step": k}))
+            .await;
+        assert_eq!(s, 200, "jog step {k}: {v}");
+        assert_eq!(v["phi_deg"], st["phi_deg"]);
+        console
+            .until(|e| e["type"] == "touch" && e["touch"]["delta"]["landmark_id"] == landmark)
+            .await;
+        let (s, v) = rig
+            .post(
+                &format!("/api/sessions/{id}/pen/record"),
+                json!({"step": k}),
+            )
+            .await;
+        assert_eq!(s, 200, "record step {k}: {v}");
+    }
+}
+
+/// Issue 9: after a tool change the pen alone is re-fitted from three
+/// touches at different yaws; the new calibration checks about as well on
+/// the new pen as the full calibration did on the old one. One touch, or
+/// touches all at one yaw, are refused in words.
+#[tokio::test]
+async fn a_new_pen_is_refitted_from_three_touches_and_checks_like_the_original() {
+    let rig = Rig::start(None).await;
+    let (id, mut console) = ready_for_check(&rig).await;
+    let original = rig.check(&id, Some(1), &mut console).await;
+    assert_eq!(original["complete"], true, "{original}");
+    let original_mm = original["mean_mm"].as_f64().unwrap();
+    // The tool change: the tip moves 4 mm and −3 mm in the hand frame.
+    let old_tip = rig.world.truth().pen_tip;
+    rig.world
+        .change_pen([old_tip[0] + 4.0, old_tip[1] - 3.0, old_tip[2]]);
+    let base = format!("/api/sessions/{id}");
+    let (s, v) = rig
+        .post(&format!("{base}/pen/start"), json!({"touches": 1}))
+        .await;
+    assert_eq!(s, 400, "{v}");
+    assert!(message(&v).contains("at least 2 touches"), "{v}");
+    // All at one yaw: recorded, then refused at the fit.
+    let one_yaw = json!([
+        {"landmark_id": 0, "phi_deg": 90.0},
+        {"landmark_id": 8, "phi_deg": 90.0},
+        {"landmark_id": 4, "phi_deg": 90.0},
+    ]);
+    let (s, start) = rig
+        .post(&format!("{base}/pen/start"), json!({"steps": one_yaw}))
+        .await;
+    assert_eq!(s, 200, "{start}");
+    touch_pen_steps(&rig, &id, start["steps"].as_array().unwrap(), &mut console).await;
+    let (s, v) = rig.post(&format!("{base}/pen/fit"), json!({})).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(message(&v).contains("yaws span only 0.0°"), "{v}");
+    // The planned flow: 3 touches at 90°, −90°, 0°; a fit after the first is refused.
+    let (s, start) = rig
+        .post(&format!("{base}/pen/start"), json!({"calibration": 1}))
+        .await;
+    assert_eq!(s, 200, "{start}");
+    assert_eq!(start["pen_no"], 2);
+    let steps = start["steps"].as_array().unwrap().clone();
+    assert_eq!(steps.len(), 3);
+    let yaws: Vec<f64> = steps
+        .iter()
+        .map(|s| s["phi_deg"].as_f64().unwrap())
+        .collect();
+    assert_eq!(yaws, [90.0, -90.0, 0.0]);
+    touch_pen_steps(&rig, &id, &steps[..1], &mut console).await;
+    let (s, v) = rig.post(&format!("{base}/pen/fit"), json!({})).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(message(&v).contains("1 touch(es) are too few"), "{v}");
+    touch_pen_steps(&rig, &id, &steps, &mut console).await;
+    let (s, fitted) = rig.post(&format!("{base}/pen/fit"), json!({})).await;
+    assert_eq!(s, 200, "{fitted}");
+    let fit = &fitted["record"]["fit"];
+    let n = fitted["calibration"]["n"].as_u64().unwrap();
+    assert_eq!(fitted["calibration"]["origin"]["kind"], "pen_refit");
+    let pen = |v: &Value, i: usize| v[i].as_f64().unwrap();
+    let moved = [
+        pen(&fit["pen"], 0) - pen(&fit["previous_pen"], 0),
+        pen(&fit["pen"], 1) - pen(&fit["previous_pen"], 1),
+    ];
+    println!(
+        "pen re-calibration: pen ({:.3}, {:.3}) mm, was ({:.3}, {:.3}); moved ({:+.3}, {:+.3}) for a true (+4, −3); residual {:.4} mm",
+        pen(&fit["pen"], 0),
+        pen(&fit["pen"], 1),
+        pen(&fit["previous_pen"], 0),
+        pen(&fit["previous_pen"], 1),
+        moved[0],
+        moved[1],
+        fit["mean_mm"].as_f64().unwrap()
+    );
+    assert!(
+        (moved[0] - 4.0).abs() < 0.3 && (moved[1] + 3.0).abs() < 0.3,
+        "{moved:?}"
+    );
+    // The old calibration misses with the new pen; the new one does not.
+    let stale = rig.check(&id, Some(1), &mut console).await;
+    let refit = rig.check(&id, Some(n as u32), &mut console).await;
+    assert_eq!(refit["complete"], true, "{refit}");
+    let stale_mm = stale["mean_mm"].as_f64().unwrap();
+    let refit_mm = refit["mean_mm"].as_f64().unwrap();
+    println!(
+        "check: full calibration on the old pen {original_mm:.4} mm; old calibration on the new pen {stale_mm:.4} mm; \
+         pen re-calibration on the new pen {refit_mm:.4} mm"
+    );
+    assert!(
+        stale_mm > 3.0,
+        "the old pen offset misses by ~5 mm: {stale_mm}"
+    );
+    assert!(
+        refit_mm <= 1.1 * original_mm + PEN_MARGIN_MM,
+        "{refit_mm} mm vs {original_mm} mm"
+    );
+    // The calibration to re-fit may also come from a file or another
+    // session: it is copied in first.
+    let (_, file) = rig.get(&format!("{base}/calibrations/1")).await;
+    let (s, start) = rig
+        .post(
+            &format!("{base}/pen/start"),
+            json!({"calibration_json": file["calibration"]}),
+        )
+        .await;
+    assert_eq!(s, 200, "{start}");
+    let (_, view) = rig.get(&base).await;
+    let copied = view["calibrations"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
+    assert_eq!(copied["origin"], json!({"kind": "imported"}));
+    assert_eq!(start["base_calibration_n"], copied["n"]);
+    let (s, other) = rig.post("/api/sessions", json!({"label": "new pen"})).await;
+    assert_eq!(s, 201, "{other}");
+    let other = other["id"].as_str().unwrap();
+    let (s, start) = rig
+        .post(
+            &format!("/api/sessions/{other}/pen/start"),
+            json!({"session": id, "calibration": 1}),
+        )
+        .await;
+    assert_eq!(s, 200, "{start}");
+    assert_eq!(start["base_calibration_n"], 1);
+    let (_, c) = rig
+        .get(&format!("/api/sessions/{other}/calibrations/1"))
+        .await;
+    assert_eq!(
+        c["record"]["origin"],
+        json!({"kind": "imported", "session": id, "calibration_n": 1})
+    );
+    assert_eq!(c["calibration"], file["calibration"]);
+}
+
+/// The pen check's allowance beyond 10 % of the original's error, mm. On the
+/// noise-free cell both errors are about a hundredth of a mm (measured: 0.0112
+/// mm for the full calibration on the old pen, 0.0152 mm for the pen
+/// re-calibration on the new one, against 5.05 mm for the old calibration on
+/// the new pen), so 10 % alone is 0.001 mm: finer than anything the
+/// re-calibration claims. The noisy cell's figures are in the usage tests.
+const PEN_MARGIN_MM: f64 = 0.01;
+
+/// Issue 9: the drift check is quiet when nothing changed and names a 1 mm
+/// tablet shift as the tablet (not the camera, not the pen).
+#[tokio::test]
+async fn the_drift_check_is_quiet_without_changes_and_names_a_moved_tablet() {
+    let rig = Rig::start(None).await;
+    let (id, mut console) = ready_for_check(&rig).await;
+    let drift = format!("/api/sessions/{id}/drift");
+    let (s, quiet) = rig.post(&drift, json!({})).await;
+    assert_eq!(s, 200, "{quiet}");
+    let r = &quiet["report"];
+    assert_eq!(r["holds"], true, "{quiet}");
+    assert_eq!(quiet["trials"].as_array().unwrap().len(), 3);
+    let norm = |v: &Value| v[0].as_f64().unwrap().hypot(v[1].as_f64().unwrap());
+    println!(
+        "drift, nothing moved: tablet {:.3} mm, tool {:.3} mm; per touch {:?} mm; {}",
+        norm(&r["tablet_shift_mm"]),
+        norm(&r["tool_change_mm"]),
+        quiet["trials"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["outcome"]["error_mm"].as_f64().unwrap())
+            .collect::<Vec<_>>(),
+        r["verdict"][0]
+    );
+    let ev = console.until(|e| e["type"] == "drift_done").await;
+    assert_eq!(ev["record"], quiet);
+    // Knock the tablet 1 mm along the base's x; capture again (the camera
+    // is checked too), run the check again.
+    rig.world.move_tablet(1.0, 0.0);
+    rig.to_capture_pose().await;
+    rig.capture(&id).await;
+    let (s, moved) = rig.post(&drift, json!({})).await;
+    assert_eq!(s, 200, "{moved}");
+    let r = &moved["report"];
+    println!(
+        "drift, tablet moved 1 mm: tablet ({:+.3}, {:+.3}) mm, tool {:.3} mm, camera tilt {:.3}° roll {:.3}°; {:?}",
+        r["tablet_shift_mm"][0].as_f64().unwrap(),
+        r["tablet_shift_mm"][1].as_f64().unwrap(),
+        norm(&r["tool_change_mm"]),
+        r["camera"]["tilt_deg"].as_f64().unwrap(),
+        r["camera"]["roll_deg"].as_f64().unwrap(),
+        r["verdict"]
+    );
+    assert_eq!(moved["capture_n"], 2, "{moved}");
+    assert_eq!(r["holds"], false);
+    assert_eq!(r["tablet_moved"], true);
+    assert_eq!(r["tool_changed"], false);
+    assert_eq!(r["camera"]["moved"], false);
+    assert!(
+        (r["tablet_shift_mm"][0].as_f64().unwrap() - 1.0).abs() < 0.2,
+        "{r}"
+    );
+    assert!(r["tablet_shift_mm"][1].as_f64().unwrap().abs() < 0.2, "{r}");
+    assert!(
+        r["verdict"][0]
+            .as_str()
+            .unwrap()
+            .starts_with("tablet moved")
+    );
+    // Kept in the session.
+    let (_, view) = rig.get(&format!("/api/sessions/{id}")).await;
+    assert_eq!(view["drifts"].as_array().unwrap().len(), 2);
+    let (_, back) = rig.get(&format!("/api/sessions/{id}/drifts/latest")).await;
+    assert_eq!(back, moved);
+}
+
+/// The console page shows the calibrate step's quality report and runs the
+/// drift check from its button in headless Chromium.
+#[tokio::test]
+async fn the_console_page_shows_the_quality_report_and_runs_the_drift_check() {
+    use harness::browser::Browser;
+    let rig = Rig::start(None).await;
+    let (id, _console) = ready_for_check(&rig).await;
+    let mut b = within(LIMIT, "Chromium to start", Browser::launch())
+        .await
+        .expect("headless Chromium starts (see harness::browser for how to install it)");
+    b.call("Page.enable", json!({})).await.unwrap();
+    b.call("Page.navigate", json!({ "url": rig.url("/") }))
+        .await
+        .unwrap();
+    let wait = Duration::from_secs(20);
+    b.wait_for(
+        &format!(
+            "document.getElementById('session-list').value === '{id}' && \
+             document.getElementById('quality-advice') !== null && \
+             document.getElementById('quality-advice').textContent.startsWith('Trust the held-out') && \
+             document.querySelectorAll('.quality-se tbody tr').length === 12 && \
+             document.getElementById('quality-map') !== null"
+        ),
+        wait,
+    )
+    .await
+    .unwrap();
+    b.eval("document.getElementById('drift-btn').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('drift-verdict') !== null && \
+         document.getElementById('drift-verdict').textContent === 'The calibration holds.' && \
+         document.querySelectorAll('#drift-result tbody tr').length === 3",
+        Duration::from_secs(60),
+    )
+    .await
+    .unwrap();
+    // The pen flow's controls are there and wired: start plans three steps.
+    b.eval("document.getElementById('pen-start-btn').click()")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.querySelectorAll('#pen-steps tbody tr').length === 3 && \
+         document.querySelectorAll('#pen-steps .pen-select').length === 3",
         wait,
     )
     .await
