@@ -186,6 +186,22 @@ fn touched_tip(calibration: &Calibration, hand: &DensoPose) -> [f64; 3] {
     [hand.x + pen[0], hand.y + pen[1], hand.z]
 }
 
+/// The hand height at which the pen of `calibration` meets the screen, with
+/// the hand at base `xy` and yaw `phi_deg`: `plane` (see [`Plan::plane`]) at
+/// the pen tip.
+pub fn contact_height(
+    plane: &[f64; 3],
+    calibration: &Calibration,
+    xy: [f64; 2],
+    phi_deg: f64,
+) -> f64 {
+    let tip = calibration
+        .stage1
+        .kinematics
+        .pen_offset(&HandOrientation::Yaw(phi_deg).block());
+    plane[0] + plane[1] * (xy[0] + tip[0]) + plane[2] * (xy[1] + tip[1])
+}
+
 fn intersect(a: &Workspace, b: &Workspace) -> Workspace {
     Workspace {
         min: [0, 1, 2].map(|i| a.min[i].max(b.min[i])),
@@ -211,7 +227,6 @@ pub fn plan(
     let tips: Vec<[f64; 3]> = hands.iter().map(|h| touched_tip(calibration, h)).collect();
     let plane = contact_plane(&tips);
     let z_at = |x: f64, y: f64| plane[0] + plane[1] * x + plane[2] * y;
-    let pen = &calibration.stage1.kinematics;
     let targets: Vec<PlannedTarget> = aims
         .iter()
         .map(|a| {
@@ -222,8 +237,7 @@ pub fn plan(
                 }
                 CheckStage::Final => calibration.hand_target(a.u, a.v, a.depth_mm, &orientation),
             };
-            let tip = pen.pen_offset(&orientation.block());
-            let contact_z = z_at(xy[0] + tip[0], xy[1] + tip[1]);
+            let contact_z = contact_height(&plane, calibration, xy, a.phi_deg);
             PlannedTarget {
                 landmark_id: a.landmark_id,
                 phi_deg: a.phi_deg,

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use serde::Deserialize;
 
 use super::{ApiError, Console, Event, Job, blocking, lock, now_unix_ms};
+use crate::calibration::Calibration;
 use crate::check::{
     self, Aim, CheckJob, CheckSettings, Plan, PlannedTarget, StopSignal, Trial, TrialOutcome,
 };
@@ -92,13 +93,17 @@ fn fresh_image(
 /// The check plan for the drift touches: the contact plane and the box from
 /// the session's recorded touches (as the touch-error check), the targets at
 /// the drift plan's hand positions and yaws.
-fn drift_plan(base: &Plan, touches: &[PlannedTouch], settings: &CheckSettings) -> Plan {
-    let z_at = |x: f64, y: f64| base.plane[0] + base.plane[1] * x + base.plane[2] * y;
+fn drift_plan(
+    base: &Plan,
+    calibration: &Calibration,
+    touches: &[PlannedTouch],
+    settings: &CheckSettings,
+) -> Plan {
     let targets = touches
         .iter()
         .map(|p| {
             let [x, y] = p.hand_xy;
-            let contact_z = z_at(x, y);
+            let contact_z = check::contact_height(&base.plane, calibration, p.hand_xy, p.yaw_deg);
             PlannedTarget {
                 landmark_id: p.id,
                 phi_deg: p.yaw_deg,
@@ -114,6 +119,28 @@ fn drift_plan(base: &Plan, touches: &[PlannedTouch], settings: &CheckSettings) -
         workspace: base.workspace,
         plane: base.plane,
     }
+}
+
+/// `report` with the touches that found no contact: the pen went the whole
+/// depth limit below the expected height without touching, so the screen is
+/// lower (or the pen shorter) there than calibrated, which the x, y fit of the
+/// other touches cannot see — the calibration does not hold.
+fn with_missed_contacts(
+    mut report: drift::DriftReport,
+    trials: &[Trial],
+    settings: &CheckSettings,
+) -> drift::DriftReport {
+    for t in trials {
+        if matches!(t.outcome, TrialOutcome::NoTouch) {
+            report.holds = false;
+            report.verdict.push(format!(
+                "landmark {}: no contact within {:.1} mm below the expected height: the \
+                 tablet moved (lower or tilted) or the pen is shorter; recalibrate",
+                t.landmark_id, settings.depth_limit_mm
+            ));
+        }
+    }
+    report
 }
 
 /// The touches as [`drift::check`] takes them: the landmark, where the arm
@@ -188,7 +215,7 @@ impl Console {
         let base = check::plan(&calibration, &aims, &settings, &self.devices.workspace)
             .map_err(|e| ApiError::conflict(e.to_string()))?;
         let planned = drift::plan(&map, n_touches);
-        let plan = drift_plan(&base, &planned, &settings);
+        let plan = drift_plan(&base, &calibration, &planned, &settings);
         let current = self.read_pose().await?;
         let guard = MotionGuard::new(robot.clone(), plan.workspace, self.devices.max_speed);
         check::verify(&guard, &plan, &settings, &current)
@@ -245,6 +272,7 @@ impl Console {
                     let image = image.as_ref().map_or(&[][..], |(_, i)| i.as_slice());
                     let verdict = if report.complete {
                         drift::check(&map, &touches, image, &thresholds)
+                            .map(|r| with_missed_contacts(r, &report.trials, &settings))
                             .map_err(|e| format!("no verdict from these touches: {e}"))
                     } else {
                         Err(format!(
@@ -327,5 +355,62 @@ impl Console {
                 .ok_or_else(|| ApiError::not_found("no drift check yet"))
         })
         .await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(id: u32, outcome: TrialOutcome) -> Trial {
+        let pose = DensoPose::downward(300.0, 0.0, 200.0, 90.0);
+        Trial {
+            check_no: 1,
+            landmark_id: id,
+            trial: 0,
+            target: PlannedTarget {
+                landmark_id: id,
+                phi_deg: 90.0,
+                xy: [300.0, 0.0],
+                contact_z: 200.0,
+                above: pose,
+                bottom: pose,
+            },
+            outcome,
+            stopped_at: Some(pose),
+        }
+    }
+
+    #[test]
+    fn a_touch_without_contact_means_the_calibration_does_not_hold() {
+        let quiet = drift::DriftReport {
+            holds: true,
+            tablet_shift_mm: [0.01, 0.0],
+            tablet_moved: false,
+            tool_change_mm: [0.0, 0.01],
+            tool_changed: false,
+            camera: None,
+            touch_residual_mm: 0.0,
+            thresholds: Thresholds::default(),
+            verdict: vec!["calibration holds".into()],
+        };
+        let touched = TrialOutcome::Incomplete {
+            reason: "stand-in for a touch".into(),
+        };
+        let settings = CheckSettings::default();
+        let kept = with_missed_contacts(quiet.clone(), &[trial(0, touched.clone())], &settings);
+        assert_eq!(kept, quiet);
+        let missed = with_missed_contacts(
+            quiet,
+            &[trial(0, touched), trial(8, TrialOutcome::NoTouch)],
+            &settings,
+        );
+        assert!(!missed.holds);
+        assert_eq!(missed.verdict.len(), 2);
+        assert!(
+            missed.verdict[1].starts_with("landmark 8: no contact within 3.0 mm"),
+            "{:?}",
+            missed.verdict
+        );
     }
 }
