@@ -85,8 +85,28 @@ pub trait SimOperator: Send + Sync + fmt::Debug {
     fn jog_to(&self, landmark_id: u32, phi_deg: f64) -> BoxFuture<'_, Result<(), String>>;
 }
 
-/// The hand yaw φ (degrees) used for the `index`-th landmark (0-based) by
-/// default: φ_m = 90 − 22.5·m, as in the paper.
-pub fn default_phi_deg(index: usize) -> f64 {
-    90.0 - 22.5 * index as f64
+/// The hand yaw φ (degrees) used by default for landmark number `index`
+/// (0-based, recording order) of `count`: 90° down to −90° in equal steps, so
+/// the pen offset is seen from every side. For the paper's nine landmarks
+/// that is its φ_m = 90 − 22.5·m; any other count stays within ±90°.
+pub fn default_phi_deg(index: usize, count: usize) -> f64 {
+    if count <= 1 {
+        return 90.0;
+    }
+    90.0 - 180.0 * index as f64 / (count - 1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yaws_follow_the_paper_for_nine_landmarks_and_stay_within_90() {
+        for m in 0..9 {
+            assert!((default_phi_deg(m, 9) - (90.0 - 22.5 * m as f64)).abs() < 1e-12);
+        }
+        assert_eq!(default_phi_deg(0, 16), 90.0);
+        assert_eq!(default_phi_deg(15, 16), -90.0);
+        assert_eq!(default_phi_deg(0, 1), 90.0);
+    }
 }

@@ -189,7 +189,7 @@ impl Rig {
     /// at landmark index `m`'s yaw.
     pub(crate) fn touching(&self, x: f64, y: f64, m: usize, height: f64) -> DensoPose {
         self.cell
-            .hand_pose_touching(x, y, default_phi_deg(m), height)
+            .hand_pose_touching(x, y, default_phi_deg(m, self.cell.layout.len()), height)
     }
 
     /// A new session with a capture.
@@ -469,7 +469,10 @@ async fn the_check_sends_no_motion_for_a_target_outside_the_guard_box() {
         .landmarks
         .iter()
         .enumerate()
-        .map(|(m, l)| cell.hand_pose_touching(l.x, l.y, default_phi_deg(m), 0.0).x)
+        .map(|(m, l)| {
+            let phi = default_phi_deg(m, cell.layout.len());
+            cell.hand_pose_touching(l.x, l.y, phi, 0.0).x
+        })
         .fold(f64::NEG_INFINITY, f64::max);
     // The landmark(s) farthest along +X lie outside.
     ws.max[0] = max_x - 5.0;

@@ -140,7 +140,7 @@ async fn record(
     )
     .await;
     assert_eq!(s, 200, "{v}");
-    let phi = default_phi_deg(m);
+    let phi = default_phi_deg(m, cell.layout.len());
     let (x, y) = (l.x + 1.5 - (m % 3) as f64, l.y - 1.0 + (m % 2) as f64);
     robot
         .move_to(

@@ -206,7 +206,7 @@ async fn check_in_process(
             u: l.image.u,
             v: l.image.v,
             depth_mm: l.depth_mm,
-            phi_deg: default_phi_deg(m),
+            phi_deg: default_phi_deg(m, ds.landmarks.len()),
             touched_hand: l.touch.hand,
         })
         .collect();

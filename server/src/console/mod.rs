@@ -687,7 +687,7 @@ impl Console {
             .iter()
             .position(|l| l.id == id)
             .ok_or_else(|| ApiError::bad_request(format!("the layout has no landmark {id}")))?;
-        let phi = default_phi_deg(index);
+        let phi = default_phi_deg(index, layout.len());
         Ok(ActiveLandmark {
             id,
             index,
@@ -1348,7 +1348,7 @@ fn view_of(session: &Session) -> SessionView {
         .iter()
         .enumerate()
         .map(|(index, l)| {
-            let phi = default_phi_deg(index);
+            let phi = default_phi_deg(index, info.layout.len());
             LandmarkRow {
                 id: l.id,
                 x: l.x,

@@ -31,16 +31,6 @@ pub const PRESS_DEPTH_MM: f64 = 1.0;
 /// How long to wait for the tablet to report the touch once the pen is down.
 pub const CONTACT_DEADLINE: Duration = Duration::from_secs(3);
 
-/// The hand yaw φ the paper uses for landmark number `index` of `count`
-/// (recording order): 90° down to −90° in equal steps (90 − 22.5 m for nine),
-/// so that the pen offset is seen from every side.
-pub fn landmark_yaw(index: usize, count: usize) -> f64 {
-    if count <= 1 {
-        return 90.0;
-    }
-    90.0 - 180.0 * index as f64 / (count - 1) as f64
-}
-
 /// What a jog achieved.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Jog {
@@ -238,20 +228,5 @@ impl SimOperator for SimJogger {
                 .map(|_| ())
                 .map_err(|e| e.to_string())
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn yaws_follow_the_paper_for_nine_landmarks() {
-        for m in 0..9 {
-            assert!((landmark_yaw(m, 9) - (90.0 - 22.5 * m as f64)).abs() < 1e-12);
-        }
-        assert_eq!(landmark_yaw(0, 16), 90.0);
-        assert_eq!(landmark_yaw(15, 16), -90.0);
-        assert_eq!(landmark_yaw(0, 1), 90.0);
     }
 }
