@@ -1,132 +1,99 @@
 //! Batch evaluation of the six-DoF stage-1 fitness F¹, several candidate cells
 //! at once: the optimiser's hot path for the paper's 10⁸-evaluation setting.
 //!
-//! Structure of arrays over individuals: [`LANES`] parameter vectors are
-//! transposed into one [`V`] per parameter and every step of
-//! [`Problem::score`]'s arithmetic runs lane-wise, so the compiler emits packed
-//! SIMD (two SSE2 registers per `V` on baseline x86-64, one AVX register where
-//! available) including the 18 square roots per individual. Sines and cosines
-//! come from a branch-free reduction to ±90° and Taylor polynomials of degree
-//! 19/20 (truncation error below 3·10⁻¹⁶ on ±π/2), so a batch value agrees with
-//! the scalar [`Problem::score`] to a few ulps, far inside the acceptance
-//! tolerances (10⁻³); the final scores of a fit are still computed by the scalar
-//! path. Models the batch does not cover (DH, any later kind) return `None`
-//! from [`Batch::new`] and the caller uses the scalar objective.
+//! Structure of arrays over individuals: the parameter vectors of one SIMD
+//! register's worth of individuals (8 with AVX-512, 4 with AVX2) are
+//! transposed into one register per parameter and every step of
+//! [`Problem::score`]'s arithmetic runs lane-wise, including the 18 square
+//! roots per individual. The instruction set is chosen at run time through
+//! pulp's safe dispatch (`unsafe_code` stays forbidden here; the
+//! target-feature calls live in pulp), and results do not depend on it: only
+//! IEEE-exact lane-wise operations are used, never a fused multiply–add, so
+//! [`Batch::eval`] matches the scalar-path [`Batch::eval_portable`] bit for
+//! bit (tested). Sines and cosines come from a branch-free reduction to ±90°
+//! and Taylor polynomials of degree 19/20 (truncation error below 3·10⁻¹⁶ on
+//! ±π/2), so a batch value agrees with the scalar [`Problem::score`] to a few
+//! ulps, far inside the acceptance tolerances (10⁻³); the final scores of a
+//! fit are still computed by the scalar path. Models the batch does not cover
+//! (DH, any later kind) return `None` from [`Batch::new`] and the caller uses
+//! the scalar objective.
 
-use std::ops::{Add, Div, Mul, Neg, Sub};
-
-use wide::f64x4;
+use pulp::{Arch, Simd, WithSimd};
 
 use super::model::{Capture, Model, ModelKind, Problem};
 
-/// Individuals evaluated together.
-pub const LANES: usize = 4;
+/// The most individuals evaluated together (one AVX-512 register of f64).
+pub const MAX_LANES: usize = 8;
 
-/// One value per lane: a thin wrapper over `wide::f64x4` (packed SSE2 pairs
-/// on baseline x86-64, one AVX register where enabled) so every operation below
-/// is guaranteed SIMD. No fused multiply–add: results must not depend on the CPU.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct V(pub f64x4);
+/// One SIMD register of f64 lanes for the instruction set `S` (pulp: 8 lanes
+/// with AVX-512, 4 with AVX2, 1 on the baseline), with the arithmetic
+/// operators. Only IEEE-exact lane-wise operations (+, −, ×, ÷, √, |·|): no
+/// fused multiply–add, so every instruction set gives the same bits.
+#[derive(Clone, Copy)]
+struct W<S: Simd>(S, S::f64s);
 
-impl V {
-    /// Every lane `x`.
+impl<S: Simd> W<S> {
     #[inline(always)]
-    pub fn splat(x: f64) -> V {
-        V(f64x4::splat(x))
-    }
-
-    /// From the lanes.
-    #[inline(always)]
-    pub fn new(a: [f64; LANES]) -> V {
-        V(f64x4::new(a))
-    }
-
-    /// The lanes.
-    #[inline(always)]
-    pub fn lanes(self) -> [f64; LANES] {
-        self.0.to_array()
+    fn splat(s: S, x: f64) -> W<S> {
+        W(s, s.splat_f64s(x))
     }
 
     #[inline(always)]
-    fn sqrt(self) -> V {
-        V(self.0.sqrt())
+    fn sqrt(self) -> W<S> {
+        W(self.0, self.0.sqrt_f64s(self.1))
     }
 
     #[inline(always)]
-    fn abs(self) -> V {
-        V(self.0.abs())
+    fn abs(self) -> W<S> {
+        W(self.0, self.0.abs_f64s(self.1))
     }
 
     /// Rounded to the nearest integer (ties to even), for |x| < 2⁵¹: the
-    /// 1.5·2⁵² add/subtract trick, packed (no SSE4.1 `round` needed).
+    /// 1.5·2⁵² add/subtract trick (the same on every instruction set).
     #[inline(always)]
-    fn round(self) -> V {
+    fn round(self) -> W<S> {
         const MAGIC: f64 = 6_755_399_441_055_744.0;
         (self + MAGIC) - MAGIC
     }
-}
 
-impl Add for V {
-    type Output = V;
+    /// The first `S::F64_LANES` values of `a`.
     #[inline(always)]
-    fn add(self, o: V) -> V {
-        V(self.0 + o.0)
+    fn load(s: S, a: &[f64; MAX_LANES]) -> W<S> {
+        W(s, S::as_simd_f64s(a).0[0])
+    }
+
+    /// The lanes, into the first `S::F64_LANES` values of `a`.
+    #[inline(always)]
+    fn store(self, a: &mut [f64; MAX_LANES]) {
+        S::as_mut_simd_f64s(a).0[0] = self.1;
     }
 }
 
-impl Add<f64> for V {
-    type Output = V;
-    #[inline(always)]
-    fn add(self, o: f64) -> V {
-        V(self.0 + f64x4::splat(o))
-    }
+macro_rules! ops {
+    ($($tr:ident $f:ident $op:ident),*) => {$(
+        impl<S: Simd> std::ops::$tr for W<S> {
+            type Output = W<S>;
+            #[inline(always)]
+            fn $f(self, o: W<S>) -> W<S> {
+                W(self.0, self.0.$op(self.1, o.1))
+            }
+        }
+        impl<S: Simd> std::ops::$tr<f64> for W<S> {
+            type Output = W<S>;
+            #[inline(always)]
+            fn $f(self, o: f64) -> W<S> {
+                W(self.0, self.0.$op(self.1, self.0.splat_f64s(o)))
+            }
+        }
+    )*};
 }
+ops!(Add add add_f64s, Sub sub sub_f64s, Mul mul mul_f64s, Div div div_f64s);
 
-impl Sub for V {
-    type Output = V;
+impl<S: Simd> std::ops::Neg for W<S> {
+    type Output = W<S>;
     #[inline(always)]
-    fn sub(self, o: V) -> V {
-        V(self.0 - o.0)
-    }
-}
-
-impl Sub<f64> for V {
-    type Output = V;
-    #[inline(always)]
-    fn sub(self, o: f64) -> V {
-        V(self.0 - f64x4::splat(o))
-    }
-}
-
-impl Mul for V {
-    type Output = V;
-    #[inline(always)]
-    fn mul(self, o: V) -> V {
-        V(self.0 * o.0)
-    }
-}
-
-impl Mul<f64> for V {
-    type Output = V;
-    #[inline(always)]
-    fn mul(self, o: f64) -> V {
-        V(self.0 * f64x4::splat(o))
-    }
-}
-
-impl Div<f64> for V {
-    type Output = V;
-    #[inline(always)]
-    fn div(self, o: f64) -> V {
-        V(self.0 / f64x4::splat(o))
-    }
-}
-
-impl Neg for V {
-    type Output = V;
-    #[inline(always)]
-    fn neg(self) -> V {
-        V(-self.0)
+    fn neg(self) -> W<S> {
+        W(self.0, self.0.neg_f64s(self.1))
     }
 }
 
@@ -134,11 +101,12 @@ impl Neg for V {
 /// y ∈ [−90°, 90°] with deg = y + 180·k, then sin/cos of y by Taylor
 /// polynomials, negated for odd k. Accurate to a few ulps for |deg| < 10⁹.
 #[inline(always)]
-pub fn sincos_deg_v(deg: V) -> (V, V) {
+fn sincos_deg_w<S: Simd>(deg: W<S>) -> (W<S>, W<S>) {
+    let s0 = deg.0;
     let k = (deg * (1.0 / 180.0)).round();
     let y = (deg - k * 180.0) * (std::f64::consts::PI / 180.0);
     // (−1)^k: k − 2·round(k/2) is ±1 for odd k and 0 for even k.
-    let sign = V::splat(1.0) - (k - (k * 0.5).round() * 2.0).abs() * 2.0;
+    let sign = W::splat(s0, 1.0) - (k - (k * 0.5).round() * 2.0).abs() * 2.0;
     let y2 = y * y;
     // Horner forms; coefficients (−1)^i / (2i+1)! and (−1)^i / (2i)!.
     const S: [f64; 10] = [
@@ -166,37 +134,87 @@ pub fn sincos_deg_v(deg: V) -> (V, V) {
         -1.0 / 6_402_373_705_728_000.0,
         1.0 / 2_432_902_008_176_640_000.0,
     ];
-    let mut s = V::splat(S[9]);
+    let mut s = W::splat(s0, S[9]);
     for &c in S[..9].iter().rev() {
         s = s * y2 + c;
     }
-    let mut c = V::splat(C[10]);
+    let mut c = W::splat(s0, C[10]);
     for &k in C[..10].iter().rev() {
         c = c * y2 + k;
     }
     (s * y * sign, c * sign)
 }
 
-/// One landmark's constants, as in [`super::model::Observation`], stored
-/// already broadcast to every lane (packed operands straight from memory).
+/// (sin, cos) of [`MAX_LANES`] angles in degrees by the batch kernel's
+/// lane-wise method, with the widest SIMD this CPU has.
+pub fn sincos_deg_lanes(deg: [f64; MAX_LANES]) -> ([f64; MAX_LANES], [f64; MAX_LANES]) {
+    struct Op([f64; MAX_LANES]);
+    impl WithSimd for Op {
+        type Output = ([f64; MAX_LANES], [f64; MAX_LANES]);
+        #[inline(always)]
+        fn with_simd<S: Simd>(self, simd: S) -> Self::Output {
+            let (mut so, mut co) = ([0.0; MAX_LANES], [0.0; MAX_LANES]);
+            for (i, chunk) in self.0.chunks_exact(S::F64_LANES).enumerate() {
+                let mut a = [0.0; MAX_LANES];
+                a[..S::F64_LANES].copy_from_slice(chunk);
+                let (s, c) = sincos_deg_w(W::load(simd, &a));
+                let (mut sa, mut ca) = ([0.0; MAX_LANES], [0.0; MAX_LANES]);
+                s.store(&mut sa);
+                c.store(&mut ca);
+                let at = i * S::F64_LANES..(i + 1) * S::F64_LANES;
+                so[at.clone()].copy_from_slice(&sa[..S::F64_LANES]);
+                co[at].copy_from_slice(&ca[..S::F64_LANES]);
+            }
+            (so, co)
+        }
+    }
+    Arch::new().dispatch(Op(deg))
+}
+
+/// One landmark's constants, as in [`super::model::Observation`] (scalars:
+/// broadcast into the lanes where used, a free memory operand on AVX-512).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Landmark {
-    t: [V; 3],
-    page: [V; 2],
-    delta: [V; 2],
-    hand: [V; 2],
-    rot: [[V; 2]; 2],
+    t: [f64; 3],
+    page: [f64; 2],
+    delta: [f64; 2],
+    hand: [f64; 2],
+    rot: [[f64; 2]; 2],
 }
 
 /// A problem prepared for batch evaluation of F¹.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Batch {
     capture: Capture,
     landmarks: Vec<Landmark>,
+    /// The instruction set found at construction (pulp's runtime detection).
+    arch: Arch,
+}
+
+impl PartialEq for Batch {
+    fn eq(&self, o: &Batch) -> bool {
+        self.capture == o.capture && self.landmarks == o.landmarks
+    }
 }
 
 /// Number of six-DoF parameters.
 const DIM: usize = 12;
+
+/// [`Batch::eval`] as a pulp operation, compiled again inside each
+/// target-feature context.
+struct Eval<'a> {
+    batch: &'a Batch,
+    xs: &'a [f64],
+    out: &'a mut [f64],
+}
+
+impl WithSimd for Eval<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        self.batch.eval_simd(simd, self.xs, self.out);
+    }
+}
 
 impl Batch {
     /// The batch form of `problem` for `model`, or `None` when the batch path
@@ -210,17 +228,15 @@ impl Batch {
             landmarks: problem
                 .observations
                 .iter()
-                .map(|o| {
-                    let r = o.hand_rotation;
-                    Landmark {
-                        t: o.camera_point.map(V::splat),
-                        page: o.page_mm.map(V::splat),
-                        delta: o.delta_mm.map(V::splat),
-                        hand: o.hand_xy.map(V::splat),
-                        rot: [r[0].map(V::splat), r[1].map(V::splat)],
-                    }
+                .map(|o| Landmark {
+                    t: o.camera_point,
+                    page: o.page_mm,
+                    delta: o.delta_mm,
+                    hand: o.hand_xy,
+                    rot: o.hand_rotation,
                 })
                 .collect(),
+            arch: Arch::new(),
         })
     }
 
@@ -230,51 +246,75 @@ impl Batch {
     }
 
     /// F¹ of every individual in `xs` (row-major, `dim()` values each) into
-    /// `out` (one value each; `out.len()` individuals are read).
+    /// `out` (one value each; `out.len()` individuals are read), with the
+    /// widest SIMD this CPU has (AVX-512, AVX2 or none, chosen at run time by
+    /// pulp). Bit-identical to [`Batch::eval_portable`].
     pub fn eval(&self, xs: &[f64], out: &mut [f64]) {
+        self.arch.dispatch(Eval {
+            batch: self,
+            xs,
+            out,
+        });
+    }
+
+    /// As [`Batch::eval`] without SIMD (pulp's scalar path, one individual at
+    /// a time, baseline instructions only): the reference the dispatched
+    /// kernel must match bit for bit.
+    pub fn eval_portable(&self, xs: &[f64], out: &mut [f64]) {
+        self.eval_simd(pulp::Scalar, xs, out);
+    }
+
+    #[inline(always)]
+    fn eval_simd<S: Simd>(&self, simd: S, xs: &[f64], out: &mut [f64]) {
         assert!(
             xs.len() >= out.len() * DIM,
             "batch: {} values for {} individuals",
             xs.len(),
             out.len()
         );
-        let mut groups = out.chunks_exact_mut(LANES);
+        let lanes = S::F64_LANES;
+        let mut groups = out.chunks_exact_mut(lanes);
         let mut base = 0;
         for o in &mut groups {
-            let p = gather(|l, j| xs[(base + l) * DIM + j]);
-            o.copy_from_slice(&self.lanes(&p).lanes());
-            base += LANES;
+            let rows = &xs[base * DIM..(base + lanes) * DIM];
+            let p = gather(simd, |l, j| rows[l * DIM + j]);
+            let mut v = [0.0; MAX_LANES];
+            self.lanes(simd, &p).store(&mut v);
+            o.copy_from_slice(&v[..lanes]);
+            base += lanes;
         }
         let rest = groups.into_remainder();
         if !rest.is_empty() {
             // Pad the last group with copies of its last individual.
             let last = rest.len() - 1;
-            let p = gather(|l, j| xs[(base + l.min(last)) * DIM + j]);
-            let v = self.lanes(&p);
-            rest.copy_from_slice(&v.lanes()[..rest.len()]);
+            let p = gather(simd, |l, j| xs[(base + l.min(last)) * DIM + j]);
+            let mut v = [0.0; MAX_LANES];
+            self.lanes(simd, &p).store(&mut v);
+            rest.copy_from_slice(&v[..rest.len()]);
         }
     }
 
-    /// F¹ of [`LANES`] individuals given parameter-major.
+    /// F¹ of `S::F64_LANES` individuals given parameter-major.
     #[inline(always)]
-    fn lanes(&self, p: &[V; DIM]) -> V {
+    fn lanes<S: Simd>(&self, simd: S, p: &[W<S>; DIM]) -> W<S> {
+        let sp = |x: f64| W::splat(simd, x);
         let [xc, yc, ac, bc, gc, xp, yp, at, bt, gt, xt, yt] = *p;
         // Camera rotation Rz(gc)·Ry(bc + 180)·Rx(ac + 180), tablet rotation
         // Rz(gt)·Ry(bt)·Rx(at + 180): the + 180 negates sine and cosine.
-        let (sz, cz) = sincos_deg_v(gc);
-        let (sy, cy) = sincos_deg_v(bc);
-        let (sx, cx) = sincos_deg_v(ac);
+        let (sz, cz) = sincos_deg_w(gc);
+        let (sy, cy) = sincos_deg_w(bc);
+        let (sx, cx) = sincos_deg_w(ac);
         let rc = rzyx((sz, cz), (-sy, -cy), (-sx, -cx));
-        let (sz, cz) = sincos_deg_v(gt);
-        let (sy, cy) = sincos_deg_v(bt);
-        let (sx, cx) = sincos_deg_v(at);
+        let (sz, cz) = sincos_deg_w(gt);
+        let (sy, cy) = sincos_deg_w(bt);
+        let (sx, cx) = sincos_deg_w(at);
         let (sx, cx) = (-sx, -cx);
         let t00 = cz * cy;
         let t01 = cz * sy * sx - sz * cx;
         let t10 = sz * cy;
         let t11 = sz * sy * sx + cz * cx;
         let h = &self.capture.rotation;
-        let mut cam = [[V::splat(0.0); 3]; 2];
+        let mut cam = [[sp(0.0); 3]; 2];
         for (i, row) in cam.iter_mut().enumerate() {
             for (j, v) in row.iter_mut().enumerate() {
                 *v = rc[0][j] * h[i][0] + rc[1][j] * h[i][1] + rc[2][j] * h[i][2];
@@ -282,17 +322,24 @@ impl Batch {
         }
         let co0 = xc * h[0][0] + yc * h[0][1] + self.capture.xy[0];
         let co1 = xc * h[1][0] + yc * h[1][1] + self.capture.xy[1];
-        let (mut f1, mut f2) = (V::splat(0.0), V::splat(0.0));
+        let (mut f1, mut f2) = (sp(0.0), sp(0.0));
         for m in &self.landmarks {
-            let t = m.t;
+            let t = [sp(m.t[0]), sp(m.t[1]), sp(m.t[2])];
+            let page = [sp(m.page[0]), sp(m.page[1])];
+            let delta = [sp(m.delta[0]), sp(m.delta[1])];
+            let hand = [sp(m.hand[0]), sp(m.hand[1])];
+            let rot = [
+                [sp(m.rot[0][0]), sp(m.rot[0][1])],
+                [sp(m.rot[1][0]), sp(m.rot[1][1])],
+            ];
             let bi0 = cam[0][0] * t[0] + cam[0][1] * t[1] + cam[0][2] * t[2] + co0;
             let bi1 = cam[1][0] * t[0] + cam[1][1] * t[1] + cam[1][2] * t[2] + co1;
-            let bt0 = t00 * m.page[0] + t01 * m.page[1] + xt;
-            let bt1 = t10 * m.page[0] + t11 * m.page[1] + yt;
-            let r0 = m.hand[0] - (t00 * m.delta[0] + t01 * m.delta[1]);
-            let r1 = m.hand[1] - (t10 * m.delta[0] + t11 * m.delta[1]);
-            let pen0 = xp * m.rot[0][0] + yp * m.rot[0][1];
-            let pen1 = xp * m.rot[1][0] + yp * m.rot[1][1];
+            let bt0 = t00 * page[0] + t01 * page[1] + xt;
+            let bt1 = t10 * page[0] + t11 * page[1] + yt;
+            let r0 = hand[0] - (t00 * delta[0] + t01 * delta[1]);
+            let r1 = hand[1] - (t10 * delta[0] + t11 * delta[1]);
+            let pen0 = xp * rot[0][0] + yp * rot[0][1];
+            let pen1 = xp * rot[1][0] + yp * rot[1][1];
             let (d0, d1) = (bi0 - bt0, bi1 - bt1);
             f1 = f1 + (d0 * d0 + d1 * d1).sqrt();
             let (e0, e1) = (bi0 - pen0 - r0, bi1 - pen1 - r1);
@@ -303,14 +350,28 @@ impl Batch {
     }
 }
 
+/// Parameter-major registers of `S::F64_LANES` individuals (`at(l, j)`:
+/// parameter j of individual l).
 #[inline(always)]
-fn gather(at: impl Fn(usize, usize) -> f64) -> [V; DIM] {
-    std::array::from_fn(|j| V::new(std::array::from_fn(|l| at(l, j))))
+fn gather<S: Simd>(simd: S, at: impl Fn(usize, usize) -> f64) -> [W<S>; DIM] {
+    let mut p = [W::splat(simd, 0.0); DIM];
+    for (j, v) in p.iter_mut().enumerate() {
+        let mut a = [0.0; MAX_LANES];
+        for (l, x) in a.iter_mut().enumerate().take(S::F64_LANES) {
+            *x = at(l, j);
+        }
+        *v = W::load(simd, &a);
+    }
+    p
 }
 
 /// R = Rz·Ry·Rx from lane-wise (sin, cos) pairs.
 #[inline(always)]
-fn rzyx((sz, cz): (V, V), (sy, cy): (V, V), (sx, cx): (V, V)) -> [[V; 3]; 3] {
+fn rzyx<S: Simd>(
+    (sz, cz): (W<S>, W<S>),
+    (sy, cy): (W<S>, W<S>),
+    (sx, cx): (W<S>, W<S>),
+) -> [[W<S>; 3]; 3] {
     [
         [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
         [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
@@ -331,10 +392,18 @@ mod tests {
         let mut worst: f64 = 0.0;
         let mut x = -725.0;
         while x <= 725.0 {
-            let a = [x, x + 0.003, -x, x * 0.5];
-            let (s, c) = sincos_deg_v(V::new(a));
-            let (s, c) = (s.lanes(), c.lanes());
-            for l in 0..LANES {
+            let a = [
+                x,
+                x + 0.003,
+                -x,
+                x * 0.5,
+                x * 0.25,
+                x + 0.5,
+                -x - 0.7,
+                x * 0.9,
+            ];
+            let (s, c) = sincos_deg_lanes(a);
+            for l in 0..MAX_LANES {
                 let (rs, rc) = a[l].to_radians().sin_cos();
                 worst = worst.max((s[l] - rs).abs()).max((c[l] - rc).abs());
             }
@@ -371,6 +440,31 @@ mod tests {
                 (v - want).abs() <= 1e-12 * want.max(1.0),
                 "individual {i}: batch {v} scalar {want}"
             );
+        }
+    }
+
+    #[test]
+    fn dispatched_kernel_matches_the_baseline_bit_for_bit() {
+        // The dispatched kernel runs AVX-512 or AVX2 code on CPUs that have it;
+        // without FMA contraction it must give exactly the baseline's bits.
+        let ds = Dataset::from_json(include_str!("../../../fixtures/sato2023.json")).unwrap();
+        let batch = Batch::new(&ds.problem(), &Model::HTM).expect("six-DoF is covered");
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 64 * 8 + 5; // full groups and a remainder
+        let xs: Vec<f64> = (0..n * 12)
+            .map(|k| {
+                let b = PAPER_HTM[k % 12];
+                let u = rng.next_u32() as f64 / u32::MAX as f64;
+                // Some individuals far outside the box (angles to ±3000°).
+                let wide = if (k / 12) % 7 == 3 { 100.0 } else { 1.0 };
+                (b[0] + (b[1] - b[0]) * u) * wide
+            })
+            .collect();
+        let (mut fast, mut base) = (vec![0.0; n], vec![0.0; n]);
+        batch.eval(&xs, &mut fast);
+        batch.eval_portable(&xs, &mut base);
+        for (i, (a, b)) in fast.iter().zip(&base).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "individual {i}: {a} vs {b}");
         }
     }
 

@@ -36,16 +36,19 @@
 
 use std::ops::ControlFlow;
 
+use pulp::{Arch, Simd, WithSimd};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use wide::f64x4;
 
 use super::polish::nelder_mead;
 
 /// Trials per random-number chunk (and per parallel task).
 pub const CHUNK: usize = 64;
+
+/// The widest SIMD register in f64 lanes (AVX-512).
+const MAX_LANES: usize = 8;
 
 /// Random words per trial that fit the per-chunk stack buffer (4 index draws
 /// plus one word per two dimensions: up to 24 dimensions).
@@ -169,21 +172,243 @@ fn below(word: u32, n: usize) -> usize {
 }
 
 /// An index in 0..n skipping the sorted `excluded` (k < n − excluded.len()).
+/// An index in 0..n skipping the sorted `excluded` (k < n − excluded.len()),
+/// without branches (the comparisons are random: a branch would mispredict).
 #[inline(always)]
 fn skip(mut k: usize, excluded: &[usize]) -> usize {
     for &e in excluded {
-        if k >= e {
-            k += 1;
-        }
+        k += (k >= e) as usize;
     }
     k
 }
 
+/// The three indices sorted, by a min/max network (no branches).
 #[inline(always)]
 fn sort3(a: usize, b: usize, c: usize) -> [usize; 3] {
-    let mut v = [a, b, c];
-    v.sort_unstable();
-    v
+    let (lo, hi) = (a.min(b), a.max(b));
+    let (mid, top) = (hi.min(c), hi.max(c));
+    [lo.min(mid), lo.max(mid), top]
+}
+
+/// What every chunk of one generation reads.
+struct Generation<'a> {
+    key: &'a ChaCha8Rng,
+    generation: u64,
+    pop: &'a [f64],
+    vals: &'a [f64],
+    /// The lower and the upper bounds, each contiguous (packed loads).
+    lo: &'a [f64],
+    hi: &'a [f64],
+    f: f64,
+    cr16: u32,
+    words_per_trial: usize,
+}
+
+/// The best (lowest, first on ties, by `total_cmp`) and the worst value of a
+/// part of the new population: each chunk reports its own, so finding the
+/// generation's best needs no serial pass over the population.
+#[derive(Debug, Clone, Copy)]
+struct Extremes {
+    best: f64,
+    at: usize,
+    worst: f64,
+}
+
+impl Extremes {
+    const NONE: Extremes = Extremes {
+        best: f64::INFINITY,
+        at: usize::MAX,
+        worst: f64::NEG_INFINITY,
+    };
+
+    #[inline(always)]
+    fn see(&mut self, v: f64, i: usize) {
+        if v.total_cmp(&self.best).is_lt() || self.at == usize::MAX {
+            self.best = v;
+            self.at = i;
+        }
+        self.worst = self.worst.max(v);
+    }
+
+    /// Associative and commutative (ties go to the lower index), so the
+    /// result does not depend on how rayon groups the chunks.
+    fn merge(self, o: Extremes) -> Extremes {
+        let take = o.at != usize::MAX
+            && (self.at == usize::MAX
+                || o.best
+                    .total_cmp(&self.best)
+                    .then(o.at.cmp(&self.at))
+                    .is_lt());
+        Extremes {
+            best: if take { o.best } else { self.best },
+            at: if take { o.at } else { self.at },
+            worst: self.worst.max(o.worst),
+        }
+    }
+}
+
+/// One chunk as a pulp operation: compiled again inside each target-feature
+/// context (AVX-512, AVX2, baseline), chosen at run time. The arithmetic is
+/// lane-wise and IEEE-exact (no fused multiply–add), so every instruction set
+/// gives the same bits.
+struct Chunk<'a, F> {
+    g: &'a Generation<'a>,
+    c: usize,
+    trials: &'a mut [f64],
+    vals: &'a mut [f64],
+    f: &'a F,
+}
+
+impl<F: Fn(&[f64], &mut [f64])> WithSimd for Chunk<'_, F> {
+    type Output = Extremes;
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) -> Extremes {
+        // The models' dimension as a constant: the per-component loops are
+        // unrolled into whole registers. Same operations, same bits.
+        if self.g.lo.len() == 12 {
+            make_chunk::<12, S, F>(simd, self.g, self.c, self.trials, self.vals, self.f)
+        } else {
+            make_chunk::<0, S, F>(simd, self.g, self.c, self.trials, self.vals, self.f)
+        }
+    }
+}
+
+/// Builds, evaluates and selects chunk `c` of a generation (`D`: the
+/// dimension when known at compile time, 0 otherwise); returns its extremes.
+#[inline(always)]
+fn make_chunk<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
+    simd: S,
+    g: &Generation<'_>,
+    c: usize,
+    tchunk: &mut [f64],
+    vchunk: &mut [f64],
+    f: &F,
+) -> Extremes {
+    let d = if D > 0 { D } else { g.lo.len() };
+    let (lo, hi) = (&g.lo[..d], &g.hi[..d]);
+    let pop = g.pop;
+    let n = g.vals.len();
+    let words_per_trial = g.words_per_trial;
+    let mut rng = g.key.clone();
+    rng.set_stream(g.generation);
+    rng.set_word_pos((c * CHUNK * words_per_trial) as u128);
+    // The chunk's words in one call (the same stream, in the same order, as
+    // word-by-word draws; far cheaper per word).
+    let mut bytes = [0u8; 4 * CHUNK * WORDS_ON_STACK];
+    let mut heap = Vec::new();
+    let need = 4 * vchunk.len() * words_per_trial;
+    let bytes = if need <= bytes.len() {
+        &mut bytes[..need]
+    } else {
+        heap.resize(need, 0);
+        &mut heap[..]
+    };
+    rng.fill_bytes(bytes);
+    let word = |w: usize| {
+        let b = &bytes[4 * w..4 * w + 4];
+        u32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    };
+    // Pass 1: every trial's donors, touching both cache lines of each donor
+    // row so that the chunk's (independent, random) memory reads overlap
+    // instead of stalling one trial at a time (the population of the paper's
+    // setting is larger than a core's L2).
+    let mut donors = [[0usize; 4]; CHUNK];
+    for (k, dn) in donors.iter_mut().enumerate().take(vchunk.len()) {
+        let i = c * CHUNK + k;
+        let w = k * words_per_trial;
+        let r1 = skip(below(word(w), n - 1), &[i]);
+        let r2 = skip(below(word(w + 1), n - 2), &[i.min(r1), i.max(r1)]);
+        let r3 = skip(below(word(w + 2), n - 3), &sort3(i, r1, r2));
+        let jrand = below(word(w + 3), d);
+        *dn = [r1, r2, r3, jrand];
+    }
+    // The touches in a loop of their own: a few instructions per trial, so
+    // the out-of-order window holds many more outstanding reads than when
+    // they sit between the index computations.
+    // Integer xors: no long floating-point dependency chain through the
+    // touches (the loads are what matters, not their sum).
+    let mut touch = [0u64; 4];
+    for (k, dn) in donors[..vchunk.len()].iter().enumerate() {
+        for &r in &dn[..3] {
+            touch[k % 4] ^= pop[r * d].to_bits() ^ pop[r * d + d - 1].to_bits();
+        }
+    }
+    std::hint::black_box(touch);
+    // Pass 2: mutation and crossover, one SIMD register of components at a
+    // time (the last one partial), branch-free: the bound rule and the
+    // crossover choice are selects.
+    let lanes = S::F64_LANES;
+    let load = |x: &[f64]| {
+        if x.len() == lanes {
+            S::as_simd_f64s(x).0[0]
+        } else {
+            simd.partial_load_f64s(x)
+        }
+    };
+    let (fv, half, cr) = (
+        simd.splat_f64s(g.f),
+        simd.splat_f64s(0.5),
+        simd.splat_i64s(i64::from(g.cr16)),
+    );
+    for (k, trial) in tchunk.chunks_exact_mut(d).enumerate() {
+        let i = c * CHUNK + k;
+        let [r1, r2, r3, jrand] = donors[k];
+        let row = |r: usize| &pop[r * d..r * d + d];
+        let (x1, x2, x3, target) = (row(r1), row(r2), row(r3), row(i));
+        // Trial k's crossover draws: 16-bit, little-endian after its four
+        // index words.
+        let draws = &bytes[4 * (k * words_per_trial + 4)..][..2 * d];
+        let mut j0 = 0;
+        while j0 < d {
+            let at = j0..(j0 + lanes).min(d);
+            let t = load(&target[at.clone()]);
+            let (l, h) = (load(&lo[at.clone()]), load(&hi[at.clone()]));
+            let diff = simd.sub_f64s(load(&x2[at.clone()]), load(&x3[at.clone()]));
+            let mut v = simd.add_f64s(load(&x1[at.clone()]), simd.mul_f64s(fv, diff));
+            let below_lo = simd.less_than_f64s(v, l);
+            v = simd.select_f64s(below_lo, simd.mul_f64s(half, simd.add_f64s(l, t)), v);
+            let above_hi = simd.greater_than_f64s(v, h);
+            v = simd.select_f64s(above_hi, simd.mul_f64s(half, simd.add_f64s(h, t)), v);
+            // The draws as signed lanes, −1 at jrand: one compare gives
+            // "draw < CR or j = jrand" (also for CR = 0).
+            let mut u = [0i64; MAX_LANES];
+            for (x, j) in u.iter_mut().zip(at.clone()) {
+                let draw = i64::from(u16::from_le_bytes([draws[2 * j], draws[2 * j + 1]]));
+                *x = if j == jrand { -1 } else { draw };
+            }
+            let take = simd.less_than_i64s(S::as_simd_i64s(&u).0[0], cr);
+            let out = simd.select_f64s(take, v, t);
+            let dst = &mut trial[at];
+            if dst.len() == lanes {
+                S::as_mut_simd_f64s(dst).0[0] = out;
+            } else {
+                simd.partial_store_f64s(dst, out);
+            }
+            j0 += lanes;
+        }
+    }
+    f(tchunk, vchunk);
+    // Selection, in the same task: the trial buffer becomes the next
+    // population (a losing trial's slot takes its target, by selects), so no
+    // serial pass over the population follows.
+    let mut ext = Extremes::NONE;
+    for (k, (trial, tv)) in tchunk
+        .chunks_exact_mut(d)
+        .zip(vchunk.iter_mut())
+        .enumerate()
+    {
+        let i = c * CHUNK + k;
+        let target = &pop[i * d..i * d + d];
+        let old = g.vals[i];
+        // The trial wins when no worse (a NaN trial loses).
+        let wins = *tv <= old;
+        for (x, &t) in trial.iter_mut().zip(target) {
+            *x = if wins { *x } else { t };
+        }
+        *tv = if wins { *tv } else { old };
+        ext.see(*tv, i);
+    }
+    ext
 }
 
 /// Minimises `f` over the box `bounds` with DE/rand/1/bin. Parallel evaluation
@@ -300,18 +525,10 @@ where
     let mut evaluations = n as u64;
 
     let cr16 = (s.cr * 65536.0).round() as u32;
-    // Packed constants for the four-at-a-time crossover.
-    let (fv, half) = (f64x4::splat(s.f), f64x4::splat(0.5));
-    let wide_bounds: Vec<[f64x4; 2]> = bounds
-        .chunks_exact(4)
-        .map(|b| {
-            [
-                f64x4::new([b[0][0], b[1][0], b[2][0], b[3][0]]),
-                f64x4::new([b[0][1], b[1][1], b[2][1], b[3][1]]),
-            ]
-        })
-        .collect();
     let words_per_trial = 4 + d.div_ceil(2);
+    let arch = Arch::new();
+    let lo: Vec<f64> = bounds.iter().map(|b| b[0]).collect();
+    let hi: Vec<f64> = bounds.iter().map(|b| b[1]).collect();
     let mut trials = vec![0.0; n * d];
     let mut tvals = vec![0.0; n];
     let best_of = |vals: &[f64]| {
@@ -328,126 +545,44 @@ where
 
     while generation < s.generations {
         generation += 1;
-        let make_chunk = |c: usize, tchunk: &mut [f64], vchunk: &mut [f64]| {
-            let mut rng = key.clone();
-            rng.set_stream(generation as u64);
-            rng.set_word_pos((c * CHUNK * words_per_trial) as u128);
-            // The chunk's words in one call (the same stream, in the same
-            // order, as word-by-word draws; far cheaper per word).
-            let mut bytes = [0u8; 4 * CHUNK * WORDS_ON_STACK];
-            let mut heap = Vec::new();
-            let need = 4 * vchunk.len() * words_per_trial;
-            let bytes = if need <= bytes.len() {
-                &mut bytes[..need]
-            } else {
-                heap.resize(need, 0);
-                &mut heap[..]
-            };
-            rng.fill_bytes(bytes);
-            let word = |w: usize| {
-                let b = &bytes[4 * w..4 * w + 4];
-                u32::from_le_bytes([b[0], b[1], b[2], b[3]])
-            };
-            // Pass 1: every trial's donors, touching both cache lines of each
-            // donor row so that the chunk's (independent, random) memory reads
-            // overlap instead of stalling one trial at a time (the population
-            // of the paper's setting is larger than a core's L2).
-            let mut donors = [[0usize; 4]; CHUNK];
-            let mut touch = 0.0;
-            for (k, dn) in donors.iter_mut().enumerate().take(vchunk.len()) {
-                let i = c * CHUNK + k;
-                let w = k * words_per_trial;
-                let r1 = skip(below(word(w), n - 1), &[i]);
-                let ex = if i < r1 { [i, r1] } else { [r1, i] };
-                let r2 = skip(below(word(w + 1), n - 2), &ex);
-                let r3 = skip(below(word(w + 2), n - 3), &sort3(i, r1, r2));
-                let jrand = below(word(w + 3), d);
-                *dn = [r1, r2, r3, jrand];
-            }
-            // The touches in a loop of their own: a few instructions per
-            // trial, so the out-of-order window holds many more outstanding
-            // reads than when they sit between the index computations.
-            for dn in &donors[..vchunk.len()] {
-                for &r in &dn[..3] {
-                    touch += pop[r * d] + pop[r * d + d - 1];
-                }
-            }
-            std::hint::black_box(touch);
-            // Pass 2: mutation and crossover.
-            for (k, trial) in tchunk.chunks_mut(d).enumerate() {
-                let i = c * CHUNK + k;
-                let [r1, r2, r3, jrand] = donors[k];
-                let (x1, x2, x3) = (
-                    &pop[r1 * d..(r1 + 1) * d],
-                    &pop[r2 * d..(r2 + 1) * d],
-                    &pop[r3 * d..(r3 + 1) * d],
-                );
-                let target = &pop[i * d..(i + 1) * d];
-                let cross = k * words_per_trial + 4;
-                let u16_of = |j: usize| (word(cross + j / 2) >> (16 * (j % 2))) & 0xffff;
-                // Four components at a time (the same operations as the scalar
-                // loop below, so the same bits), then the rest one by one.
-                for (g, [lo, hi]) in wide_bounds.iter().enumerate() {
-                    let j0 = 4 * g;
-                    let ld = |x: &[f64]| f64x4::new([x[j0], x[j0 + 1], x[j0 + 2], x[j0 + 3]]);
-                    let t = ld(target);
-                    let mut v = ld(x1) + fv * (ld(x2) - ld(x3));
-                    v = v.simd_lt(*lo).select(half * (*lo + t), v);
-                    v = v.simd_gt(*hi).select(half * (*hi + t), v);
-                    // The crossover mask straight from integer compares (all
-                    // ones or all zeros per lane): no int-to-float conversions.
-                    let take = f64x4::new(std::array::from_fn(|l| {
-                        let j = j0 + l;
-                        let on = (u16_of(j) < cr16) | (j == jrand);
-                        f64::from_bits((on as u64).wrapping_neg())
-                    }));
-                    trial[j0..j0 + 4].copy_from_slice(&take.bitselect(v, t).to_array());
-                }
-                for j in 4 * wide_bounds.len()..d {
-                    let u16_ = u16_of(j);
-                    // Branch-free: the mutant component with the bound rule,
-                    // then the crossover choice (both as selects).
-                    let t = target[j];
-                    let [lo, hi] = bounds[j];
-                    let mut v = x1[j] + s.f * (x2[j] - x3[j]);
-                    v = if v < lo { 0.5 * (lo + t) } else { v };
-                    v = if v > hi { 0.5 * (hi + t) } else { v };
-                    trial[j] = if u16_ < cr16 || j == jrand { v } else { t };
-                }
-            }
-            f(tchunk, vchunk);
-            // Selection, in the same parallel task: the trial buffer becomes
-            // the next population (a losing trial's slot takes its target), so
-            // no serial pass over the population follows.
-            for (k, (trial, tv)) in tchunk.chunks_mut(d).zip(vchunk.iter_mut()).enumerate() {
-                let i = c * CHUNK + k;
-                // The trial wins when no worse (a NaN trial loses).
-                let wins = *tv <= vals[i];
-                if !wins {
-                    *tv = vals[i];
-                    trial.copy_from_slice(&pop[i * d..(i + 1) * d]);
-                }
-            }
+        let g = Generation {
+            key: &key,
+            generation: generation as u64,
+            pop: &pop,
+            vals: &vals,
+            lo: &lo,
+            hi: &hi,
+            f: s.f,
+            cr16,
+            words_per_trial,
         };
-        if parallel {
+        let run = |c: usize, trials: &mut [f64], vals: &mut [f64]| {
+            arch.dispatch(Chunk {
+                g: &g,
+                c,
+                trials,
+                vals,
+                f,
+            })
+        };
+        let ext = if parallel {
             trials
                 .par_chunks_mut(CHUNK * d)
                 .zip(tvals.par_chunks_mut(CHUNK))
                 .enumerate()
-                .for_each(|(c, (t, v))| make_chunk(c, t, v));
+                .map(|(c, (t, v))| run(c, t, v))
+                .reduce(|| Extremes::NONE, Extremes::merge)
         } else {
-            for (c, (t, v)) in trials
+            trials
                 .chunks_mut(CHUNK * d)
                 .zip(tvals.chunks_mut(CHUNK))
                 .enumerate()
-            {
-                make_chunk(c, t, v);
-            }
-        }
+                .fold(Extremes::NONE, |e, (c, (t, v))| e.merge(run(c, t, v)))
+        };
         evaluations += n as u64;
         std::mem::swap(&mut pop, &mut trials);
         std::mem::swap(&mut vals, &mut tvals);
-        best = best_of(&vals);
+        best = ext.at;
         if s.polish_every > 0 && generation % s.polish_every == 0 {
             evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, s.polish_evals);
         }
@@ -462,8 +597,7 @@ where
             break;
         }
         if let Some(tol) = s.tol {
-            let worst = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            if worst - vals[best] <= tol {
+            if ext.worst - vals[best] <= tol {
                 stop = StopReason::Converged;
                 break;
             }
