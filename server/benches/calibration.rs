@@ -175,7 +175,12 @@ fn main() {
         return;
     }
 
-    println!("objective: six-DoF stage-1 F1 on sato2023 (9 landmarks)");
+    println!(
+        "objective: six-DoF stage-1 F1 on sato2023 (9 landmarks); batch SIMD: {}",
+        Batch::new(&problem, &Model::HTM)
+            .expect("six-DoF has a batch path")
+            .simd()
+    );
     for (label, batched) in [("scalar", false), ("batch (SIMD over individuals)", true)] {
         println!(
             "  {label}, 1 thread:   {:.3e} evaluations/s",
@@ -244,14 +249,20 @@ fn paper_setting(ds: &Dataset, problem: &Problem, cores: usize, generations: Opt
         .unwrap();
     let t = start.elapsed();
     let cpu = match (cpu0, cpu_seconds()) {
-        (Some(a), Some(b)) => format!("{:.2} s", b - a),
+        (Some(a), Some(b)) => format!(
+            "{:.2} s ({:.0} ns per evaluation)",
+            b - a,
+            (b - a) * 1e9 / out.evaluations as f64
+        ),
         _ => "unknown".into(),
     };
     println!(
-        "paper setting N = 10000, G = {}, stage 1, seed 1, {cores} threads: {:.2} s wall for {} evaluations, F1 = {:.5}; CPU time {cpu} (load average before: {load})",
+        "paper setting N = 10000, G = {}, stage 1, seed 1, {cores} threads, SIMD {}: {:.2} s wall for {} evaluations, F1 = {:.5}; CPU time {cpu} (load average before: {load}, after: {})",
         s.generations,
+        batch.simd(),
         t.as_secs_f64(),
         out.evaluations,
-        out.value
+        out.value,
+        load_average()
     );
 }

@@ -240,6 +240,14 @@ impl Batch {
         })
     }
 
+    /// The instruction set [`Batch::eval`] uses on this CPU, as pulp names
+    /// it: `V4` (AVX-512), `V3` (AVX2 and FMA, though FMA is never used) or
+    /// `Scalar`.
+    pub fn simd(&self) -> String {
+        let name = format!("{:?}", self.arch);
+        name.split('(').next().unwrap_or_default().to_owned()
+    }
+
     /// Number of parameters per individual.
     pub fn dim(&self) -> usize {
         DIM

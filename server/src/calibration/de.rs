@@ -13,14 +13,23 @@
 //!   parallel step would also be deterministic but would make the sequential
 //!   random-number generation the bottleneck of the paper's 10⁸-trial setting.)
 //!   The initial population comes from stream 0.
-//! - **Cheap bookkeeping** (the paper's setting spends as long building trials
-//!   as evaluating them): a chunk draws all its random words with one
-//!   `fill_bytes` (the same words as drawing them one by one), first picks every
-//!   trial's donors and touches their rows so the random reads overlap, then
-//!   builds the trials four components at a time without branches, evaluates
-//!   the chunk in one call (a SIMD batch objective sees whole groups, see
-//!   [`minimize_batch`]) and selects in the same task: the trial buffer becomes
-//!   the next population, so no serial pass over the population is left.
+//! - **Cheap bookkeeping** (in the paper's setting building a trial once cost
+//!   as much as evaluating it): a chunk draws all its random words with one
+//!   `fill_bytes` (the same words as drawing them one by one) into a
+//!   per-thread scratch buffer, picks every trial's donors without branches
+//!   and touches their rows so the random reads overlap, then builds the
+//!   trials one SIMD register of components at a time (selects for the bound
+//!   rule and the crossover mask) and evaluates the chunk in one call (a SIMD
+//!   batch objective sees whole groups, see [`minimize_batch`]). Selection
+//!   happens in the same task and only *stages* the winners; after the
+//!   generation each chunk writes its winners' rows into the population. So
+//!   no second population buffer cycles through the caches, only rows that
+//!   change are written (the other core's cached copies of the rest stay
+//!   valid), and each chunk reports its best and worst value: no serial pass
+//!   over the population is left.
+//! - **SIMD without `unsafe`**: each chunk runs inside pulp's runtime dispatch
+//!   (AVX-512, AVX2 or none); only IEEE-exact lane-wise operations are used (no
+//!   fused multiply–add), so every instruction set gives the same bits.
 //! - **Bound handling**: a mutant component outside its bounds is replaced by
 //!   the midpoint between the bound and the target's component (no extra random
 //!   numbers, never sticks to the bound).
@@ -50,9 +59,12 @@ pub const CHUNK: usize = 64;
 /// The widest SIMD register in f64 lanes (AVX-512).
 const MAX_LANES: usize = 8;
 
-/// Random words per trial that fit the per-chunk stack buffer (4 index draws
-/// plus one word per two dimensions: up to 24 dimensions).
-const WORDS_ON_STACK: usize = 16;
+thread_local! {
+    /// A thread's chunk scratch (trials, random bytes), taken while a chunk
+    /// runs and put back after it.
+    static SCRATCH: std::cell::Cell<(Vec<f64>, Vec<u8>)> =
+        const { std::cell::Cell::new((Vec::new(), Vec::new())) };
+}
 
 /// Populations at least this large are evaluated in parallel (smaller ones are
 /// faster on one thread than the cost of handing work to rayon).
@@ -195,7 +207,8 @@ struct Generation<'a> {
     key: &'a ChaCha8Rng,
     generation: u64,
     pop: &'a [f64],
-    vals: &'a [f64],
+    /// Population size.
+    n: usize,
     /// The lower and the upper bounds, each contiguous (packed loads).
     lo: &'a [f64],
     hi: &'a [f64],
@@ -247,15 +260,27 @@ impl Extremes {
     }
 }
 
+/// A chunk's winning trials of one generation, applied to the population
+/// once every chunk is done (synchronous generations): only the rows that
+/// change are written, so the other core's cached copies of all the others
+/// stay valid, and no second population buffer cycles through the caches.
+#[derive(Debug, Clone, Default)]
+struct Staged {
+    /// Indices within the chunk.
+    idx: Vec<usize>,
+    /// Their rows, one after another.
+    rows: Vec<f64>,
+}
+
 /// One chunk as a pulp operation: compiled again inside each target-feature
-/// context (AVX-512, AVX2, baseline), chosen at run time. The arithmetic is
+/// context (AVX-512, AVX2, none), chosen at run time. The arithmetic is
 /// lane-wise and IEEE-exact (no fused multiply–add), so every instruction set
 /// gives the same bits.
 struct Chunk<'a, F> {
     g: &'a Generation<'a>,
     c: usize,
-    trials: &'a mut [f64],
     vals: &'a mut [f64],
+    staged: &'a mut Staged,
     f: &'a F,
 }
 
@@ -266,9 +291,9 @@ impl<F: Fn(&[f64], &mut [f64])> WithSimd for Chunk<'_, F> {
         // The models' dimension as a constant: the per-component loops are
         // unrolled into whole registers. Same operations, same bits.
         if self.g.lo.len() == 12 {
-            make_chunk::<12, S, F>(simd, self.g, self.c, self.trials, self.vals, self.f)
+            make_chunk::<12, S, F>(simd, self.g, self.c, self.vals, self.staged, self.f)
         } else {
-            make_chunk::<0, S, F>(simd, self.g, self.c, self.trials, self.vals, self.f)
+            make_chunk::<0, S, F>(simd, self.g, self.c, self.vals, self.staged, self.f)
         }
     }
 }
@@ -280,29 +305,38 @@ fn make_chunk<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
     simd: S,
     g: &Generation<'_>,
     c: usize,
-    tchunk: &mut [f64],
     vchunk: &mut [f64],
+    staged: &mut Staged,
     f: &F,
 ) -> Extremes {
     let d = if D > 0 { D } else { g.lo.len() };
     let (lo, hi) = (&g.lo[..d], &g.hi[..d]);
     let pop = g.pop;
-    let n = g.vals.len();
+    let n = g.n;
+    let m = vchunk.len();
+    // The chunk's trials and random bytes in this thread's scratch buffers:
+    // the same memory for every chunk the thread runs, so it stays in L1 and
+    // is not zeroed each time (fresh buffers only if the scratch is in use,
+    // e.g. by an objective that itself runs DE on this thread).
+    let mut scratch = SCRATCH.with(|s| s.take());
+    let (tbuf, bbuf) = &mut scratch;
     let words_per_trial = g.words_per_trial;
+    let need = 4 * m * words_per_trial;
+    if tbuf.len() < m * d {
+        tbuf.resize(m * d, 0.0);
+    }
+    if bbuf.len() < need {
+        bbuf.resize(need, 0);
+    }
+    let tchunk = &mut tbuf[..m * d];
+    let bytes = &mut bbuf[..need];
+    let mut tvals = [0.0; CHUNK];
+    let tv = &mut tvals[..m];
     let mut rng = g.key.clone();
     rng.set_stream(g.generation);
     rng.set_word_pos((c * CHUNK * words_per_trial) as u128);
     // The chunk's words in one call (the same stream, in the same order, as
     // word-by-word draws; far cheaper per word).
-    let mut bytes = [0u8; 4 * CHUNK * WORDS_ON_STACK];
-    let mut heap = Vec::new();
-    let need = 4 * vchunk.len() * words_per_trial;
-    let bytes = if need <= bytes.len() {
-        &mut bytes[..need]
-    } else {
-        heap.resize(need, 0);
-        &mut heap[..]
-    };
     rng.fill_bytes(bytes);
     let word = |w: usize| {
         let b = &bytes[4 * w..4 * w + 4];
@@ -387,27 +421,26 @@ fn make_chunk<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
             j0 += lanes;
         }
     }
-    f(tchunk, vchunk);
-    // Selection, in the same task: the trial buffer becomes the next
-    // population (a losing trial's slot takes its target, by selects), so no
-    // serial pass over the population follows.
+    f(tchunk, tv);
+    // Selection, in the same task: a winning trial (no worse than its target;
+    // a NaN trial loses) is staged, to be written into the population after
+    // the generation.
+    staged.idx.clear();
+    staged.rows.clear();
     let mut ext = Extremes::NONE;
-    for (k, (trial, tv)) in tchunk
-        .chunks_exact_mut(d)
-        .zip(vchunk.iter_mut())
+    for (k, (trial, (&t, v))) in tchunk
+        .chunks_exact(d)
+        .zip(tv.iter().zip(vchunk.iter_mut()))
         .enumerate()
     {
-        let i = c * CHUNK + k;
-        let target = &pop[i * d..i * d + d];
-        let old = g.vals[i];
-        // The trial wins when no worse (a NaN trial loses).
-        let wins = *tv <= old;
-        for (x, &t) in trial.iter_mut().zip(target) {
-            *x = if wins { *x } else { t };
+        if t <= *v {
+            *v = t;
+            staged.idx.push(k);
+            staged.rows.extend_from_slice(trial);
         }
-        *tv = if wins { *tv } else { old };
-        ext.see(*tv, i);
+        ext.see(*v, c * CHUNK + k);
     }
+    SCRATCH.with(|s| s.set(scratch));
     ext
 }
 
@@ -529,8 +562,7 @@ where
     let arch = Arch::new();
     let lo: Vec<f64> = bounds.iter().map(|b| b[0]).collect();
     let hi: Vec<f64> = bounds.iter().map(|b| b[1]).collect();
-    let mut trials = vec![0.0; n * d];
-    let mut tvals = vec![0.0; n];
+    let mut staged = vec![Staged::default(); n.div_ceil(CHUNK)];
     let best_of = |vals: &[f64]| {
         (0..vals.len())
             .min_by(|&a, &b| vals[a].total_cmp(&vals[b]))
@@ -549,39 +581,48 @@ where
             key: &key,
             generation: generation as u64,
             pop: &pop,
-            vals: &vals,
+            n,
             lo: &lo,
             hi: &hi,
             f: s.f,
             cr16,
             words_per_trial,
         };
-        let run = |c: usize, trials: &mut [f64], vals: &mut [f64]| {
+        let run = |c: usize, vals: &mut [f64], staged: &mut Staged| {
             arch.dispatch(Chunk {
                 g: &g,
                 c,
-                trials,
                 vals,
+                staged,
                 f,
             })
         };
         let ext = if parallel {
-            trials
-                .par_chunks_mut(CHUNK * d)
-                .zip(tvals.par_chunks_mut(CHUNK))
+            vals.par_chunks_mut(CHUNK)
+                .zip(staged.par_iter_mut())
                 .enumerate()
-                .map(|(c, (t, v))| run(c, t, v))
+                .map(|(c, (v, st))| run(c, v, st))
                 .reduce(|| Extremes::NONE, Extremes::merge)
         } else {
-            trials
-                .chunks_mut(CHUNK * d)
-                .zip(tvals.chunks_mut(CHUNK))
+            vals.chunks_mut(CHUNK)
+                .zip(staged.iter_mut())
                 .enumerate()
-                .fold(Extremes::NONE, |e, (c, (t, v))| e.merge(run(c, t, v)))
+                .fold(Extremes::NONE, |e, (c, (v, st))| e.merge(run(c, v, st)))
         };
+        // The generation's winners into the population (each chunk's own rows).
+        let apply = |(rows, st): (&mut [f64], &Staged)| {
+            for (&k, row) in st.idx.iter().zip(st.rows.chunks_exact(d)) {
+                rows[k * d..(k + 1) * d].copy_from_slice(row);
+            }
+        };
+        if parallel {
+            pop.par_chunks_mut(CHUNK * d)
+                .zip(staged.par_iter())
+                .for_each(apply);
+        } else {
+            pop.chunks_mut(CHUNK * d).zip(staged.iter()).for_each(apply);
+        }
         evaluations += n as u64;
-        std::mem::swap(&mut pop, &mut trials);
-        std::mem::swap(&mut vals, &mut tvals);
         best = ext.at;
         if s.polish_every > 0 && generation % s.polish_every == 0 {
             evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, s.polish_evals);
