@@ -242,15 +242,70 @@ fn landmarks_close_together_are_reported() {
     );
 }
 
-/// Mean held-out estimate against the mean true error on fresh landmarks
-/// (drawn uniformly over the area the layout samples, random hand yaw in
-/// [−90°, 90°], the same noise), over several noise seeds.
-fn loo_vs_truth(cell: &Cell, seeds: std::ops::Range<u64>) -> (f64, f64, f64) {
-    let fresh = synth::fresh_observations(cell, synth::layout_area(cell), &Noise::DEFAULT, 400, 77);
-    let (mut loo, mut truth, mut secs) = (0.0, 0.0, 0.0);
+/// Mean held-out estimates against the mean true error on fresh landmarks,
+/// over several noise seeds.
+#[derive(Debug, Default)]
+struct Tracking {
+    cells: usize,
+    /// Raw leave-one-out, stage 1 and 1 + 2, mm.
+    raw: [f64; 2],
+    /// Corrected over the cells area, stage 1 and 1 + 2, mm.
+    cells_area: [f64; 2],
+    /// Corrected over the hull, stage 1 and 1 + 2, mm.
+    hull_area: [f64; 2],
+    /// The sandwich-only prediction over the cells area, stage 1, mm.
+    predicted: f64,
+    /// True mean error on fresh landmarks over the cells area, stage 1 and 1 + 2.
+    truth_cells: [f64; 2],
+    /// The same over the hull.
+    truth_hull: [f64; 2],
+    refit_seconds: f64,
+    correction_seconds: f64,
+}
+
+impl Tracking {
+    fn print(&self, name: &str) {
+        let r = |a: f64, b: f64| a / b;
+        println!(
+            "{name}, {} cells: true {:.3} mm (hull {:.3}); stage 1 ratios to the truth: raw LOO {:.3}, \
+             corrected over the cells {:.3}, over the hull {:.3} (vs hull truth), sandwich-only {:.3}; \
+             stage 1+2: raw {:.3}, corrected {:.3}, hull {:.3}; LOO refits {:.2} s, corrections {:.4} s",
+            self.cells,
+            self.truth_cells[0],
+            self.truth_hull[0],
+            r(self.raw[0], self.truth_cells[0]),
+            r(self.cells_area[0], self.truth_cells[0]),
+            r(self.hull_area[0], self.truth_hull[0]),
+            r(self.predicted, self.truth_cells[0]),
+            r(self.raw[1], self.truth_cells[1]),
+            r(self.cells_area[1], self.truth_cells[1]),
+            r(self.hull_area[1], self.truth_hull[1]),
+            self.refit_seconds,
+            self.correction_seconds,
+        );
+    }
+}
+
+/// Fresh landmarks drawn uniformly over the area the layout samples (or its
+/// hull), random hand yaw in [−90°, 90°], the same noise.
+fn loo_vs_truth(cell: &Cell, seeds: std::ops::Range<u64>) -> Tracking {
+    let noise = Noise::DEFAULT;
+    let fresh_cells = synth::fresh_observations(cell, synth::layout_area(cell), &noise, 400, 77);
+    let fresh_hull = synth::fresh_observations(cell, synth::layout_hull_box(cell), &noise, 400, 78);
+    let mut t = Tracking::default();
     let n = (seeds.end - seeds.start) as f64;
+    let mean_true = |c: &Calibration, fresh: &[tabletcal::calibration::model::Observation]| {
+        let mut e = [0.0; 2];
+        for o in fresh {
+            let (e1, e2) = holdout::prediction_error(c, o);
+            let e2 = e2.expect("stage 2 ran");
+            e[0] += e1[0].hypot(e1[1]) / fresh.len() as f64;
+            e[1] += e2[0].hypot(e2[1]) / fresh.len() as f64;
+        }
+        e
+    };
     for seed in seeds {
-        let ds = synth::dataset(cell, &Noise::DEFAULT, seed);
+        let ds = synth::dataset(cell, &noise, seed);
         let opts = Options {
             map_grid: None,
             ..Options::default()
@@ -262,41 +317,52 @@ fn loo_vs_truth(cell: &Cell, seeds: std::ops::Range<u64>) -> (f64, f64, f64) {
             &opts,
         )
         .unwrap();
-        let t: f64 = fresh
-            .iter()
-            .map(|o| {
-                let e = holdout::prediction_error(&c, o).0;
-                e[0].hypot(e[1])
-            })
-            .sum::<f64>()
-            / fresh.len() as f64;
-        loo += r.hold_out.stage1.mm / n;
-        truth += t / n;
-        secs += r.hold_out.seconds;
+        let (tc, th) = (mean_true(&c, &fresh_cells), mean_true(&c, &fresh_hull));
+        let (x, h) = (&r.expected.cells, &r.expected.hull);
+        for s in 0..2 {
+            t.truth_cells[s] += tc[s] / n;
+            t.truth_hull[s] += th[s] / n;
+        }
+        t.raw[0] += r.hold_out.stage1.mm / n;
+        t.raw[1] += r.hold_out.stage2.unwrap().mm / n;
+        t.cells_area[0] += x.stage1.mm / n;
+        t.cells_area[1] += x.stage2.unwrap().mm / n;
+        t.hull_area[0] += h.stage1.mm / n;
+        t.hull_area[1] += h.stage2.unwrap().mm / n;
+        t.predicted += x.leverage.predicted1_mm / n;
+        t.refit_seconds += r.hold_out.seconds;
+        t.correction_seconds += r.expected.seconds;
+        t.cells += 1;
     }
-    (loo, truth, secs)
+    t
 }
 
+/// Issue 8's acceptance: the expected error over the area (leave-one-out
+/// corrected for leverage) is within 20 % of the true error on fresh
+/// landmarks, on the paper's 3×3 layout and on a 4×4 one, 12 cells each. The
+/// raw leave-one-out is reported too: on 3×3 it overstates (8 of 9 landmarks
+/// are on the hull, so holding one out extrapolates).
 #[test]
 fn loo_tracks_the_true_error_on_simulated_cells() {
-    // A 4×4 layout over the paper's area: within 20 %.
     let mut cell = Cell::paper();
     cell.layout = Layout::even_grid(4, 4, (400.0, 1040.0), (150.0, 550.0), GridOrder::Snake);
-    let (loo, truth, secs) = loo_vs_truth(&cell, 100..112);
-    println!(
-        "4x4, 12 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
-        loo / truth
-    );
-    assert!((loo / truth - 1.0).abs() < 0.2, "{loo} vs {truth}");
-    // The paper's 3×3 layout: 8 of 9 landmarks are on the hull, so holding one
-    // out is extrapolation and LOO is conservative (measured ≈ 1.26× over 12
-    // cells); it must not flatter.
-    let (loo, truth, secs) = loo_vs_truth(&Cell::paper(), 200..212);
-    println!(
-        "3x3, 12 cells: LOO {loo:.3} mm, true {truth:.3} mm, ratio {:.3}; LOO refits {secs:.2} s",
-        loo / truth
-    );
-    assert!((0.95..1.5).contains(&(loo / truth)), "{loo} vs {truth}");
+    let t4 = loo_vs_truth(&cell, 100..112);
+    t4.print("4x4");
+    let t3 = loo_vs_truth(&Cell::paper(), 200..212);
+    t3.print("3x3");
+    for (name, t) in [("4x4", &t4), ("3x3", &t3)] {
+        assert_eq!(t.cells, 12);
+        let c = t.cells_area[0] / t.truth_cells[0];
+        assert!((c - 1.0).abs() < 0.2, "{name}: corrected/true {c}");
+        // The hull version against fresh landmarks inside the hull: measured
+        // 0.96 (4x4) and 1.19 (3x3), so this bound is looser.
+        let h = t.hull_area[0] / t.truth_hull[0];
+        assert!((h - 1.0).abs() < 0.25, "{name}: hull corrected/true {h}");
+        let p = t.predicted / t.truth_cells[0];
+        assert!((p - 1.0).abs() < 0.2, "{name}: sandwich-only/true {p}");
+    }
+    // Raw LOO, as measured: 3x3 conservative, 4x4 close.
+    assert!(t3.raw[0] > t3.cells_area[0]);
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! `tabletcal quality`: how good is a calibration? Fits a dataset and reports
-//! the held-out (leave-one-out or k-fold) touching error, parameter standard
+//! the held-out (leave-one-out or k-fold) touching error, raw and corrected
+//! for leverage into the expected error over the area, parameter standard
 //! errors and correlations, the predicted touching-error map and
 //! identifiability warnings; `--compare` fits every model and recommends one by
 //! held-out error. The same comparison is `tabletcal calibrate --compare`.
@@ -250,6 +251,32 @@ pub fn write_report(out: &mut dyn Write, r: &QualityReport) -> std::io::Result<(
         h.in_sample_stage1_mm / k,
         opt(h.in_sample_stage2_mm, 3),
         opt(h.in_sample_stage2_mm.map(|e| e / k), 2)
+    )?;
+    let x = &r.expected;
+    writeln!(
+        out,
+        "\nexpected touching error over the calibrated area (held-out errors rescaled for \
+         leverage; {:.3} s)",
+        x.seconds
+    )?;
+    for (name, a) in [("cells", &x.cells), ("hull", &x.hull)] {
+        writeln!(
+            out,
+            "  {name:>5}  {:>10.3} {:>8.2}  {:>12} {:>8}   (leverage: area {:.2}, held out {:.2}; \
+             sandwich alone {:.3} mm)",
+            a.stage1.mm,
+            a.stage1.px,
+            opt(a.stage2.map(|s| s.mm), 3),
+            opt(a.stage2.map(|s| s.px), 2),
+            a.leverage.area1,
+            a.leverage.held_out1,
+            a.leverage.predicted1_mm
+        )?;
+    }
+    writeln!(
+        out,
+        "  (cells: the landmarks' box widened by half a spacing; hull: the area the target \
+         endpoint accepts)"
     )?;
     let u = &r.stage1_uncertainty;
     writeln!(

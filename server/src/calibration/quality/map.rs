@@ -51,7 +51,7 @@ pub struct MapLandmark {
 }
 
 /// Fits t(p) = C·(p_x, p_y, 1) to the landmarks (None if degenerate).
-fn page_to_camera(problem: &Problem) -> Option<DMatrix<f64>> {
+pub(super) fn page_to_camera(problem: &Problem) -> Option<DMatrix<f64>> {
     let m = problem.len();
     let a = DMatrix::from_fn(m, 3, |i, j| match j {
         0 => problem.observations[i].page_mm[0],

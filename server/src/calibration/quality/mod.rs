@@ -3,7 +3,11 @@
 //! worth it. Pure: problems and settings in, reports out (timings are measured
 //! with `Instant`, nothing else touches the outside world).
 //!
-//! - [`holdout`]: leave-one-out and k-fold touching error, stage 1 and 1 + 2.
+//! - [`holdout`]: leave-one-out and k-fold touching error, stage 1 and 1 + 2:
+//!   the raw held-out figures, errors on landmarks the refit has not seen.
+//! - [`expected`]: the expected touching error over the calibrated area: the
+//!   held-out errors corrected for leverage (a held-out hull landmark is an
+//!   extrapolation for its refit, a touch inside the area is not).
 //! - [`uncertainty`]: parameter standard errors and correlations (Jacobian
 //!   sandwich at the optimum; why not a bootstrap is in its doc).
 //! - [`map`]: the predicted touching-error map over the tablet, as data and SVG.
@@ -14,6 +18,7 @@
 //! [`assess`] runs the lot for one model; [`compare::compare`] for several.
 
 pub mod compare;
+pub mod expected;
 pub mod holdout;
 pub mod map;
 pub mod synth;
@@ -28,6 +33,7 @@ use super::fit::{Calibration, FitError, FitSettings};
 use super::model::{Problem, Score};
 use super::stage2::{STAGE2_PARAMS, Stage2Problem};
 use crate::geometry::Intrinsics;
+use expected::Expected;
 use holdout::{HoldOut, HoldOutError, Scheme};
 use map::ErrorMap;
 use uncertainty::Uncertainty;
@@ -81,7 +87,7 @@ pub struct Timings {
     pub fit: f64,
     /// All held-out refits.
     pub hold_out: f64,
-    /// Jacobians, covariances and the map.
+    /// Jacobians, covariances, the leverage correction and the map.
     pub uncertainty: f64,
 }
 
@@ -100,8 +106,13 @@ pub struct QualityReport {
     pub stage1: Score,
     /// Stage-2 fitness on all landmarks (in-sample), when run.
     pub stage2: Option<Score>,
-    /// The held-out touching error.
+    /// The raw held-out touching error: each landmark predicted by the refit
+    /// without it (per landmark and mean, mm and px, stage 1 and 1 + 2).
     pub hold_out: HoldOut,
+    /// The expected touching error over the calibrated area: the held-out
+    /// errors rescaled for leverage ([`expected`]). The figure to quote for
+    /// "how far off will a touch inside the area be".
+    pub expected: Expected,
     /// Stage-1 parameter standard errors and correlations.
     pub stage1_uncertainty: Uncertainty,
     /// Stage-2 parameter standard errors (stage 1 held fixed), when run.
@@ -158,6 +169,7 @@ pub fn assess_fitted(
         options.restarts,
     )?;
     let started = Instant::now();
+    let expected = expected::expected(problem, full, &hold_out);
     let (u1, u2) = uncertainties(problem, full);
     let model = settings.model;
     let held: Vec<f64> = hold_out.landmarks.iter().map(|l| l.stage1_mm).collect();
@@ -185,6 +197,7 @@ pub fn assess_fitted(
         stage1: full.stage1.score,
         stage2: full.stage2.as_ref().map(|s| s.score),
         hold_out: hold_out.clone(),
+        expected,
         stage1_uncertainty: u1,
         stage2_uncertainty: u2,
         map,

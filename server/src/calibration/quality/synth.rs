@@ -180,23 +180,25 @@ pub fn dataset(cell: &Cell, noise: &Noise, seed: u64) -> Dataset {
 /// bounding box widened on each side by half the typical spacing (span /
 /// (√M − 1) / 2), i.e. the cells a grid's landmarks are the centres of.
 pub fn layout_area(cell: &Cell) -> ([f64; 2], [f64; 2]) {
-    let xs = cell.layout.landmarks.iter().map(|l| l.x);
-    let ys = cell.layout.landmarks.iter().map(|l| l.y);
-    let (x0, x1) = (
-        xs.clone().fold(f64::MAX, f64::min),
-        xs.fold(f64::MIN, f64::max),
-    );
-    let (y0, y1) = (
-        ys.clone().fold(f64::MAX, f64::min),
-        ys.fold(f64::MIN, f64::max),
-    );
+    let pts: Vec<[f64; 2]> = cell.layout.landmarks.iter().map(|l| [l.x, l.y]).collect();
+    super::expected::cells_box(&pts)
+}
+
+/// The landmarks' own bounding box, CSS px: for a grid layout, their convex
+/// hull (the area [`crate::usage::TargetMap::target`] accepts).
+pub fn layout_hull_box(cell: &Cell) -> ([f64; 2], [f64; 2]) {
+    let ([x0, x1], [y0, y1]) = layout_area(cell);
     let per_side = ((cell.layout.len() as f64).sqrt() - 1.0).max(1.0);
-    let (mx, my) = ((x1 - x0) / per_side / 2.0, (y1 - y0) / per_side / 2.0);
-    ([x0 - mx, x1 + mx], [y0 - my, y1 + my])
+    // Undo the half-spacing margin: span = w / (1 + 1 / per_side).
+    let (mx, my) = (
+        (x1 - x0) / (per_side + 1.0) / 2.0,
+        (y1 - y0) / (per_side + 1.0) / 2.0,
+    );
+    ([x0 + mx, x1 - mx], [y0 + my, y1 - my])
 }
 
 /// `count` fresh check landmarks drawn uniformly over `area` (CSS px, see
-/// [`layout_area`]) where the capture view sees them, each touched at a yaw
+/// [`layout_area`] and [`layout_hull_box`]) where the capture view sees them, each touched at a yaw
 /// drawn uniformly from [−90°, 90°], as prepared observations (same mm
 /// conventions as [`Dataset::problem`]).
 pub fn fresh_observations(

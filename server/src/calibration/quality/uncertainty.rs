@@ -163,6 +163,147 @@ pub fn jacobian<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(residuals: &R, x: &[f64]) -> 
         .collect()
 }
 
+/// The sandwich's ingredients at an optimum, kept per landmark so that the
+/// covariance of the fit *without* some landmarks can be had without refitting
+/// (the locally linearised leave-one-out of [`super::expected`]).
+#[derive(Debug, Clone)]
+pub struct Sandwich {
+    /// Bound-scaled coordinates: each parameter in units of its search range.
+    scale: Vec<f64>,
+    /// Per landmark: its contribution to A (scaled coordinates).
+    a: Vec<DMatrix<f64>>,
+    /// Per landmark: its contribution to B (scaled coordinates).
+    b: Vec<DMatrix<f64>>,
+    /// ∂r/∂x per residual (pair order), parameter units.
+    pub jacobian: Vec<Vec<[f64; 2]>>,
+    /// The residuals at the optimum.
+    pub residuals: Vec<[f64; 2]>,
+    /// Residual σ per axis of the f1 and the f2 residuals, mm.
+    pub sigma: [f64; 2],
+    /// Per-axis correlation of a landmark's f1 and f2 residuals.
+    pub rho: f64,
+}
+
+impl Sandwich {
+    /// The ingredients for residual pairs in the
+    /// [`crate::calibration::Problem::pair_residuals`] order at `x`.
+    pub fn new<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
+        residuals: &R,
+        x: &[f64],
+        bounds: &[[f64; 2]],
+    ) -> Sandwich {
+        let p = x.len();
+        let mut r = Vec::new();
+        residuals(x, &mut r);
+        let m = r.len() / 2;
+        let jac = jacobian(residuals, x);
+        // Residual σ per group, sharing the P degrees of freedom out equally.
+        let ss = |g: usize| {
+            r.iter()
+                .skip(g)
+                .step_by(2)
+                .map(|v| v[0] * v[0] + v[1] * v[1])
+                .sum::<f64>()
+        };
+        let (s1, s2) = (ss(0), ss(1));
+        let dof = (2.0 * m as f64 - p as f64 / 2.0).max(1.0);
+        let sigma = [(s1 / dof).sqrt().max(1e-12), (s2 / dof).sqrt().max(1e-12)];
+        let cross: f64 = (0..m)
+            .map(|i| r[2 * i][0] * r[2 * i + 1][0] + r[2 * i][1] * r[2 * i + 1][1])
+            .sum();
+        let rho = if s1 > 0.0 && s2 > 0.0 {
+            (cross / (s1 * s2).sqrt()).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        let c = mean_cosine(rho);
+        let scale: Vec<f64> = bounds
+            .iter()
+            .map(|b| (b[1] - b[0]).abs().max(1e-12))
+            .collect();
+        let jt = |i: usize| -> DMatrix<f64> {
+            // 2 × P block of residual i, scaled.
+            DMatrix::from_fn(2, p, |a, j| jac[i][j][a] * scale[j])
+        };
+        let k = (std::f64::consts::PI / 2.0).sqrt() / 2.0;
+        let (mut av, mut bv) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        for i in 0..m {
+            let j1 = jt(2 * i);
+            let j2 = jt(2 * i + 1);
+            let g1 = j1.transpose() * &j1;
+            let g2 = j2.transpose() * &j2;
+            av.push(&g1 * (k / sigma[0]) + &g2 * (k / sigma[1]));
+            let x12 = j1.transpose() * &j2;
+            bv.push((&g1 + &g2) * 0.5 + (&x12 + x12.transpose()) * (c / 2.0));
+        }
+        Sandwich {
+            scale,
+            a: av,
+            b: bv,
+            jacobian: jac,
+            residuals: r,
+            sigma,
+            rho,
+        }
+    }
+
+    /// Number of landmarks (residual pairs).
+    pub fn len(&self) -> usize {
+        self.a.len()
+    }
+
+    /// True without landmarks.
+    pub fn is_empty(&self) -> bool {
+        self.a.is_empty()
+    }
+
+    fn sums(&self, without: &[usize]) -> (DMatrix<f64>, DMatrix<f64>) {
+        let p = self.scale.len();
+        let mut a = DMatrix::<f64>::zeros(p, p);
+        let mut b = DMatrix::<f64>::zeros(p, p);
+        for i in (0..self.len()).filter(|i| !without.contains(i)) {
+            a += &self.a[i];
+            b += &self.b[i];
+        }
+        (a, b)
+    }
+
+    /// The covariance (parameter units, P × P) of the fit on the landmarks
+    /// not in `without`, linearised at this optimum with this optimum's σ and
+    /// ρ: A₋⁻¹ B₋ A₋⁻¹ with the held-out landmarks' terms removed. Flat
+    /// directions of A₋ are left out of the inverse (a prediction that does not
+    /// move along them is unaffected).
+    pub fn covariance_without(&self, without: &[usize]) -> DMatrix<f64> {
+        let (a, b) = self.sums(without);
+        let cov_s = pseudo_inverse_sandwich(&a, &b).0;
+        let s = &self.scale;
+        DMatrix::from_fn(s.len(), s.len(), |i, j| cov_s[(i, j)] * s[i] * s[j])
+    }
+}
+
+/// A⁺ B A⁺ by SVD (directions below [`FLAT`] dropped), with the SVD's
+/// singular values and left vectors for the flat-direction report.
+fn pseudo_inverse_sandwich(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+) -> (
+    DMatrix<f64>,
+    nalgebra::linalg::SVD<f64, nalgebra::Dyn, nalgebra::Dyn>,
+) {
+    let p = a.nrows();
+    let svd = a.clone().svd(true, true);
+    let smax = svd.singular_values.max().max(1e-300);
+    let u = svd.u.as_ref().expect("requested U");
+    let mut inv = DMatrix::<f64>::zeros(p, p);
+    for (idx, &s) in svd.singular_values.iter().enumerate() {
+        if s > FLAT * smax {
+            let col = u.column(idx).into_owned();
+            inv += &col * col.transpose() / s;
+        }
+    }
+    (&inv * b * &inv, svd)
+}
+
 /// The sandwich estimate for a stage whose residual pairs come in the
 /// [`crate::calibration::Problem::pair_residuals`] order (f1 of landmark 0, f2
 /// of landmark 0, f1 of landmark 1, …). `params` are (name, unit) per entry.
@@ -173,69 +314,21 @@ pub fn estimate<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
     params: &[(&str, &str)],
 ) -> Uncertainty {
     let p = x.len();
-    let mut r = Vec::new();
-    residuals(x, &mut r);
-    let m = r.len() / 2;
-    let jac = jacobian(residuals, x);
-    // Residual σ per group, sharing the P degrees of freedom out equally.
-    let ss = |g: usize| {
-        r.iter()
-            .skip(g)
-            .step_by(2)
-            .map(|v| v[0] * v[0] + v[1] * v[1])
-            .sum::<f64>()
-    };
-    let (s1, s2) = (ss(0), ss(1));
-    let dof = (2.0 * m as f64 - p as f64 / 2.0).max(1.0);
-    let sigma = [(s1 / dof).sqrt().max(1e-12), (s2 / dof).sqrt().max(1e-12)];
-    let cross: f64 = (0..m)
-        .map(|i| r[2 * i][0] * r[2 * i + 1][0] + r[2 * i][1] * r[2 * i + 1][1])
-        .sum();
-    let rho = if s1 > 0.0 && s2 > 0.0 {
-        (cross / (s1 * s2).sqrt()).clamp(-1.0, 1.0)
-    } else {
-        0.0
-    };
-    let c = mean_cosine(rho);
-    // Bound-scaled coordinates: parameters in units of their search range.
-    let scale: Vec<f64> = bounds
-        .iter()
-        .map(|b| (b[1] - b[0]).abs().max(1e-12))
-        .collect();
-    let jt = |i: usize| -> DMatrix<f64> {
-        // 2 × P block of residual i, scaled.
-        DMatrix::from_fn(2, p, |a, j| jac[i][j][a] * scale[j])
-    };
-    let mut a = DMatrix::<f64>::zeros(p, p);
-    let mut b = DMatrix::<f64>::zeros(p, p);
-    let k = (std::f64::consts::PI / 2.0).sqrt() / 2.0;
-    for i in 0..m {
-        let j1 = jt(2 * i);
-        let j2 = jt(2 * i + 1);
-        let g1 = j1.transpose() * &j1;
-        let g2 = j2.transpose() * &j2;
-        a += &g1 * (k / sigma[0]) + &g2 * (k / sigma[1]);
-        b += (&g1 + &g2) * 0.5;
-        let x12 = j1.transpose() * &j2;
-        b += (&x12 + x12.transpose()) * (c / 2.0);
-    }
-    let svd = a.clone().svd(true, true);
+    let sw = Sandwich::new(residuals, x, bounds);
+    let (sigma, rho, scale) = (sw.sigma, sw.rho, &sw.scale);
+    let (a, b) = sw.sums(&[]);
+    let (cov_s, svd) = pseudo_inverse_sandwich(&a, &b);
     let smax = svd.singular_values.max().max(1e-300);
     let u = svd.u.as_ref().expect("requested U");
-    let mut inv = DMatrix::<f64>::zeros(p, p);
     let mut null: Vec<DVector<f64>> = Vec::new();
     let mut flat = Vec::new();
     for (idx, &s) in svd.singular_values.iter().enumerate() {
-        let col = u.column(idx).into_owned();
-        if s > FLAT * smax {
-            inv += &col * col.transpose() / s;
-        }
         if s <= FLAT * smax {
-            null.push(col.clone());
+            let col = u.column(idx).into_owned();
             flat.push(direction(&col, params, s / smax));
+            null.push(col);
         }
     }
-    let cov_s = &inv * &b * &inv;
     let eig = cov_s.clone().symmetric_eigen();
     let mut weak: Vec<FlatDirection> = (0..p)
         .filter(|&i| eig.eigenvalues[i].max(0.0).sqrt() > WEAK)
