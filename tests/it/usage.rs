@@ -822,6 +822,13 @@ async fn the_target_endpoint_answers_operators_and_refuses_outside_the_area() {
     assert!((got["y"].as_f64().unwrap() - want.y).abs() < 1e-9, "{got}");
     assert_eq!(got["pose"]["z"], 120.0);
     assert!(got["uncertainty"]["touch_error_mm"].as_f64().unwrap() > 0.0);
+    // The propagated figures at this point, as the library gives them.
+    let r95 = got["uncertainty"]["radius95_mm"].as_f64().unwrap();
+    assert!(
+        (r95 - want.uncertainty.radius95_mm.unwrap()).abs() < 1e-9,
+        "{got}"
+    );
+    assert_eq!(got["uncertainty"]["sigma_mm"].as_array().unwrap().len(), 2);
 
     // Outside: refused with a clear error unless extrapolation is allowed.
     let outside = json!({"uv": [5.0, 5.0], "depth": 168.0});
@@ -857,4 +864,201 @@ async fn the_target_endpoint_answers_operators_and_refuses_outside_the_area() {
     assert_eq!(res.status(), StatusCode::BAD_REQUEST);
     let err: serde_json::Value = res.json().await.unwrap();
     assert!(err["error"].as_str().unwrap().contains("depth"), "{err}");
+}
+
+/// Issue 9: the uncertainty returned with a target is the calibration's
+/// covariance propagated to that point plus the touch-noise floor. Over many
+/// simulated cells (each a little different from the paper's, the default
+/// noise, the paper's layout and yaws) and points drawn uniformly inside the
+/// landmarks' hull at random yaws, seen with the same pixel and depth noise,
+/// the true error (returned hand x, y against the hand pose that puts the
+/// pen exactly on the point) falls within the reported 95 % radius at about
+/// the nominal rate, and within the per-axis 1σ at about 68 %.
+#[test]
+fn target_uncertainty_covers_the_true_error() {
+    use tabletcal::calibration::quality::holdout::fit_best;
+    use tabletcal::calibration::quality::synth::{self, Gaussian};
+    use tabletcal::usage::Stages;
+    let started = std::time::Instant::now();
+    let noise = synth::Noise::DEFAULT;
+    // [stage 1, stage 1+2]: (targets, within 95 % radius, axes within 1σ).
+    let mut counts = [(0usize, 0usize, 0usize); 2];
+    let (mut radius, mut err) = ([0.0; 2], [0.0; 2]);
+    let cells = 60;
+    for seed in 0..cells {
+        let (cell, _) = harness::cells::varied_cell(7000 + seed);
+        let ds = synth::dataset(&cell, &noise, 8000 + seed);
+        let c = fit_best(
+            &ds.problem(),
+            &ds.intrinsics,
+            &FitSettings::fast(Model::HTM, 1),
+            4,
+        )
+        .unwrap();
+        let map = TargetMap::from_calibration(&c).unwrap();
+        let mut g = Gaussian::new(9000 + seed);
+        let ([x0, x1], [y0, y1]) = synth::layout_hull_box(&cell);
+        for _ in 0..40 {
+            let (x, y) = (x0 + (x1 - x0) * g.uniform(), y0 + (y1 - y0) * g.uniform());
+            let phi = -90.0 + 180.0 * g.uniform();
+            let Some((u, v, z)) = cell.image_of_page_point(x, y) else {
+                continue;
+            };
+            let (u, v, z) = (
+                u + noise.pixel * g.normal(),
+                v + noise.pixel * g.normal(),
+                z + noise.depth_mm * g.normal(),
+            );
+            if !cell.intrinsics.contains(u, v) {
+                continue;
+            }
+            let truth = cell.hand_pose_touching(x, y, phi, 0.0);
+            for (s, stages) in [Stages::Stage1, Stages::Calibrated].into_iter().enumerate() {
+                let mut req = TargetRequest::pixel(u, v, z, phi);
+                req.stages = stages;
+                // Points on the hull's edge may land just outside it with noise.
+                req.allow_extrapolation = true;
+                let t = map.target(&req).unwrap();
+                let (ex, ey) = (t.x - truth.x, t.y - truth.y);
+                let r95 = t
+                    .uncertainty
+                    .radius95_mm
+                    .expect("a fresh fit has a covariance");
+                let [sx, sy] = t.uncertainty.sigma_mm.unwrap();
+                counts[s].0 += 1;
+                counts[s].1 += usize::from(ex.hypot(ey) <= r95);
+                counts[s].2 += usize::from(ex.abs() <= sx) + usize::from(ey.abs() <= sy);
+                radius[s] += r95;
+                err[s] += ex.hypot(ey);
+            }
+        }
+    }
+    for (s, name) in ["stage 1", "stage 1+2"].iter().enumerate() {
+        let (n, in95, in1) = counts[s];
+        let (c95, c1) = (in95 as f64 / n as f64, in1 as f64 / (2 * n) as f64);
+        println!(
+            "{name}: {cells} cells, {n} targets: {:.1} % within the 95 % radius (mean radius \
+             {:.3} mm, mean error {:.3} mm), {:.1} % of axes within 1σ ({:.2} s)",
+            100.0 * c95,
+            radius[s] / n as f64,
+            err[s] / n as f64,
+            100.0 * c1,
+            started.elapsed().as_secs_f64()
+        );
+        assert!((0.90..0.99).contains(&c95), "{name}: 95 % coverage {c95}");
+        // Measured 76 % (stage 1) and 78 % (1+2): the propagated σ is on the
+        // conservative side (the 95 % radius holds 97 %).
+        assert!((0.58..0.82).contains(&c1), "{name}: 1σ coverage {c1}");
+    }
+}
+
+/// A cell whose depth camera reads 3 % long: the htm-depth model's fit is
+/// used for aiming (its depth scale applied), its targets are the engine's,
+/// and exports round-trip to 1e-9 (the JSON carries the scale; the YAML, the
+/// 4×4 text and the tool data say that depths must be scaled).
+#[test]
+fn htm_depth_calibrations_aim_and_export_with_their_depth_scale() {
+    use tabletcal::calibration::{HandOrientation, ModelKind};
+    use tabletcal::usage::TransformsFile;
+    let cell = Cell::paper();
+    let mut ds = session(&cell, &mut Sim::new(21));
+    for l in &mut ds.landmarks {
+        l.depth_mm *= 1.03;
+    }
+    let model = Model {
+        kind: ModelKind::HtmDepth,
+        dh_compat: false,
+    };
+    let c = calibrate(
+        &ds.problem(),
+        &ds.intrinsics,
+        &FitSettings::fast(model, 3),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    let map = TargetMap::from_calibration(&c).unwrap();
+    assert!(
+        (map.depth_scale - 1.0 / 1.03).abs() < 0.01,
+        "{}",
+        map.depth_scale
+    );
+    assert_eq!(map.depth_scale, c.stage1.vector[12]);
+    // The map's targets are the engine's, and they hit the point.
+    let k = cell.screen.mm_per_css_px();
+    for (x, y, yaw) in [
+        (450.0, 180.0, 80.0),
+        (720.0, 350.0, 0.0),
+        (1000.0, 520.0, -75.0),
+    ] {
+        let (u, v, z) = cell.image_of_page_point(x, y).unwrap();
+        let z = z * 1.03;
+        let o = HandOrientation::Yaw(yaw);
+        let t = map.target(&TargetRequest::pixel(u, v, z, yaw)).unwrap();
+        let want = c.hand_target(u, v, z, &o);
+        assert!((t.x - want[0]).abs() < 1e-9 && (t.y - want[1]).abs() < 1e-9);
+        let (_, contact) = descend(&cell, [t.x, t.y], yaw);
+        let miss = k * (contact[0] - x).hypot(contact[1] - y);
+        assert!(miss < 1.0, "({x}, {y}): missed by {miss} mm");
+    }
+    // JSON round trip through the CLI's export, to 1e-9.
+    let dir = scratch("htm-depth");
+    let cal = dir.join("calibration.json");
+    std::fs::write(&cal, serde_json::to_string_pretty(&c).unwrap()).unwrap();
+    let out_dir = dir.join("out");
+    let (code, out) = cli(&[
+        "export",
+        cal.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--pen-z",
+        "150",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    assert!(out.contains("depths must be scaled"), "{out}");
+    let exported = out_dir.join("transforms.json");
+    let text = std::fs::read_to_string(&exported).unwrap();
+    let j: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(j["model"], "htm-depth");
+    assert_eq!(j["depth_scale"].as_f64(), Some(map.depth_scale));
+    let back = TransformsFile::from_json(&text).unwrap().to_map().unwrap();
+    for (u, v, z, yaw) in check_points() {
+        let a = map.target(&TargetRequest::pixel(u, v, z, yaw)).unwrap();
+        let b = back.target(&TargetRequest::pixel(u, v, z, yaw)).unwrap();
+        assert!(
+            (a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9,
+            "{a:?} {b:?}"
+        );
+        assert_eq!(a.uncertainty, b.uncertainty);
+        let (uv, depth, yaw) = (format!("{u},{v}"), z.to_string(), yaw.to_string());
+        let via_cli = target_json(&exported, &uv, &depth, &yaw);
+        assert!((via_cli["x"].as_f64().unwrap() - a.x).abs() < 1e-9);
+    }
+    for f in ["hand_to_camera.yaml", "hand_to_camera.txt", "pen_tool.txt"] {
+        let t = std::fs::read_to_string(out_dir.join(f)).unwrap();
+        assert!(t.contains("DEPTH SCALE"), "{f}: {t}");
+    }
+    // Older files: a transforms export without depth_scale reads as 1, a
+    // calibration without a covariance gives no propagated figures.
+    let mut old: serde_json::Value = serde_json::from_str(&text).unwrap();
+    old.as_object_mut().unwrap().remove("depth_scale");
+    old.as_object_mut().unwrap().remove("covariance");
+    let old = TransformsFile::from_json(&old.to_string())
+        .unwrap()
+        .to_map()
+        .unwrap();
+    assert_eq!(old.depth_scale, 1.0);
+    let (u, v, z, yaw) = check_points()[1];
+    let t = old.target(&TargetRequest::pixel(u, v, z, yaw)).unwrap();
+    assert!(t.uncertainty.radius95_mm.is_none());
+    assert!(
+        t.uncertainty.basis.contains("no covariance"),
+        "{}",
+        t.uncertainty.basis
+    );
+    let mut no_cov = c.clone();
+    no_cov.covariance = None;
+    let text = serde_json::to_string(&no_cov).unwrap();
+    assert!(!text.contains("\"covariance\""));
+    let m = tabletcal::usage::map_from_json(&text).unwrap();
+    assert!(m.propagation.is_none());
 }

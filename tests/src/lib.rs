@@ -1,4 +1,5 @@
-//! Shared helpers of the integration tests: fixture paths and deadlines.
+//! Shared helpers of the integration tests: fixture paths, deadlines, and the
+//! datasets and simulated cells of the calibration tests ([`cells`]).
 //! Each topic module of the test binary (`it/`) uses these instead of its own copy.
 
 use std::future::Future;
@@ -28,4 +29,5 @@ pub async fn within<T>(limit: Duration, what: &str, fut: impl Future<Output = T>
 }
 
 pub mod browser;
+pub mod cells;
 pub mod daemon;

@@ -238,6 +238,53 @@ pub struct Calibration {
     pub touch_error_stage1: TouchError,
     /// Predicted touching error after stage 2, when run.
     pub touch_error_stage2: Option<TouchError>,
+    /// The parameters' covariance, for propagating to targets. Calibrations
+    /// saved before it existed read as `None` (targets then report only the
+    /// in-sample touching error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<FitCovariance>,
+}
+
+/// A fit's parameter covariance (Jacobian sandwich at the optimum,
+/// [`crate::calibration::quality::uncertainty`]) and noise floor: what the
+/// run-time mapping needs to propagate the calibration's uncertainty to a
+/// target (`usage::map`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitCovariance {
+    /// Stage-1 covariance, model parameter order, row-major (mm, deg, 1).
+    pub stage1: Vec<Vec<f64>>,
+    /// Stage-2 covariance (X1, Y1, th1, Sx1, Sy1, X2, …) with stage 1 held
+    /// fixed, when stage 2 ran.
+    pub stage2: Option<Vec<Vec<f64>>>,
+    /// Per-axis σ of the stage-1 hand residuals (f2), mm: the noise of a
+    /// recorded touch (camera point, digitiser and arm together).
+    pub touch_sigma_mm: f64,
+    /// The same after stage 2.
+    pub touch_sigma_stage2_mm: Option<f64>,
+    /// Per-axis σ of the stage-1 camera–tablet residuals (f1), mm: the noise
+    /// of a camera point mapped to the base frame (the page points are exact),
+    /// the floor of a run-time target's error, which is aimed from one
+    /// pixel + depth reading.
+    #[serde(default)]
+    pub camera_sigma_mm: f64,
+    /// The same after stage 2.
+    #[serde(default)]
+    pub camera_sigma_stage2_mm: Option<f64>,
+}
+
+impl FitCovariance {
+    /// The covariance of fit `c` of `problem`.
+    pub fn of(problem: &Problem, c: &Calibration) -> FitCovariance {
+        let (u1, u2) = crate::calibration::quality::uncertainties(problem, c);
+        FitCovariance {
+            stage1: u1.covariance,
+            touch_sigma_mm: u1.sigma_f2_mm,
+            touch_sigma_stage2_mm: u2.as_ref().map(|u| u.sigma_f2_mm),
+            camera_sigma_mm: u1.sigma_f1_mm,
+            camera_sigma_stage2_mm: u2.as_ref().map(|u| u.sigma_f1_mm),
+            stage2: u2.map(|u| u.covariance),
+        }
+    }
 }
 
 /// The hand's orientation at a touch, for the pen offset.
@@ -439,7 +486,7 @@ pub fn calibrate(
         mm: s.score.f2,
         px: s.score.f2 / k_mm,
     });
-    Ok(Calibration {
+    let mut c = Calibration {
         settings: settings.clone(),
         seed: settings.stage1.seed,
         capture: problem.capture,
@@ -449,7 +496,10 @@ pub fn calibrate(
         stage2,
         touch_error_stage1: touch1,
         touch_error_stage2: touch2,
-    })
+        covariance: None,
+    };
+    c.covariance = Some(FitCovariance::of(problem, &c));
+    Ok(c)
 }
 
 #[cfg(test)]

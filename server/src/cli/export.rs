@@ -82,7 +82,8 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         write(
             "hand_to_camera.txt",
             &format!(
-                "# tabletcal hand→camera: the camera optical frame in the hand (flange) frame,\n# p_hand = T · p_camera; 4×4 row-major, mm.\n{}",
+                "{}# tabletcal hand→camera: the camera optical frame in the hand (flange) frame,\n# p_hand = T · p_camera; 4×4 row-major, mm.\n{}",
+                export::depth_scale_note(&map),
                 export::matrix_text(&hc, "")
             ),
         )?,
@@ -93,6 +94,14 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             out,
             "note: no --pen-z: pen_tool.txt (DENSO tool data) needs the pen length, which the planar calibration cannot see"
         )?,
+    }
+    if map.depth_scale != 1.0 {
+        writeln!(
+            out,
+            "note: model htm-depth: camera depths must be scaled by {} before the rigid \
+             hand→camera transform (transforms.json carries depth_scale; the YAML and text say so)",
+            map.depth_scale
+        )?;
     }
     if args.camera_z.is_none() {
         writeln!(

@@ -135,11 +135,19 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         if t.stages == 2 { "1+2" } else { "1" }
     )?;
     let u = &t.uncertainty;
-    writeln!(
-        out,
-        "expected touching error {:.2} mm (worst landmark {:.2} mm; {})",
-        u.touch_error_mm, u.worst_landmark_mm, u.basis
-    )?;
+    match (u.sigma_mm, u.radius95_mm) {
+        (Some([sx, sy]), Some(r)) => writeln!(
+            out,
+            "uncertainty here: 1σ x {sx:.3} mm, y {sy:.3} mm; 95 % within {r:.3} mm \
+             (in-sample touching error {:.2} mm, worst landmark {:.2} mm)",
+            u.touch_error_mm, u.worst_landmark_mm
+        )?,
+        _ => writeln!(
+            out,
+            "expected touching error {:.2} mm (worst landmark {:.2} mm; {})",
+            u.touch_error_mm, u.worst_landmark_mm, u.basis
+        )?,
+    }
     if t.extrapolated {
         writeln!(
             out,

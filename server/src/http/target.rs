@@ -6,7 +6,8 @@
 //! - `POST /api/target`: `{"uv": [u, v], "depth": z}` or `{"camera_point":
 //!   [x, y, z]}`, with `"yaw"` (degrees, default 0) or `"rotation"` ([RX, RY,
 //!   RZ]), optional `"hand_z"`, `"stage1"` and `"allow_extrapolation"` → the
-//!   [`HandTarget`] with the calibration's error figures. A point outside the
+//!   [`HandTarget`] with its uncertainty (the propagated 1σ per axis and 95 %
+//!   radius at that point, see [`crate::usage::Uncertainty`]). A point outside the
 //!   calibrated tablet area is refused with 422 and `"kind":
 //!   "outside_calibrated_area"` unless `"allow_extrapolation": true`.
 //!

@@ -12,12 +12,17 @@
 //!   metres, quaternion x, y, z, w) and as a plain 4×4 ([`matrix_text`]);
 //! - the pen tip as DENSO tool data X, Y, Z, RX, RY, RZ ([`denso_tool`]).
 //!
+//! The `htm-depth` model's depth scale is not a rigid transform: the JSON
+//! carries it (`depth_scale`) and applies it on import; the ROS YAML and the
+//! tool data stay rigid and open with a comment saying that depths must be
+//! scaled ([`depth_scale_note`]).
+//!
 //! Pure: strings and values; the CLI writes the files.
 
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use super::map::{LandmarkRef, Stage2Map, TargetMap, TouchErrors};
+use super::map::{LandmarkRef, Propagation, Stage2Map, TargetMap, TouchErrors};
 use crate::calibration::ModelKind;
 use crate::geometry::{DensoPose, Intrinsics};
 
@@ -144,6 +149,19 @@ pub struct TransformsFile {
     pub landmarks: Vec<LandmarkRef>,
     /// The fit's in-sample touching errors, mm.
     pub touch_errors_mm: TouchErrors,
+    /// The `htm-depth` model's depth scale: camera points (deprojected from
+    /// u, v, depth) are multiplied by it before `hand→camera` applies. 1 for
+    /// the rigid models and in files written before it existed.
+    #[serde(default = "unit_scale")]
+    pub depth_scale: f64,
+    /// The parameter covariance behind the propagated target uncertainty;
+    /// absent in older files (targets then report the in-sample error only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Propagation>,
+}
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 /// Why an export cannot be read back.
@@ -310,6 +328,8 @@ impl TransformsFile {
             stage2: map.stage2,
             landmarks: map.landmarks.clone(),
             touch_errors_mm: map.touch_errors,
+            depth_scale: map.depth_scale,
+            covariance: map.propagation.clone(),
         }
     }
 
@@ -359,7 +379,7 @@ impl TransformsFile {
         let hc = isometry_of(&t.hand_to_camera, "transforms.hand→camera")?;
         let cap = isometry_of(&t.base_to_hand_at_capture, "transforms.base→hand@capture")?;
         let bt = isometry_of(&t.base_to_tablet, "transforms.base→tablet")?;
-        TargetMap::from_parts(
+        let map = TargetMap::from_parts(
             self.model,
             cap,
             self.intrinsics,
@@ -372,7 +392,10 @@ impl TransformsFile {
             self.mm_per_css_px,
             self.touch_errors_mm,
         )
-        .map_err(|e| invalid("$", e.to_string()))
+        .map_err(|e| invalid("$", e.to_string()))?
+        .with_depth_scale(self.depth_scale)
+        .map_err(|e| invalid("depth_scale", e.to_string()))?;
+        Ok(map.with_propagation(self.covariance.clone()))
     }
 }
 
@@ -416,6 +439,7 @@ pub fn ros_static_transform_yaml(
         "z is NOT observed by the planar calibration and is 0 here: measure the camera's\n#   height below the flange and export again with --camera-z."
     };
     let mut out = String::new();
+    out.push_str(&depth_scale_note(map));
     out.push_str(&format!(
         "# tabletcal: the camera in the hand (flange) frame, hand→camera: the pose of\n\
          # `{c}` in `{p}` (p_{p} = T · p_{c}).\n\
@@ -441,6 +465,21 @@ pub fn ros_static_transform_yaml(
         f(qw)
     ));
     out
+}
+
+/// For the `htm-depth` model: a comment block saying that the rigid export
+/// holds only after the camera's depths are scaled (empty otherwise).
+pub fn depth_scale_note(map: &TargetMap) -> String {
+    if map.depth_scale == 1.0 {
+        return String::new();
+    }
+    format!(
+        "# DEPTH SCALE {}: this calibration (model htm-depth) found the camera's depths off by\n\
+         # that factor. The transform below is rigid and holds only for camera points scaled by\n\
+         # it: p_camera = {} · deproject(u, v, depth) (equivalently, multiply every depth by it).\n",
+        yaml_float(map.depth_scale),
+        yaml_float(map.depth_scale)
+    )
 }
 
 /// A float as YAML 1.1 and 1.2 both read it: shortest round-trip digits, no
@@ -477,14 +516,15 @@ pub fn denso_tool(map: &TargetMap, pen_z: f64) -> DensoPose {
 /// the P-type literal to paste.
 pub fn denso_tool_text(map: &TargetMap, pen_z: f64) -> String {
     let t = denso_tool(map, pen_z);
-    format!(
-        "# tabletcal: the pen tip as DENSO tool data (tool frame in the flange frame).\n\
+    depth_scale_note(map)
+        + &format!(
+            "# tabletcal: the pen tip as DENSO tool data (tool frame in the flange frame).\n\
          # Units mm and degrees. X, Y are fitted; Z is the pen length given at export\n\
          # (not observable by the planar calibration); RX = RY = RZ = 0: tool axes = flange axes.\n\
          X = {:.4}\nY = {:.4}\nZ = {:.4}\nRX = 0\nRY = 0\nRZ = 0\n\
          # as a position literal: P({:.4}, {:.4}, {:.4}, 0, 0, 0)\n",
-        t.x, t.y, t.z, t.x, t.y, t.z
-    )
+            t.x, t.y, t.z, t.x, t.y, t.z
+        )
 }
 
 #[cfg(test)]

@@ -9,14 +9,19 @@
 //! base→tablet, the capture pose) plus the pen offset and the stage-2
 //! corrections, and derives the planar [`Kinematics`] from them, so a map built
 //! from a fitted [`Calibration`] and one re-imported from exported transforms
-//! (`usage::export`) compute their targets the same way. Pure.
+//! (`usage::export`) compute their targets the same way. The `htm-depth`
+//! model's depth scale multiplies the camera point before those transforms
+//! ([`TargetMap::depth_scale`]). A target's uncertainty is the calibration's
+//! parameter covariance propagated to that point plus the noise floor
+//! ([`Uncertainty`]). Pure.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::area::Area;
+use crate::calibration::model::Capture;
 use crate::calibration::stage2::Affine;
-use crate::calibration::{Calibration, HandOrientation, Kinematics, ModelKind};
+use crate::calibration::{Calibration, HandOrientation, Kinematics, Model, ModelKind};
 use crate::geometry::{DensoPose, Intrinsics, rot_x, rot_y, rot_z, transform};
 
 /// Points may lie this far outside the landmarks' hull and still count as
@@ -183,17 +188,157 @@ impl TargetRequest {
 }
 
 /// What the calibration says about the accuracy of a target.
+///
+/// The propagated figures (`sigma_mm`, `covariance_mm2`, `radius95_mm`) are
+/// the uncertainty of the returned hand x, y at this point: the calibration's
+/// parameter covariance pushed through the target's Jacobian, J Σ Jᵀ (stage 1;
+/// stage 1 + 2 adds stage 2's, the two taken as independent), plus the noise
+/// floor σ²·I of the target's own pixel + depth reading: the per-axis σ of
+/// the fit's camera–tablet residuals (f1: camera points against exact page
+/// points). The hand residuals' σ (f2) would also count the digitiser's error
+/// of the calibration touches, which a run-time target does not have, and
+/// over-covers (measured 97 % for a nominal 95 %). They are `None`
+/// for calibrations saved without a covariance (older files): refit to get
+/// them. Inside the calibrated area the measured 95 % coverage is in
+/// `tests/it/usage.rs` (`target_uncertainty_covers_the_true_error`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Uncertainty {
-    /// The fit's mean touching error on its landmarks for the stages used, mm.
+    /// The fit's mean touching error on its landmarks for the stages used,
+    /// mm (in-sample).
     pub touch_error_mm: f64,
-    /// The worst landmark's touching error, mm.
+    /// The worst landmark's touching error, mm (in-sample).
     pub worst_landmark_mm: f64,
+    /// Propagated 1σ of the hand x and y, mm (base frame axes).
+    pub sigma_mm: Option<[f64; 2]>,
+    /// Propagated 2 × 2 covariance of the hand x, y, mm².
+    pub covariance_mm2: Option<[[f64; 2]; 2]>,
+    /// The radius (mm) of the circle about the target that holds the true
+    /// hand position with 95 % probability under that covariance (a 2-D
+    /// Gaussian; 2.448σ when round).
+    pub radius95_mm: Option<f64>,
     /// How far outside the calibrated area the point is, mm (0 inside): the
-    /// figures above do not cover extrapolation.
+    /// figures above do not cover extrapolation (the propagated ones grow
+    /// with it, but the model is not known to hold there).
     pub extrapolated_by_mm: f64,
     /// What the figures are.
     pub basis: String,
+}
+
+/// What the run-time mapping needs to propagate a calibration's parameter
+/// covariance to a target: the model, its parameter vectors and their
+/// covariances ([`crate::calibration::fit::FitCovariance`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Propagation {
+    /// The stage-1 model.
+    pub model: Model,
+    /// The capture pose as the model uses it.
+    pub capture: Capture,
+    /// Stage-1 parameters, model order.
+    pub stage1: Vec<f64>,
+    /// Their covariance, row-major.
+    pub stage1_covariance: Vec<Vec<f64>>,
+    /// Stage-2 parameters (X1, Y1, th1, Sx1, Sy1, X2, …), when calibrated.
+    pub stage2: Option<Vec<f64>>,
+    /// Their covariance with stage 1 fixed.
+    pub stage2_covariance: Option<Vec<Vec<f64>>>,
+    /// Noise floor of a target, per-axis σ, mm (stage 1): the fit's
+    /// camera–tablet residual σ, the noise of one camera point in the base
+    /// frame.
+    pub floor_sigma_mm: f64,
+    /// The same after stage 2.
+    pub floor_sigma_stage2_mm: Option<f64>,
+}
+
+/// Central-difference Jacobian of `f` (a base x, y) at `x`: P columns.
+fn jacobian_xy<F: Fn(&[f64]) -> [f64; 2]>(f: &F, x: &[f64]) -> Vec<[f64; 2]> {
+    (0..x.len())
+        .map(|j| {
+            let h = 1e-6 * x[j].abs().max(1.0);
+            let mut a = x.to_vec();
+            a[j] += h;
+            let fp = f(&a);
+            a[j] = x[j] - h;
+            let fm = f(&a);
+            [(fp[0] - fm[0]) / (2.0 * h), (fp[1] - fm[1]) / (2.0 * h)]
+        })
+        .collect()
+}
+
+/// G Σ Gᵀ for a 2 × P Jacobian given as P columns.
+fn push_through(g: &[[f64; 2]], cov: &[Vec<f64>]) -> [[f64; 2]; 2] {
+    let mut c = [[0.0; 2]; 2];
+    for (i, gi) in g.iter().enumerate() {
+        for (j, gj) in g.iter().enumerate() {
+            let s = cov.get(i).and_then(|r| r.get(j)).copied().unwrap_or(0.0);
+            for a in 0..2 {
+                for b in 0..2 {
+                    c[a][b] += s * gi[a] * gj[b];
+                }
+            }
+        }
+    }
+    c
+}
+
+/// erf by Abramowitz & Stegun 7.1.26 (absolute error below 1.5e-7).
+fn erf(x: f64) -> f64 {
+    let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
+    let y = 1.0
+        - t * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))))
+            * (-x * x).exp();
+    y.copysign(x)
+}
+
+/// P(|e| ≤ r) for a zero-mean 2-D Gaussian e with eigenvalues `l1` ≥ `l2`
+/// of its covariance: e = (√l1·z₁, √l2·z₂), so P = ∫ φ(z₁)·P(|z₂| ≤
+/// √((r² − l1·z₁²)/l2)) dz₁ over |z₁| ≤ r/√l1; with z₁ = (r/√l1)·sin t the
+/// integrand is smooth on [−π/2, π/2] (Simpson's rule).
+fn inside_probability(l1: f64, l2: f64, r: f64) -> f64 {
+    const N: usize = 400; // even
+    let a = r / l1.sqrt();
+    let f = |t: f64| {
+        let (s, c) = t.sin_cos();
+        let z = a * s;
+        let inner = if l2 > 0.0 {
+            erf(r * c / (2.0 * l2).sqrt())
+        } else {
+            1.0
+        };
+        (-z * z / 2.0).exp() / (std::f64::consts::TAU).sqrt() * inner * a * c
+    };
+    let (lo, hi) = (-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2);
+    let h = (hi - lo) / N as f64;
+    let mut sum = f(lo) + f(hi);
+    for k in 1..N {
+        sum += f(lo + k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    sum * h / 3.0
+}
+
+/// The radius of the circle about the mean that holds a 2-D Gaussian of
+/// covariance `c` with probability `p`.
+pub fn radius_for(c: &[[f64; 2]; 2], p: f64) -> f64 {
+    let (a, b, d) = (c[0][0], c[0][1], c[1][1]);
+    let mid = (a + d) / 2.0;
+    let half = (((a - d) / 2.0).powi(2) + b * b).sqrt();
+    let total = (a + d).max(0.0);
+    if total <= 0.0 {
+        return 0.0;
+    }
+    let (l1, l2) = ((mid + half).max(1e-300), (mid - half).max(0.0));
+    let (mut lo, mut hi) = (0.0, 3.0 * total.sqrt());
+    for _ in 0..60 {
+        let r = (lo + hi) / 2.0;
+        if inside_probability(l1, l2, r) < p {
+            lo = r;
+        } else {
+            hi = r;
+        }
+    }
+    (lo + hi) / 2.0
 }
 
 /// A hand target.
@@ -247,6 +392,13 @@ pub struct TargetMap {
     pub mm_per_css_px: f64,
     /// The fit's in-sample touching errors.
     pub touch_errors: TouchErrors,
+    /// The `htm-depth` model's depth scale: camera points (u, v, depth
+    /// deprojected, or given) are multiplied by it before the rigid
+    /// transforms apply; 1 for the other models.
+    pub depth_scale: f64,
+    /// The parameter covariance for propagated target uncertainty, when the
+    /// calibration carries one.
+    pub propagation: Option<Propagation>,
     area: Area,
     area2: Option<Area>,
     kin: Kinematics,
@@ -363,33 +515,113 @@ impl TargetMap {
             landmarks,
             mm_per_css_px,
             touch_errors,
+            depth_scale: 1.0,
+            propagation: None,
             area,
             area2,
             kin,
         })
     }
 
+    /// The same map with a depth scale (the `htm-depth` model): camera points
+    /// are scaled by `depth_scale` before the transforms. The calibrated area
+    /// is unchanged (it is spanned by the landmarks as the fit saw them).
+    ///
+    /// # Errors
+    /// A scale that is not a positive finite number.
+    pub fn with_depth_scale(mut self, depth_scale: f64) -> Result<Self, MapError> {
+        if !(depth_scale.is_finite() && depth_scale > 0.0) {
+            return Err(MapError::Invalid(format!(
+                "depth_scale must be positive, got {depth_scale}"
+            )));
+        }
+        let k = depth_scale / self.depth_scale;
+        for row in &mut self.kin.camera {
+            for v in row.iter_mut() {
+                *v *= k;
+            }
+        }
+        self.depth_scale = depth_scale;
+        Ok(self)
+    }
+
+    /// The same map with a parameter covariance to propagate to targets.
+    pub fn with_propagation(mut self, propagation: Option<Propagation>) -> Self {
+        self.propagation = propagation;
+        self
+    }
+
+    /// The propagated 2 × 2 covariance (mm²) of the hand x, y for camera
+    /// point `t` at hand rotation `block`, with the noise floor; `None`
+    /// without a stored covariance.
+    pub fn target_covariance(
+        &self,
+        t: [f64; 3],
+        block: &[[f64; 2]; 2],
+        stage2: bool,
+    ) -> Option<[[f64; 2]; 2]> {
+        let p = self.propagation.as_ref()?;
+        let (model, capture) = (p.model, p.capture);
+        let s2 = match (&self.stage2, stage2) {
+            (Some(s), true) => Some((s, p.stage2.as_ref()?, p.stage2_covariance.as_ref()?)),
+            _ => None,
+        };
+        let (mut c, sigma) = match s2 {
+            None => {
+                let f = |th: &[f64]| model.kinematics(&capture, th).hand_target(t, block);
+                let g = jacobian_xy(&f, &p.stage1);
+                (push_through(&g, &p.stage1_covariance), p.floor_sigma_mm)
+            }
+            Some((s, q, cov2)) => {
+                // Centres held at the fitted ones: with A ≈ identity a centre
+                // shift moves the output by (I − R·S)·shift ≈ 0.
+                let with = |th: &[f64], q: &[f64]| {
+                    let k = model.kinematics(&capture, th);
+                    let a1 = Affine::from_slice(&q[0..5]);
+                    let a2 = Affine::from_slice(&q[5..10]);
+                    let a = a1.apply(s.centre1, k.camera_to_base(t));
+                    let pen = k.pen_offset(block);
+                    a2.apply(s.centre2, [a[0] - pen[0], a[1] - pen[1]])
+                };
+                let g1 = jacobian_xy(&|th: &[f64]| with(th, q), &p.stage1);
+                let g2 = jacobian_xy(&|qq: &[f64]| with(&p.stage1, qq), q);
+                let (c1, c2) = (
+                    push_through(&g1, &p.stage1_covariance),
+                    push_through(&g2, cov2),
+                );
+                let sum = [
+                    [c1[0][0] + c2[0][0], c1[0][1] + c2[0][1]],
+                    [c1[1][0] + c2[1][0], c1[1][1] + c2[1][1]],
+                ];
+                (sum, p.floor_sigma_stage2_mm.unwrap_or(p.floor_sigma_mm))
+            }
+        };
+        c[0][0] += sigma * sigma;
+        c[1][1] += sigma * sigma;
+        Some(c)
+    }
+
     /// The map of a fitted calibration: its parameters turned into transforms
     /// (`model.md`: hT_c, bT_t of the six-DoF or DH model; unobservable z's 0).
     pub fn from_calibration(c: &Calibration) -> Result<Self, MapError> {
-        if c.settings.model.kind == ModelKind::HtmDepth {
-            // Its depth scale multiplies the camera point: no rigid transform carries it.
-            return Err(MapError::Invalid(
-                "the htm-depth model's depth scale cannot be expressed as rigid transforms; \
-                 calibrate with --model htm or dh to aim and export"
-                    .to_owned(),
-            ));
-        }
+        let model = c.settings.model;
         let p = &c.stage1.vector;
-        if p.len() != 12 || p.iter().any(|v| !v.is_finite()) {
+        let dim = model.dim();
+        if p.len() != dim || p.iter().any(|v| !v.is_finite()) {
             return Err(MapError::Invalid(format!(
-                "stage 1 must have 12 finite parameters, has {}",
+                "stage 1 of the {} model must have {dim} finite parameters, has {}",
+                model.kind.name(),
                 p.len()
             )));
         }
-        let model = c.settings.model;
+        // The htm-depth model is the six-DoF one with a depth scale (13th).
+        let depth_scale = if model.kind == ModelKind::HtmDepth {
+            p[12]
+        } else {
+            1.0
+        };
         let (hc, pen, bt, shift) = match model.kind {
-            ModelKind::Htm => {
+            ModelKind::Htm | ModelKind::HtmDepth => {
                 let [xc, yc, ac, bc, gc, xp, yp, at, bt, gt, xt, yt] = p[..12] else {
                     unreachable!("checked length")
                 };
@@ -427,7 +659,6 @@ impl TargetMap {
                     },
                 )
             }
-            ModelKind::HtmDepth => unreachable!("refused above"),
         };
         let capture = Isometry3::from_parts(
             Translation3::new(c.capture.xy[0], c.capture.xy[1], 0.0),
@@ -459,7 +690,20 @@ impl TargetMap {
                 .as_ref()
                 .map(|s| max(&mut s.residuals.iter().map(|r| r.hand_mm))),
         };
-        Self::from_parts(
+        let propagation = c.covariance.as_ref().map(|cov| Propagation {
+            model,
+            capture: c.capture,
+            stage1: p.clone(),
+            stage1_covariance: cov.stage1.clone(),
+            stage2: c
+                .stage2
+                .as_ref()
+                .map(|s| s.parameters.iter().map(|q| q.value).collect()),
+            stage2_covariance: cov.stage2.clone(),
+            floor_sigma_mm: cov.camera_sigma_mm,
+            floor_sigma_stage2_mm: cov.camera_sigma_stage2_mm,
+        });
+        Ok(Self::from_parts(
             model.kind,
             capture,
             c.intrinsics,
@@ -471,7 +715,9 @@ impl TargetMap {
             landmarks,
             c.mm_per_css_px,
             touch_errors,
-        )
+        )?
+        .with_depth_scale(depth_scale)?
+        .with_propagation(propagation))
     }
 
     /// The planar kinematics the map computes with.
@@ -596,7 +842,9 @@ impl TargetMap {
                 landmarks: self.landmarks.len(),
             });
         }
-        let [x, y] = self.hand_xy_for_tip(tip, &req.orientation.block(), s2);
+        let block = req.orientation.block();
+        let [x, y] = self.hand_xy_for_tip(tip, &block, s2);
+        let cov = self.target_covariance(t, &block, s2);
         let (mean, worst) = match (s2, self.touch_errors.stage2_mean) {
             (true, Some(m)) => (m, self.touch_errors.stage2_max.unwrap_or(m)),
             _ => (self.touch_errors.stage1_mean, self.touch_errors.stage1_max),
@@ -615,12 +863,25 @@ impl TargetMap {
             uncertainty: Uncertainty {
                 touch_error_mm: mean,
                 worst_landmark_mm: worst,
+                sigma_mm: cov.map(|c| [c[0][0].sqrt(), c[1][1].sqrt()]),
+                covariance_mm2: cov,
+                radius95_mm: cov.map(|c| radius_for(&c, 0.95)),
                 extrapolated_by_mm: outside,
-                basis: format!(
-                    "in-sample touching error of the stage-{} fit on its {} landmarks",
-                    if s2 { "1+2" } else { "1" },
-                    self.landmarks.len()
-                ),
+                basis: match cov {
+                    Some(_) => format!(
+                        "propagated: the stage-{} parameter covariance at this point plus the \
+                         camera-point noise floor (1σ per axis and the 95 % radius); \
+                         touch_error_mm: the in-sample error on the {} landmarks",
+                        if s2 { "1+2" } else { "1" },
+                        self.landmarks.len()
+                    ),
+                    None => format!(
+                        "in-sample touching error of the stage-{} fit on its {} landmarks (the \
+                         calibration carries no covariance: recalibrate for the propagated figures)",
+                        if s2 { "1+2" } else { "1" },
+                        self.landmarks.len()
+                    ),
+                },
             },
         })
     }
@@ -658,6 +919,10 @@ mod tests {
                 kind: ModelKind::Dh,
                 dh_compat: true,
             },
+            Model {
+                kind: ModelKind::HtmDepth,
+                dh_compat: false,
+            },
         ] {
             let (ds, c) = paper_fit(model);
             let m = TargetMap::from_calibration(&c).unwrap();
@@ -688,6 +953,25 @@ mod tests {
                 assert!(!t.extrapolated);
             }
         }
+    }
+
+    #[test]
+    fn the_95_percent_radius_of_a_round_gaussian_is_2_448_sigma() {
+        let r = radius_for(&[[4.0, 0.0], [0.0, 4.0]], 0.95);
+        assert!(
+            // erf's approximation limits the agreement to ~1e-7.
+            (r / 2.0 - (-2.0 * 0.05_f64.ln()).sqrt()).abs() < 1e-5,
+            "{r}"
+        );
+        // Degenerate (a line): the 95 % interval of a 1-D Gaussian, 1.96σ.
+        let r = radius_for(&[[1.0, 0.0], [0.0, 0.0]], 0.95);
+        assert!((r - 1.959_964).abs() < 1e-3, "{r}");
+        // Rotation does not matter.
+        let (a, b) = (
+            radius_for(&[[3.0, 0.0], [0.0, 1.0]], 0.95),
+            radius_for(&[[2.0, 1.0], [1.0, 2.0]], 0.95),
+        );
+        assert!((a - b).abs() < 1e-9, "{a} {b}");
     }
 
     #[test]
