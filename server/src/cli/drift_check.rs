@@ -9,7 +9,6 @@ use std::process::ExitCode;
 use super::EXIT_BAD_INPUT;
 use crate::usage::drift::{self, Thresholds};
 use crate::usage::file::load_observations;
-use crate::usage::load_map;
 
 /// Exit status when the check finds drift.
 pub(super) const EXIT_DRIFT: u8 = 3;
@@ -46,12 +45,9 @@ pub struct Args {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let map = match load_map(&args.calibration) {
+    let map = match super::load_calibration("drift-check", &args.calibration) {
         Ok(m) => m,
-        Err(e) => {
-            eprintln!("tabletcal drift-check: {}: {e}", args.calibration.display());
-            return Ok(ExitCode::from(EXIT_BAD_INPUT));
-        }
+        Err(code) => return Ok(code),
     };
     let Some(path) = &args.observations else {
         let plan = drift::plan(&map, args.touches as usize);

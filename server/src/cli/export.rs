@@ -10,7 +10,6 @@ use anyhow::Context;
 
 use super::EXIT_BAD_INPUT;
 use crate::usage::export::{self, RosFrames, TransformsFile};
-use crate::usage::load_map;
 
 /// Arguments of `tabletcal export`.
 ///
@@ -44,12 +43,9 @@ pub struct Args {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let map = match load_map(&args.calibration) {
+    let map = match super::load_calibration("export", &args.calibration) {
         Ok(m) => m,
-        Err(e) => {
-            eprintln!("tabletcal export: {}: {e}", args.calibration.display());
-            return Ok(ExitCode::from(EXIT_BAD_INPUT));
-        }
+        Err(code) => return Ok(code),
     };
     for (name, v) in [("--camera-z", args.camera_z), ("--pen-z", args.pen_z)] {
         if v.is_some_and(|v| !v.is_finite()) {

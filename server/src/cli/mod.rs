@@ -22,6 +22,19 @@ mod target;
 /// Exit status for bad input (a broken dataset, an invalid flag value).
 pub const EXIT_BAD_INPUT: u8 = 2;
 
+/// The run-time map of the calibration file `path` for subcommand
+/// `command`; when it does not load, prints why (the file, and the JSON path
+/// of what is wrong) and gives the bad-input exit status.
+pub(crate) fn load_calibration(
+    command: &str,
+    path: &std::path::Path,
+) -> Result<crate::usage::TargetMap, ExitCode> {
+    crate::usage::load_map(path).map_err(|e| {
+        eprintln!("tabletcal {command}: {}: {e}", path.display());
+        ExitCode::from(EXIT_BAD_INPUT)
+    })
+}
+
 /// Calibrate a robot's eye-in-hand camera and a pen tool with a tablet computer.
 ///
 /// The daemon serves the tablet page and the operator console, talks to the DENSO

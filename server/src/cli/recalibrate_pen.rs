@@ -11,7 +11,7 @@ use anyhow::Context;
 use super::EXIT_BAD_INPUT;
 use crate::usage::export::TransformsFile;
 use crate::usage::file::load_observations;
-use crate::usage::{load_map, refit_pen};
+use crate::usage::refit_pen;
 
 /// Arguments of `tabletcal recalibrate-pen`.
 ///
@@ -37,15 +37,9 @@ pub struct Args {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let map = match load_map(&args.calibration) {
+    let map = match super::load_calibration("recalibrate-pen", &args.calibration) {
         Ok(m) => m,
-        Err(e) => {
-            eprintln!(
-                "tabletcal recalibrate-pen: {}: {e}",
-                args.calibration.display()
-            );
-            return Ok(ExitCode::from(EXIT_BAD_INPUT));
-        }
+        Err(code) => return Ok(code),
     };
     let obs = match load_observations(&args.touches) {
         Ok(o) => o,

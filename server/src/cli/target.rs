@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use super::EXIT_BAD_INPUT;
 use crate::calibration::HandOrientation;
-use crate::usage::{Aim, Stages, TargetRequest, load_map};
+use crate::usage::{Aim, Stages, TargetRequest};
 
 /// Parses "A,B" or "A,B,C" into `N` finite numbers.
 pub(super) fn numbers<const N: usize>(s: &str) -> Result<[f64; N], String> {
@@ -77,12 +77,9 @@ pub struct Args {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let map = match load_map(&args.calibration) {
+    let map = match super::load_calibration("target", &args.calibration) {
         Ok(m) => m,
-        Err(e) => {
-            eprintln!("tabletcal target: {}: {e}", args.calibration.display());
-            return Ok(ExitCode::from(EXIT_BAD_INPUT));
-        }
+        Err(code) => return Ok(code),
     };
     let aim = match (args.uv, args.depth, args.camera_point) {
         (Some([u, v]), Some(depth), None) => Aim::Pixel { u, v, depth },
