@@ -135,17 +135,11 @@ pub struct Delta {
     pub dy: f64,
 }
 
-/// What is wrong with a dataset.
+/// A JSON document that is not of its type, or is but holds a wrong value:
+/// either way the error names the JSON path (`$` for the root). Datasets
+/// ([`DatasetError`]) and transforms exports ([`crate::usage::export`]) share it.
 #[derive(Debug, thiserror::Error)]
-pub enum DatasetError {
-    /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
-    Io {
-        /// The file.
-        path: String,
-        /// The cause.
-        source: std::io::Error,
-    },
+pub enum JsonError {
     /// Not JSON of the right shape (missing or mistyped field, NaN literal, …).
     #[error("at {path}: {message}")]
     Parse {
@@ -164,21 +158,68 @@ pub enum DatasetError {
     },
 }
 
+impl JsonError {
+    /// A well-formed document with a wrong value at `path`.
+    pub fn invalid(path: impl Into<String>, message: impl Into<String>) -> JsonError {
+        JsonError::Invalid {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+
+    /// The JSON path of the offending field.
+    pub fn path(&self) -> &str {
+        match self {
+            JsonError::Parse { path, .. } | JsonError::Invalid { path, .. } => path,
+        }
+    }
+
+    /// `text` deserialised as `T`; a failure names the path of the first
+    /// problem.
+    pub fn parse<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, JsonError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            JsonError::Parse {
+                path: if path.is_empty() || path == "." {
+                    "$".to_string()
+                } else {
+                    path
+                },
+                message: e.into_inner().to_string(),
+            }
+        })
+    }
+}
+
+/// What is wrong with a dataset.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Not a valid dataset document; names the JSON path.
+    #[error(transparent)]
+    Json(#[from] JsonError),
+}
+
 impl DatasetError {
     /// The JSON path of the offending field (empty for I/O errors).
     pub fn path(&self) -> &str {
         match self {
             DatasetError::Io { .. } => "",
-            DatasetError::Parse { path, .. } | DatasetError::Invalid { path, .. } => path,
+            DatasetError::Json(e) => e.path(),
         }
     }
 }
 
 fn invalid(path: impl Into<String>, message: impl Into<String>) -> DatasetError {
-    DatasetError::Invalid {
-        path: path.into(),
-        message: message.into(),
-    }
+    JsonError::invalid(path, message).into()
 }
 
 fn finite(path: &str, v: f64) -> Result<(), DatasetError> {
@@ -208,18 +249,7 @@ fn pose(path: &str, p: &DensoPose) -> Result<(), DatasetError> {
 impl Dataset {
     /// Parses and validates a dataset from JSON text.
     pub fn from_json(text: &str) -> Result<Dataset, DatasetError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let ds: Dataset = serde_path_to_error::deserialize(de).map_err(|e| {
-            let path = e.path().to_string();
-            DatasetError::Parse {
-                path: if path.is_empty() || path == "." {
-                    "$".to_string()
-                } else {
-                    path
-                },
-                message: e.into_inner().to_string(),
-            }
-        })?;
+        let ds: Dataset = JsonError::parse(text)?;
         ds.validate()?;
         Ok(ds)
     }
@@ -598,7 +628,10 @@ mod tests {
     fn a_nan_literal_is_a_parse_error_not_a_panic() {
         let text = PAPER.replacen("168.2", "NaN", 1);
         let e = Dataset::from_json(&text).unwrap_err();
-        assert!(matches!(e, DatasetError::Parse { .. }), "{e}");
+        assert!(
+            matches!(e, DatasetError::Json(JsonError::Parse { .. })),
+            "{e}"
+        );
         assert!(e.path().starts_with("landmarks[0]"), "{e}");
         assert!(Dataset::from_json("{").is_err());
         assert!(Dataset::from_json("").is_err());

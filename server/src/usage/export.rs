@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use super::map::{LandmarkRef, Propagation, Stage2Map, TargetMap, TouchErrors};
 use crate::calibration::ModelKind;
+use crate::dataset::JsonError;
 use crate::geometry::{DensoPose, Intrinsics};
 
 /// The `format` value of a transforms file.
@@ -164,32 +165,8 @@ fn unit_scale() -> f64 {
     1.0
 }
 
-/// Why an export cannot be read back.
-#[derive(Debug, thiserror::Error)]
-pub enum ImportError {
-    /// Not JSON of the right shape.
-    #[error("at {path}: {message}")]
-    Parse {
-        /// JSON path of the field.
-        path: String,
-        /// serde's message.
-        message: String,
-    },
-    /// Well-formed but wrong.
-    #[error("at {path}: {message}")]
-    Invalid {
-        /// JSON path of the field.
-        path: String,
-        /// What is wrong.
-        message: String,
-    },
-}
-
-fn invalid(path: &str, message: impl Into<String>) -> ImportError {
-    ImportError::Invalid {
-        path: path.into(),
-        message: message.into(),
-    }
+fn invalid(path: &str, message: impl Into<String>) -> JsonError {
+    JsonError::invalid(path, message)
 }
 
 /// Quaternion coordinates x, y, z, w with w ≥ 0.
@@ -229,7 +206,7 @@ fn named(
 
 /// The rigid transform of a named transform's matrix, checked against its
 /// other forms.
-fn isometry_of(t: &NamedTransform, path: &str) -> Result<Isometry3<f64>, ImportError> {
+fn isometry_of(t: &NamedTransform, path: &str) -> Result<Isometry3<f64>, JsonError> {
     let m = &t.matrix;
     if m.iter().flatten().any(|v| !v.is_finite()) {
         return Err(invalid(&format!("{path}.matrix"), "has a non-finite entry"));
@@ -339,19 +316,8 @@ impl TransformsFile {
     }
 
     /// Parses a transforms file (without building the map).
-    pub fn from_json(text: &str) -> Result<Self, ImportError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let f: TransformsFile = serde_path_to_error::deserialize(de).map_err(|e| {
-            let path = e.path().to_string();
-            ImportError::Parse {
-                path: if path.is_empty() || path == "." {
-                    "$".into()
-                } else {
-                    path
-                },
-                message: e.into_inner().to_string(),
-            }
-        })?;
+    pub fn from_json(text: &str) -> Result<Self, JsonError> {
+        let f: TransformsFile = JsonError::parse(text)?;
         if f.format != FORMAT {
             return Err(invalid(
                 "format",
@@ -374,7 +340,7 @@ impl TransformsFile {
     }
 
     /// The run-time map these transforms describe.
-    pub fn to_map(&self) -> Result<TargetMap, ImportError> {
+    pub fn to_map(&self) -> Result<TargetMap, JsonError> {
         let t = &self.transforms;
         let hc = isometry_of(&t.hand_to_camera, "transforms.hand→camera")?;
         let cap = isometry_of(&t.base_to_hand_at_capture, "transforms.base→hand@capture")?;

@@ -6,9 +6,10 @@
 
 use std::path::Path;
 
-use super::export::{FORMAT, ImportError, TransformsFile};
+use super::export::{FORMAT, TransformsFile};
 use super::map::{MapError, TargetMap};
 use crate::calibration::Calibration;
+use crate::dataset::JsonError;
 
 /// Why a calibration file cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -26,7 +27,7 @@ pub enum LoadError {
     Format(String),
     /// A transforms export that does not import.
     #[error(transparent)]
-    Import(#[from] ImportError),
+    Import(#[from] JsonError),
     /// A calibration whose numbers are unusable.
     #[error(transparent)]
     Map(#[from] MapError),

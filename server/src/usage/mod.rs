@@ -21,7 +21,7 @@ pub mod pen;
 
 pub use area::Area;
 pub use drift::{DriftReport, PlannedTouch, Sighting, Thresholds};
-pub use export::{ImportError, RosFrames, TransformsFile};
+pub use export::{RosFrames, TransformsFile};
 pub use file::{LoadError, load_map, map_from_json};
 pub use map::{
     Aim, HandTarget, LandmarkRef, MapError, Stage2Map, Stages, TargetError, TargetMap,
