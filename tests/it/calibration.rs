@@ -8,26 +8,13 @@ use std::ops::ControlFlow;
 use std::process::ExitCode;
 
 use clap::Parser;
+use harness::cells::{fit, paper};
 use harness::fixture;
 use tabletcal::calibration::model::{DH_PARAMS, HTM_PARAMS};
 use tabletcal::calibration::{Calibration, FitSettings, Model, ModelKind, calibrate};
 use tabletcal::cli::{Cli, EXIT_BAD_INPUT, run};
 use tabletcal::dataset::{Dataset, SimTouch};
 use tabletcal::sim::cell::Cell;
-
-fn paper() -> Dataset {
-    Dataset::load(&fixture("sato2023.json")).expect("the paper fixture is valid")
-}
-
-fn fit(ds: &Dataset, model: Model, seed: u64) -> Calibration {
-    let mut s = FitSettings::fast(model, seed);
-    s.bounds = ds.stage1_bounds(model.kind, false);
-    s.stage2_bounds = ds.stage2_bounds();
-    calibrate(&ds.problem(), &ds.intrinsics, &s, &mut |_| {
-        ControlFlow::Continue(())
-    })
-    .expect("the fit runs")
-}
 
 fn value(c: &Calibration, name: &str) -> f64 {
     c.stage1

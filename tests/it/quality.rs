@@ -6,6 +6,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use harness::cells::paper;
 use harness::fixture;
 use protocol::layout::{GridOrder, Layout};
 use tabletcal::calibration::quality::compare::Comparison;
@@ -20,19 +21,12 @@ use tabletcal::cli::{Cli, EXIT_BAD_INPUT, run};
 use tabletcal::dataset::Dataset;
 use tabletcal::sim::cell::{Cell, SixDof};
 
-fn paper() -> Dataset {
-    Dataset::load(&fixture("sato2023.json")).expect("the paper fixture loads")
-}
-
 fn settings(ds: &Dataset, kind: ModelKind) -> FitSettings {
     let model = Model {
         kind,
         dh_compat: false,
     };
-    let mut s = FitSettings::fast(model, 1);
-    s.bounds = ds.stage1_bounds(kind, false);
-    s.stage2_bounds = ds.stage2_bounds();
-    s
+    harness::cells::settings(ds, model, 1)
 }
 
 /// The best of `DEFAULT_RESTARTS` consecutive seeds, written out here rather
@@ -372,32 +366,7 @@ fn standard_errors_cover_the_truth_at_their_nominal_rate() {
     let cells = 100;
     for seed in 0..cells {
         // Each cell a little different from the paper's.
-        let mut g = Gaussian::new(5000 + seed);
-        let p0 = SixDof::PAPER_OPTIMUM;
-        let p = SixDof {
-            xc: p0.xc + 2.0 * g.normal(),
-            yc: p0.yc + 2.0 * g.normal(),
-            gc: p0.gc + 2.0 * g.normal(),
-            xp: p0.xp + 2.0 * g.normal(),
-            yp: p0.yp + 2.0 * g.normal(),
-            gt: p0.gt + 5.0 * g.normal(),
-            xt: p0.xt + 5.0 * g.normal(),
-            yt: p0.yt + 5.0 * g.normal(),
-            ..p0
-        };
-        let paper = Cell::paper();
-        let cell = Cell::from_six_dof(
-            &p,
-            paper.capture_pose,
-            paper.intrinsics,
-            paper.screen,
-            paper.layout.clone(),
-            (
-                Cell::PAPER_CAMERA_Z,
-                Cell::PAPER_PEN_Z,
-                Cell::PAPER_CENTRE_DEPTH,
-            ),
-        );
+        let (cell, p) = harness::cells::varied_cell(5000 + seed);
         let ds = synth::dataset(&cell, &Noise::DEFAULT, 9000 + seed);
         let problem = ds.problem();
         let mut s = FitSettings::fast(Model::HTM, 1);
