@@ -12,13 +12,19 @@
 //!   metres, quaternion x, y, z, w) and as a plain 4×4 ([`matrix_text`]);
 //! - the pen tip as DENSO tool data X, Y, Z, RX, RY, RZ ([`denso_tool`]).
 //!
+//! The `htm-depth` model's depth scale is not a rigid transform: the JSON
+//! carries it (`depth_scale`) and applies it on import; the ROS YAML and the
+//! tool data stay rigid and open with a comment saying that depths must be
+//! scaled ([`depth_scale_note`]).
+//!
 //! Pure: strings and values; the CLI writes the files.
 
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use super::map::{LandmarkRef, Stage2Map, TargetMap, TouchErrors};
+use super::map::{LandmarkRef, Propagation, Stage2Map, TargetMap, TouchErrors};
 use crate::calibration::ModelKind;
+use crate::dataset::JsonError;
 use crate::geometry::{DensoPose, Intrinsics};
 
 /// The `format` value of a transforms file.
@@ -144,34 +150,23 @@ pub struct TransformsFile {
     pub landmarks: Vec<LandmarkRef>,
     /// The fit's in-sample touching errors, mm.
     pub touch_errors_mm: TouchErrors,
+    /// The `htm-depth` model's depth scale: camera points (deprojected from
+    /// u, v, depth) are multiplied by it before `hand→camera` applies. 1 for
+    /// the rigid models and in files written before it existed.
+    #[serde(default = "unit_scale")]
+    pub depth_scale: f64,
+    /// The parameter covariance behind the propagated target uncertainty;
+    /// absent in older files (targets then report the in-sample error only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Propagation>,
 }
 
-/// Why an export cannot be read back.
-#[derive(Debug, thiserror::Error)]
-pub enum ImportError {
-    /// Not JSON of the right shape.
-    #[error("at {path}: {message}")]
-    Parse {
-        /// JSON path of the field.
-        path: String,
-        /// serde's message.
-        message: String,
-    },
-    /// Well-formed but wrong.
-    #[error("at {path}: {message}")]
-    Invalid {
-        /// JSON path of the field.
-        path: String,
-        /// What is wrong.
-        message: String,
-    },
+fn unit_scale() -> f64 {
+    1.0
 }
 
-fn invalid(path: &str, message: impl Into<String>) -> ImportError {
-    ImportError::Invalid {
-        path: path.into(),
-        message: message.into(),
-    }
+fn invalid(path: &str, message: impl Into<String>) -> JsonError {
+    JsonError::invalid(path, message)
 }
 
 /// Quaternion coordinates x, y, z, w with w ≥ 0.
@@ -211,7 +206,7 @@ fn named(
 
 /// The rigid transform of a named transform's matrix, checked against its
 /// other forms.
-fn isometry_of(t: &NamedTransform, path: &str) -> Result<Isometry3<f64>, ImportError> {
+fn isometry_of(t: &NamedTransform, path: &str) -> Result<Isometry3<f64>, JsonError> {
     let m = &t.matrix;
     if m.iter().flatten().any(|v| !v.is_finite()) {
         return Err(invalid(&format!("{path}.matrix"), "has a non-finite entry"));
@@ -310,6 +305,8 @@ impl TransformsFile {
             stage2: map.stage2,
             landmarks: map.landmarks.clone(),
             touch_errors_mm: map.touch_errors,
+            depth_scale: map.depth_scale,
+            covariance: map.propagation.clone(),
         }
     }
 
@@ -319,19 +316,8 @@ impl TransformsFile {
     }
 
     /// Parses a transforms file (without building the map).
-    pub fn from_json(text: &str) -> Result<Self, ImportError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let f: TransformsFile = serde_path_to_error::deserialize(de).map_err(|e| {
-            let path = e.path().to_string();
-            ImportError::Parse {
-                path: if path.is_empty() || path == "." {
-                    "$".into()
-                } else {
-                    path
-                },
-                message: e.into_inner().to_string(),
-            }
-        })?;
+    pub fn from_json(text: &str) -> Result<Self, JsonError> {
+        let f: TransformsFile = JsonError::parse(text)?;
         if f.format != FORMAT {
             return Err(invalid(
                 "format",
@@ -354,12 +340,12 @@ impl TransformsFile {
     }
 
     /// The run-time map these transforms describe.
-    pub fn to_map(&self) -> Result<TargetMap, ImportError> {
+    pub fn to_map(&self) -> Result<TargetMap, JsonError> {
         let t = &self.transforms;
         let hc = isometry_of(&t.hand_to_camera, "transforms.hand→camera")?;
         let cap = isometry_of(&t.base_to_hand_at_capture, "transforms.base→hand@capture")?;
         let bt = isometry_of(&t.base_to_tablet, "transforms.base→tablet")?;
-        TargetMap::from_parts(
+        let map = TargetMap::from_parts(
             self.model,
             cap,
             self.intrinsics,
@@ -372,7 +358,10 @@ impl TransformsFile {
             self.mm_per_css_px,
             self.touch_errors_mm,
         )
-        .map_err(|e| invalid("$", e.to_string()))
+        .map_err(|e| invalid("$", e.to_string()))?
+        .with_depth_scale(self.depth_scale)
+        .map_err(|e| invalid("depth_scale", e.to_string()))?;
+        Ok(map.with_propagation(self.covariance.clone()))
     }
 }
 
@@ -416,6 +405,7 @@ pub fn ros_static_transform_yaml(
         "z is NOT observed by the planar calibration and is 0 here: measure the camera's\n#   height below the flange and export again with --camera-z."
     };
     let mut out = String::new();
+    out.push_str(&depth_scale_note(map));
     out.push_str(&format!(
         "# tabletcal: the camera in the hand (flange) frame, hand→camera: the pose of\n\
          # `{c}` in `{p}` (p_{p} = T · p_{c}).\n\
@@ -441,6 +431,21 @@ pub fn ros_static_transform_yaml(
         f(qw)
     ));
     out
+}
+
+/// For the `htm-depth` model: a comment block saying that the rigid export
+/// holds only after the camera's depths are scaled (empty otherwise).
+pub fn depth_scale_note(map: &TargetMap) -> String {
+    if map.depth_scale == 1.0 {
+        return String::new();
+    }
+    format!(
+        "# DEPTH SCALE {}: this calibration (model htm-depth) found the camera's depths off by\n\
+         # that factor. The transform below is rigid and holds only for camera points scaled by\n\
+         # it: p_camera = {} · deproject(u, v, depth) (equivalently, multiply every depth by it).\n",
+        yaml_float(map.depth_scale),
+        yaml_float(map.depth_scale)
+    )
 }
 
 /// A float as YAML 1.1 and 1.2 both read it: shortest round-trip digits, no
@@ -477,14 +482,15 @@ pub fn denso_tool(map: &TargetMap, pen_z: f64) -> DensoPose {
 /// the P-type literal to paste.
 pub fn denso_tool_text(map: &TargetMap, pen_z: f64) -> String {
     let t = denso_tool(map, pen_z);
-    format!(
-        "# tabletcal: the pen tip as DENSO tool data (tool frame in the flange frame).\n\
+    depth_scale_note(map)
+        + &format!(
+            "# tabletcal: the pen tip as DENSO tool data (tool frame in the flange frame).\n\
          # Units mm and degrees. X, Y are fitted; Z is the pen length given at export\n\
          # (not observable by the planar calibration); RX = RY = RZ = 0: tool axes = flange axes.\n\
          X = {:.4}\nY = {:.4}\nZ = {:.4}\nRX = 0\nRY = 0\nRZ = 0\n\
          # as a position literal: P({:.4}, {:.4}, {:.4}, 0, 0, 0)\n",
-        t.x, t.y, t.z, t.x, t.y, t.z
-    )
+            t.x, t.y, t.z, t.x, t.y, t.z
+        )
 }
 
 #[cfg(test)]
