@@ -19,7 +19,7 @@ use tabletcal::calibration::{
 };
 use tabletcal::cli::{Cli, EXIT_BAD_INPUT, run};
 use tabletcal::dataset::Dataset;
-use tabletcal::sim::cell::{Cell, SixDof};
+use tabletcal::sim::cell::Cell;
 
 fn settings(ds: &Dataset, kind: ModelKind) -> FitSettings {
     let model = Model {
