@@ -15,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
 use tabletcal::calibration::batch::Batch;
+use tabletcal::calibration::fit::FitCovariance;
 use tabletcal::calibration::{FitSettings, Model, Problem, calibrate, de};
 use tabletcal::dataset::Dataset;
 
@@ -71,6 +72,8 @@ fn evals_per_second(problem: &Problem, threads: usize, batched: bool) -> f64 {
 
 struct Sweep {
     times: Vec<Duration>,
+    /// Of each fit's time, the parameter covariance computed at its end.
+    covariance: Vec<Duration>,
     reached: usize,
     evals: u64,
 }
@@ -83,6 +86,7 @@ fn default_fits(
     let problem = ds.problem();
     let mut sweep = Sweep {
         times: Vec::new(),
+        covariance: Vec::new(),
         reached: 0,
         evals: 0,
     };
@@ -101,6 +105,9 @@ fn default_fits(
             })
             .unwrap();
         sweep.times.push(start.elapsed());
+        let again = Instant::now();
+        std::hint::black_box(FitCovariance::of(&problem, &c));
+        sweep.covariance.push(again.elapsed());
         sweep.evals +=
             c.stage1.run.evaluations + c.stage2.as_ref().map_or(0, |s| s.run.evaluations);
         if c.stage1.score.total < 1.6745 && c.final_score().total <= 1.003 {
@@ -108,6 +115,7 @@ fn default_fits(
         }
     }
     sweep.times.sort();
+    sweep.covariance.sort();
     sweep
 }
 
@@ -118,13 +126,14 @@ fn ms(d: Duration) -> f64 {
 fn report(label: &str, s: &Sweep) {
     let n = s.times.len();
     println!(
-        "{label}: {}/{} seeds reach the optimum; wall time median {:.3} ms, p90 {:.3} ms, max {:.3} ms; mean {:.0} evaluations",
+        "{label}: {}/{} seeds reach the optimum; wall time median {:.3} ms, p90 {:.3} ms, max {:.3} ms; mean {:.0} evaluations; of each fit, the parameter covariance (median) {:.3} ms",
         s.reached,
         n,
         ms(s.times[n / 2]),
         ms(s.times[n * 9 / 10]),
         ms(s.times[n - 1]),
-        s.evals as f64 / n as f64
+        s.evals as f64 / n as f64,
+        ms(s.covariance[n / 2])
     );
 }
 
