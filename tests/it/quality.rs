@@ -333,30 +333,39 @@ fn loo_vs_truth(cell: &Cell, seeds: std::ops::Range<u64>) -> Tracking {
 
 /// Issue 8's acceptance: the expected error over the area (leave-one-out
 /// corrected for leverage) is within 20 % of the true error on fresh
-/// landmarks, on the paper's 3×3 layout and on a 4×4 one, 12 cells each. The
-/// raw leave-one-out is reported too: on 3×3 it overstates (8 of 9 landmarks
-/// are on the hull, so holding one out extrapolates).
+/// landmarks, on the paper's 3×3 layout (36 cells) and on a 4×4 one (24
+/// cells). Twelve cells are too few to judge a bias: over five sets of
+/// twelve 3×3 cells the corrected ratio ranged 0.89–1.13 and the raw
+/// leave-one-out 0.89–1.14, so the earlier "LOO overstates on 3×3" (1.14–1.26
+/// on single sets of twelve) was mostly the spread between sets.
 #[test]
 fn loo_tracks_the_true_error_on_simulated_cells() {
     let mut cell = Cell::paper();
     cell.layout = Layout::even_grid(4, 4, (400.0, 1040.0), (150.0, 550.0), GridOrder::Snake);
-    let t4 = loo_vs_truth(&cell, 100..112);
+    let t4 = loo_vs_truth(&cell, 100..124);
     t4.print("4x4");
-    let t3 = loo_vs_truth(&Cell::paper(), 200..212);
+    let t3 = loo_vs_truth(&Cell::paper(), 200..236);
     t3.print("3x3");
-    for (name, t) in [("4x4", &t4), ("3x3", &t3)] {
-        assert_eq!(t.cells, 12);
+    for (name, t, cells) in [("4x4", &t4, 24), ("3x3", &t3, 36)] {
+        assert_eq!(t.cells, cells);
         let c = t.cells_area[0] / t.truth_cells[0];
         assert!((c - 1.0).abs() < 0.2, "{name}: corrected/true {c}");
-        // The hull version against fresh landmarks inside the hull: measured
-        // 0.96 (4x4) and 1.19 (3x3), so this bound is looser.
+        // The raw leave-one-out, and the version over the hull against
+        // fresh landmarks inside the hull.
+        let raw = t.raw[0] / t.truth_cells[0];
+        assert!((raw - 1.0).abs() < 0.2, "{name}: raw LOO/true {raw}");
+        // Measured 0.99 (4×4) and 1.17 (3×3): a looser bound for this one.
         let h = t.hull_area[0] / t.truth_hull[0];
         assert!((h - 1.0).abs() < 0.25, "{name}: hull corrected/true {h}");
         let p = t.predicted / t.truth_cells[0];
         assert!((p - 1.0).abs() < 0.2, "{name}: sandwich-only/true {p}");
+        // Stage 1 + 2 as well.
+        let c2 = t.cells_area[1] / t.truth_cells[1];
+        assert!(
+            (c2 - 1.0).abs() < 0.2,
+            "{name}: stage 1+2 corrected/true {c2}"
+        );
     }
-    // Raw LOO, as measured: 3x3 conservative, 4x4 close.
-    assert!(t3.raw[0] > t3.cells_area[0]);
 }
 
 #[test]
