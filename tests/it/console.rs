@@ -786,8 +786,19 @@ async fn the_calibrate_step_keeps_a_quality_report_equal_to_assess_fitted_on_the
     let mut console = rig.console().await;
     let id = rig.session_with_capture().await;
     rig.record_all(&id, &mut console).await;
+    // Nothing to aim with yet; the fit makes its calibration the target's.
+    let (s, none) = rig.get("/api/target/calibration").await;
+    assert_eq!(s, 409, "{none}");
     // The default request: the quality report with its default restarts.
     let v = rig.calibrate_with(&id, json!({"seed": 7})).await;
+    let (s, aimed) = rig.get("/api/target/calibration").await;
+    assert_eq!(s, 200, "{aimed}");
+    let pen = [
+        &v["calibration"]["stage1"]["kinematics"]["pen"][0],
+        &v["calibration"]["stage1"]["kinematics"]["pen"][1],
+    ];
+    assert!(pen.iter().all(|p| p.is_f64()), "{v}");
+    assert_eq!([&aimed["pen_mm"][0], &aimed["pen_mm"][1]], pen, "{aimed}");
     console
         .until(|e| e["type"] == "assessing" && e["calibration_n"] == 1)
         .await;

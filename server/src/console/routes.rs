@@ -263,9 +263,22 @@ async fn jog(c: SessionCall, b: Bytes) -> ApiResult {
     ok(c.console.jog(&c.id, landmark(&b)?).await?)
 }
 
+/// Fits the session, keeps the calibration and makes it the one the target
+/// endpoint aims with (as after a pen fit).
 async fn calibrate(c: SessionCall, b: Bytes) -> ApiResult {
     let req: CalibrateRequest = body(&b)?;
-    ok(c.console.calibrate(&c.id, req).await?)
+    let fitted = c.console.calibrate(&c.id, req).await?;
+    aim_with(&c, &fitted.calibration);
+    ok(fitted)
+}
+
+/// Makes `calibration` the one `/api/target` aims with, when the run-time
+/// mapping supports its model.
+fn aim_with(c: &SessionCall, calibration: &crate::calibration::Calibration) {
+    match crate::usage::TargetMap::from_calibration(calibration) {
+        Ok(map) => c.state.calibration.set(map),
+        Err(e) => tracing::warn!("the target endpoint keeps its calibration: {e}"),
+    }
 }
 
 async fn calibration(c: SessionCall) -> ApiResult {
@@ -318,9 +331,7 @@ async fn pen_record(c: SessionCall, b: Bytes) -> ApiResult {
 /// endpoint aims with.
 async fn pen_fit(c: SessionCall) -> ApiResult {
     let (fitted, calibration) = c.console.fit_pen(&c.id).await?;
-    if let Ok(map) = crate::usage::TargetMap::from_calibration(&calibration) {
-        c.state.calibration.set(map);
-    }
+    aim_with(&c, &calibration);
     ok(fitted)
 }
 

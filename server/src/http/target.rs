@@ -34,7 +34,8 @@ use crate::usage::{Aim, HandTarget, Stages, TargetError, TargetMap, TargetReques
 pub struct ActiveCalibration(Arc<RwLock<Option<Arc<TargetMap>>>>);
 
 impl ActiveCalibration {
-    /// Makes `map` the one to aim with (the console calls this after a fit).
+    /// Makes `map` the one to aim with (the console calls this after a fit or a
+    /// pen re-calibration).
     pub fn set(&self, map: TargetMap) {
         *self.0.write().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(map));
     }
