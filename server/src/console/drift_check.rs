@@ -17,7 +17,7 @@ use serde::Deserialize;
 use super::{ApiError, Console, Event, Job, blocking, lock, now_unix_ms};
 use crate::calibration::Calibration;
 use crate::check::{
-    self, Aim, CheckJob, CheckSettings, Plan, PlannedTarget, StopSignal, Trial, TrialOutcome,
+    self, Aim, CheckSettings, Plan, PlannedTarget, StopSignal, Trial, TrialOutcome,
 };
 use crate::geometry::DensoPose;
 use crate::robot::{BoxFuture, MotionGuard};
@@ -247,25 +247,9 @@ impl Console {
                 });
                 Box::pin(async { Ok(()) })
             };
-            let shutdown_stop = {
-                let stop = stop.clone();
-                let token = console.shutdown.clone();
-                tokio::spawn(async move {
-                    token.cancelled().await;
-                    stop.stop("the daemon is shutting down");
-                })
-            };
-            let job = CheckJob {
-                robot,
-                hub: &console.hub,
-                plan: &plan,
-                settings: &settings,
-                max_speed: console.devices.max_speed,
-                check_no: drift_no,
-            };
-            let outcome = check::run(job, &stop, &persist).await;
-            shutdown_stop.abort();
-            console.end_check();
+            let outcome = console
+                .run_touches(robot, &plan, &settings, drift_no, &stop, &persist)
+                .await;
             let (trials, verdict) = match outcome {
                 Ok(report) => {
                     let touches = pen_touches(&report.trials);

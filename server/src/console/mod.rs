@@ -39,10 +39,12 @@ use tokio::sync::{broadcast, watch};
 use tokio_util::sync::CancellationToken;
 
 use crate::calibration::{self, Calibration, FitSettings, Model, ModelKind};
-use crate::check::{self, Aim, CheckJob, CheckReport, CheckSettings, StopSignal, Trial};
+use crate::check::{
+    self, Aim, CheckError, CheckJob, CheckReport, CheckSettings, Plan, StopSignal, Trial,
+};
 use crate::devices::{Devices, default_phi_deg};
 use crate::geometry::DensoPose;
-use crate::robot::{BoxFuture, MotionGuard};
+use crate::robot::{BoxFuture, MotionGuard, Robot};
 use crate::session::{
     CalibrationRecord, CaptureRecord, CheckStart, DriftRecord, Entry, PenFitRecord, PenStart,
     PenTouchRecord, QualityRecord, SeenLandmark, Session, SessionError, SessionInfo, SessionStore,
@@ -1184,25 +1186,9 @@ impl Console {
                     Ok(())
                 })
             };
-            let shutdown_stop = {
-                let stop = stop.clone();
-                let token = console.shutdown.clone();
-                tokio::spawn(async move {
-                    token.cancelled().await;
-                    stop.stop("the daemon is shutting down");
-                })
-            };
-            let job = CheckJob {
-                robot,
-                hub: &console.hub,
-                plan: &plan,
-                settings: &settings,
-                max_speed: console.devices.max_speed,
-                check_no,
-            };
-            let outcome = check::run(job, &stop, &persist).await;
-            shutdown_stop.abort();
-            console.end_check();
+            let outcome = console
+                .run_touches(robot, &plan, &settings, check_no, &stop, &persist)
+                .await;
             match outcome {
                 Ok(report) => {
                     // The report as kept (from the trials read back from the
@@ -1227,6 +1213,40 @@ impl Console {
         let mut live = lock(&self.live);
         live.job = None;
         live.check_stop = None;
+    }
+
+    /// Runs `plan`'s touches (a check's or a drift check's) as check number
+    /// `check_no`: stopped by `stop` or the daemon's shutdown, each trial to
+    /// `persist`; the running job ends with it.
+    async fn run_touches(
+        &self,
+        robot: Arc<dyn Robot>,
+        plan: &Plan,
+        settings: &CheckSettings,
+        check_no: u32,
+        stop: &StopSignal,
+        persist: &check::Persist<'_>,
+    ) -> Result<CheckReport, CheckError> {
+        let shutdown_stop = {
+            let stop = stop.clone();
+            let token = self.shutdown.clone();
+            tokio::spawn(async move {
+                token.cancelled().await;
+                stop.stop("the daemon is shutting down");
+            })
+        };
+        let job = CheckJob {
+            robot,
+            hub: &self.hub,
+            plan,
+            settings,
+            max_speed: self.devices.max_speed,
+            check_no,
+        };
+        let outcome = check::run(job, stop, persist).await;
+        shutdown_stop.abort();
+        self.end_check();
+        outcome
     }
 
     /// The report of check `n` (`None`: the latest).
