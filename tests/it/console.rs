@@ -671,20 +671,29 @@ async fn losing_the_tablet_mid_check_halts_the_arm() {
     assert_eq!(rig.sim.requests_received(fid::ROBOT_MOVE), moves);
 }
 
+/// Headless Chromium on the rig's console page.
+async fn console_page(rig: &Rig) -> harness::browser::Browser {
+    let mut b = within(
+        LIMIT,
+        "Chromium to start",
+        harness::browser::Browser::launch(),
+    )
+    .await
+    .expect("headless Chromium starts (see harness::browser for how to install it)");
+    b.call("Page.enable", json!({})).await.unwrap();
+    b.call("Page.navigate", json!({ "url": rig.url("/") }))
+        .await
+        .unwrap();
+    b
+}
+
 /// The real console page in headless Chromium: it shows the devices, and its
 /// buttons create a session, capture, select a landmark, show the live Δ and
 /// record.
 #[tokio::test]
 async fn the_console_page_walks_through_capture_and_record() {
-    use harness::browser::Browser;
     let rig = Rig::start(None).await;
-    let mut b = within(LIMIT, "Chromium to start", Browser::launch())
-        .await
-        .expect("headless Chromium starts (see harness::browser for how to install it)");
-    b.call("Page.enable", json!({})).await.unwrap();
-    b.call("Page.navigate", json!({ "url": rig.url("/") }))
-        .await
-        .unwrap();
+    let mut b = console_page(&rig).await;
     let wait = Duration::from_secs(15);
     b.wait_for(
         "document.getElementById('dev-robot').textContent === 'robot: connected' && \
@@ -1112,16 +1121,9 @@ async fn the_drift_check_is_quiet_without_changes_and_names_a_moved_tablet() {
 /// drift check from its button in headless Chromium.
 #[tokio::test]
 async fn the_console_page_shows_the_quality_report_and_runs_the_drift_check() {
-    use harness::browser::Browser;
     let rig = Rig::start(None).await;
     let (id, _console) = ready_for_check(&rig).await;
-    let mut b = within(LIMIT, "Chromium to start", Browser::launch())
-        .await
-        .expect("headless Chromium starts (see harness::browser for how to install it)");
-    b.call("Page.enable", json!({})).await.unwrap();
-    b.call("Page.navigate", json!({ "url": rig.url("/") }))
-        .await
-        .unwrap();
+    let mut b = console_page(&rig).await;
     let wait = Duration::from_secs(20);
     b.wait_for(
         &format!(
