@@ -456,11 +456,8 @@ fn check_points() -> Vec<(f64, f64, f64, f64)> {
     .collect()
 }
 
-#[test]
-fn exported_transforms_give_the_same_targets_through_the_cli() {
-    let dir = scratch("export");
-    let (cal, _) = saved_calibration(&dir);
-    let out_dir = dir.join("out");
+/// `tabletcal export CAL --out DIR --pen-z 150`, which must succeed; its output.
+fn export(cal: &std::path::Path, out_dir: &std::path::Path) -> String {
     let (code, out) = cli(&[
         "export",
         cal.to_str().unwrap(),
@@ -470,6 +467,15 @@ fn exported_transforms_give_the_same_targets_through_the_cli() {
         "150",
     ]);
     assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    out
+}
+
+#[test]
+fn exported_transforms_give_the_same_targets_through_the_cli() {
+    let dir = scratch("export");
+    let (cal, _) = saved_calibration(&dir);
+    let out_dir = dir.join("out");
+    let out = export(&cal, &out_dir);
     for f in [
         "transforms.json",
         "hand_to_camera.yaml",
@@ -1005,15 +1011,7 @@ fn htm_depth_calibrations_aim_and_export_with_their_depth_scale() {
     let cal = dir.join("calibration.json");
     std::fs::write(&cal, serde_json::to_string_pretty(&c).unwrap()).unwrap();
     let out_dir = dir.join("out");
-    let (code, out) = cli(&[
-        "export",
-        cal.to_str().unwrap(),
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--pen-z",
-        "150",
-    ]);
-    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    let out = export(&cal, &out_dir);
     assert!(out.contains("depths must be scaled"), "{out}");
     let exported = out_dir.join("transforms.json");
     let text = std::fs::read_to_string(&exported).unwrap();
