@@ -266,7 +266,7 @@ pub struct ActiveLandmark {
     pub id: u32,
     /// Its 0-based position in the layout (m).
     pub index: usize,
-    /// The hand yaw to use, degrees (φ_m = 90 − 22.5·m).
+    /// The hand yaw to use, degrees (90° down to −90° in equal steps over the layout: φ_m = 90 − 22.5·m for nine).
     pub phi_deg: f64,
     /// The DENSO RZ that yaw means (180 − φ).
     pub rz_deg: f64,
@@ -465,7 +465,7 @@ pub struct ConsoleStatus {
     pub job: Option<Job>,
     /// Consoles connected to `/ws/console`.
     pub consoles: usize,
-    /// Hand yaws to use: φ_m = 90 − 22.5·m.
+    /// Hand yaws to use: 90° down to −90° in equal steps (φ_m = 90 − 22.5·m for nine).
     pub phi_rule: &'static str,
 }
 
@@ -646,7 +646,7 @@ impl Console {
             active_session: live.active.as_ref().map(|(s, _)| s.clone()),
             job: live.job,
             consoles: *self.consoles.borrow(),
-            phi_rule: "φ_m = 90 − 22.5·m (DENSO RZ = 180 − φ)",
+            phi_rule: "φ from 90° down to −90° in equal steps over the layout (90 − 22.5·m for nine); DENSO RZ = 180 − φ",
         }
     }
 
