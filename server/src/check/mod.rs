@@ -4,8 +4,8 @@
 //! This file is the pure part: the [`Plan`] (for each recorded landmark the
 //! hand target from the calibration at the landmark's hand yaw, the contact
 //! height from a plane through the pen tips at the recorded touches, the poses
-//! above and at the depth limit, and the box they must stay in), the trial records and the
-//! [`CheckReport`]. [`run`] moves the arm (async, over `dyn Robot` and the
+//! above and at the depth limit, and the box they must stay in), the trial
+//! records and the [`CheckReport`]. [`run()`] moves the arm (async, over `dyn Robot` and the
 //! hub's touches, every target through the motion guard).
 
 mod run;

@@ -8,7 +8,7 @@
 //! - [`area`]: the calibrated area (the landmarks' hull).
 //! - [`export`]: the named-transform JSON and its import, the ROS YAML, the
 //!   4×4, DENSO tool data.
-//! - [`file`]: reading a calibration or a transforms export.
+//! - [`file`](mod@file): reading a calibration or a transforms export.
 //! - [`pen`]: re-fitting only the pen offset after a tool change.
 //! - [`drift`]: the drift check (tablet shift vs camera vs tool).
 

@@ -114,7 +114,7 @@ fn direction(col: &DVector<f64>, params: &[(&str, &str)], size: f64) -> FlatDire
     }
 }
 
-/// c(ρ) = (π/4)·ρ·₂F₁(½, ½; 2; ρ²): E[cos] between two correlated circular
+/// c(ρ) = (π/4)·ρ·₂F₁(½, ½; 2; ρ²): E(cos) between two correlated circular
 /// Gaussian vectors with per-axis correlation ρ (c(1) = 1, c(0) = 0).
 pub fn mean_cosine(rho: f64) -> f64 {
     let r = rho.clamp(-1.0, 1.0);
