@@ -16,11 +16,9 @@ use serde::Deserialize;
 
 use super::{ApiError, Console, Event, Job, blocking, lock, now_unix_ms};
 use crate::calibration::Calibration;
-use crate::check::{
-    self, Aim, CheckSettings, Plan, PlannedTarget, StopSignal, Trial, TrialOutcome,
-};
+use crate::check::{self, Aim, CheckSettings, Plan, PlannedTarget, Trial, TrialOutcome};
 use crate::geometry::DensoPose;
-use crate::robot::{BoxFuture, MotionGuard};
+use crate::robot::BoxFuture;
 use crate::session::{DriftRecord, Entry, Session};
 use crate::usage::TargetMap;
 use crate::usage::drift::{self, PlannedTouch, Sighting, Thresholds};
@@ -216,23 +214,9 @@ impl Console {
             .map_err(|e| ApiError::conflict(e.to_string()))?;
         let planned = drift::plan(&map, n_touches);
         let plan = drift_plan(&base, &calibration, &planned, &settings);
-        let current = self.read_pose().await?;
-        let guard = MotionGuard::new(robot.clone(), plan.workspace, self.devices.max_speed);
-        check::verify(&guard, &plan, &settings, &current)
-            .map_err(|e| ApiError::conflict(format!("nothing was sent to the robot: {e}")))?;
-        drop(guard);
-        let stop = StopSignal::new();
-        {
-            let mut live = lock(&self.live);
-            if let Some(running) = live.job {
-                return Err(ApiError::conflict(format!(
-                    "busy: {running:?} is running; wait for it or press stop"
-                )));
-            }
-            live.job = Some(Job::DriftChecking);
-            live.check_stop = Some(stop.clone());
-            live.active = None;
-        }
+        let stop = self
+            .claim_touches(&robot, &plan, &settings, Job::DriftChecking)
+            .await?;
         let console = self.clone();
         let sid = session.to_owned();
         let thresholds = req.thresholds.unwrap_or_default();

@@ -1121,25 +1121,9 @@ impl Console {
         };
         let plan = check::plan(&calibration, &aims, &req.settings, &self.devices.workspace)
             .map_err(|e| ApiError::conflict(e.to_string()))?;
-        // Every pose passes the guard here, before anything is sent, so that
-        // a refusal is this request's answer (`run` checks again).
-        let current = self.read_pose().await?;
-        let guard = MotionGuard::new(robot.clone(), plan.workspace, self.devices.max_speed);
-        check::verify(&guard, &plan, &req.settings, &current)
-            .map_err(|e| ApiError::conflict(format!("nothing was sent to the robot: {e}")))?;
-        drop(guard);
-        let stop = StopSignal::new();
-        {
-            let mut live = lock(&self.live);
-            if let Some(running) = live.job {
-                return Err(ApiError::conflict(format!(
-                    "busy: {running:?} is running; wait for it or press stop"
-                )));
-            }
-            live.job = Some(Job::Checking);
-            live.check_stop = Some(stop.clone());
-            live.active = None;
-        }
+        let stop = self
+            .claim_touches(&robot, &plan, &req.settings, Job::Checking)
+            .await?;
         let start = CheckStart {
             check_no,
             calibration_n,
@@ -1213,6 +1197,35 @@ impl Console {
         let mut live = lock(&self.live);
         live.job = None;
         live.check_stop = None;
+    }
+
+    /// Before a check's or a drift check's touches: every pose of `plan`
+    /// passes the guard here, before anything is sent, so that a refusal is
+    /// the request's answer (`run` checks again); then `job` takes the
+    /// console's one job slot. The signal that stops it.
+    async fn claim_touches(
+        &self,
+        robot: &Arc<dyn Robot>,
+        plan: &Plan,
+        settings: &CheckSettings,
+        job: Job,
+    ) -> Result<StopSignal, ApiError> {
+        let current = self.read_pose().await?;
+        let guard = MotionGuard::new(robot.clone(), plan.workspace, self.devices.max_speed);
+        check::verify(&guard, plan, settings, &current)
+            .map_err(|e| ApiError::conflict(format!("nothing was sent to the robot: {e}")))?;
+        drop(guard);
+        let stop = StopSignal::new();
+        let mut live = lock(&self.live);
+        if let Some(running) = live.job {
+            return Err(ApiError::conflict(format!(
+                "busy: {running:?} is running; wait for it or press stop"
+            )));
+        }
+        live.job = Some(job);
+        live.check_stop = Some(stop.clone());
+        live.active = None;
+        Ok(stop)
     }
 
     /// Runs `plan`'s touches (a check's or a drift check's) as check number
