@@ -7,12 +7,11 @@
 use std::ops::ControlFlow;
 use std::process::ExitCode;
 
-use clap::Parser;
 use harness::cells::{fit, paper};
-use harness::fixture;
+use harness::{cli, fixture};
 use tabletcal::calibration::model::{DH_PARAMS, HTM_PARAMS};
 use tabletcal::calibration::{Calibration, FitSettings, Model, ModelKind, calibrate};
-use tabletcal::cli::{Cli, EXIT_BAD_INPUT, run};
+use tabletcal::cli::EXIT_BAD_INPUT;
 use tabletcal::dataset::{Dataset, SimTouch};
 use tabletcal::sim::cell::Cell;
 
@@ -277,18 +276,11 @@ fn the_fit_is_bit_identical_on_one_and_two_threads() {
     assert_eq!(a, b);
 }
 
-fn cli(args: &[&str]) -> (ExitCode, String) {
-    let cli = Cli::try_parse_from(args).expect("arguments parse");
-    let mut out = Vec::new();
-    let code = run(cli, &mut out);
-    (code, String::from_utf8(out).unwrap())
-}
-
 #[test]
 fn calibrate_command_prints_the_tables_and_json() {
     let path = fixture("sato2023.json");
     let p = path.to_str().unwrap();
-    let (code, text) = cli(&["tabletcal", "calibrate", p, "--seeds", "1,2"]);
+    let (code, text) = cli(&["calibrate", p, "--seeds", "1,2"]);
     assert_eq!(code, ExitCode::SUCCESS);
     for needle in [
         "seed 1",
@@ -301,7 +293,7 @@ fn calibrate_command_prints_the_tables_and_json() {
     ] {
         assert!(text.contains(needle), "missing {needle:?} in\n{text}");
     }
-    let (code, text) = cli(&["tabletcal", "calibrate", p, "--seeds", "3", "--json"]);
+    let (code, text) = cli(&["calibrate", p, "--seeds", "3", "--json"]);
     assert_eq!(code, ExitCode::SUCCESS);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let run0 = &v["runs"][0];
@@ -310,7 +302,6 @@ fn calibrate_command_prints_the_tables_and_json() {
     assert!((f - 1.674).abs() < 0.002, "{f}");
     assert_eq!(run0["stage1"]["parameters"][0]["name"], "xc");
     let (code, text) = cli(&[
-        "tabletcal",
         "calibrate",
         p,
         "--model",
@@ -342,23 +333,12 @@ fn bad_datasets_exit_with_status_2() {
         assert_ne!(body, text, "case {name} edits the file");
         let path = dir.join(format!("{name}.json"));
         std::fs::write(&path, body).unwrap();
-        let (code, _) = cli(&[
-            "tabletcal",
-            "calibrate",
-            path.to_str().unwrap(),
-            "--seeds",
-            "1",
-        ]);
+        let (code, _) = cli(&["calibrate", path.to_str().unwrap(), "--seeds", "1"]);
         assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT), "case {name}");
     }
-    let (code, _) = cli(&[
-        "tabletcal",
-        "calibrate",
-        dir.join("missing.json").to_str().unwrap(),
-    ]);
+    let (code, _) = cli(&["calibrate", dir.join("missing.json").to_str().unwrap()]);
     assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
     let (code, _) = cli(&[
-        "tabletcal",
         "calibrate",
         fixture("sato2023.json").to_str().unwrap(),
         "--dh-compat",

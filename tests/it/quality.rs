@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use harness::cells::paper;
-use harness::fixture;
+use harness::{cli, fixture};
 use protocol::layout::{GridOrder, Layout};
 use tabletcal::calibration::quality::compare::Comparison;
 use tabletcal::calibration::quality::holdout::{self, Scheme};
@@ -17,7 +17,7 @@ use tabletcal::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityRe
 use tabletcal::calibration::{
     Calibration, FitSettings, HandOrientation, Model, ModelKind, calibrate,
 };
-use tabletcal::cli::{Cli, EXIT_BAD_INPUT, run};
+use tabletcal::cli::{Cli, EXIT_BAD_INPUT};
 use tabletcal::dataset::Dataset;
 use tabletcal::sim::cell::Cell;
 
@@ -413,19 +413,11 @@ fn standard_errors_cover_the_truth_at_their_nominal_rate() {
     assert!((0.90..0.99).contains(&c2), "2σ coverage {c2}");
 }
 
-fn cli(args: &[&str]) -> (ExitCode, String) {
-    let cli = Cli::try_parse_from(args).expect("arguments parse");
-    let mut out = Vec::new();
-    let code = run(cli, &mut out);
-    (code, String::from_utf8(out).unwrap())
-}
-
 #[test]
 fn quality_command_prints_json_and_writes_the_map() {
     let data = fixture("sato2023.json");
     let map = std::env::temp_dir().join(format!("tabletcal-quality-{}.svg", std::process::id()));
     let (code, out) = cli(&[
-        "tabletcal",
         "quality",
         data.to_str().unwrap(),
         "--json",
@@ -445,7 +437,7 @@ fn quality_command_prints_json_and_writes_the_map() {
 #[test]
 fn quality_compare_ranks_by_held_out_error() {
     let data = fixture("sato2023.json");
-    let (code, out) = cli(&["tabletcal", "quality", data.to_str().unwrap(), "--compare"]);
+    let (code, out) = cli(&["quality", data.to_str().unwrap(), "--compare"]);
     assert_eq!(code, ExitCode::SUCCESS);
     assert!(out.contains("recommendation:"), "{out}");
     for name in [
@@ -459,13 +451,7 @@ fn quality_compare_ranks_by_held_out_error() {
     }
     assert!(out.contains("← recommended"), "{out}");
     // `calibrate --compare` is the same comparison; its JSON is ranked.
-    let (code, out) = cli(&[
-        "tabletcal",
-        "calibrate",
-        data.to_str().unwrap(),
-        "--compare",
-        "--json",
-    ]);
+    let (code, out) = cli(&["calibrate", data.to_str().unwrap(), "--compare", "--json"]);
     assert_eq!(code, ExitCode::SUCCESS);
     let c: Comparison = serde_json::from_str(&out).expect("the JSON is a comparison");
     assert_eq!(c.ranking.len(), 6);
@@ -487,17 +473,11 @@ fn quality_command_rejects_bad_input_with_status_2() {
     let dir = std::env::temp_dir();
     let bad = dir.join(format!("tabletcal-quality-bad-{}.json", std::process::id()));
     std::fs::write(&bad, "{\"format\": \"tabletcal-dataset\"").unwrap();
-    let (code, _) = cli(&["tabletcal", "quality", bad.to_str().unwrap()]);
+    let (code, _) = cli(&["quality", bad.to_str().unwrap()]);
     std::fs::remove_file(&bad).ok();
     assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
     let data = fixture("sato2023.json");
-    let (code, _) = cli(&[
-        "tabletcal",
-        "quality",
-        data.to_str().unwrap(),
-        "--k-fold",
-        "1",
-    ]);
+    let (code, _) = cli(&["quality", data.to_str().unwrap(), "--k-fold", "1"]);
     assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
     assert!(Cli::try_parse_from(["tabletcal", "quality", "x.json", "--model", "nope"]).is_err());
 }

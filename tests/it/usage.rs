@@ -6,6 +6,7 @@
 
 use std::ops::ControlFlow;
 
+use harness::cli;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use tabletcal::calibration::{Calibration, FitSettings, Model, calibrate};
@@ -401,17 +402,6 @@ fn scratch(name: &str) -> std::path::PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-/// Runs the CLI in-process: (exit code, stdout).
-fn cli(args: &[&str]) -> (std::process::ExitCode, String) {
-    use clap::Parser;
-    let mut argv = vec!["tabletcal"];
-    argv.extend_from_slice(args);
-    let parsed = tabletcal::cli::Cli::try_parse_from(argv).expect("arguments parse");
-    let mut out = Vec::new();
-    let code = tabletcal::cli::run(parsed, &mut out);
-    (code, String::from_utf8(out).unwrap())
 }
 
 fn target_json(file: &std::path::Path, uv: &str, depth: &str, yaw: &str) -> serde_json::Value {
