@@ -7,6 +7,7 @@
 use std::fmt::Write;
 
 use crate::calibration::Calibration;
+use crate::calibration::quality::map::escape;
 
 /// Which plot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -154,12 +155,6 @@ fn render(title: &str, from_label: &str, to_label: &str, arrows: &[Arrow]) -> St
     }
     svg.push_str("</svg>\n");
     svg
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
 }
 
 #[cfg(test)]

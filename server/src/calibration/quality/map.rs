@@ -285,7 +285,9 @@ impl ErrorMap {
     }
 }
 
-fn escape(s: &str) -> String {
+/// `s` as SVG/XML text: `&`, `<` and `>` escaped (also used by the console's
+/// plots).
+pub(crate) fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
