@@ -13,6 +13,7 @@ use tabletcal::calibration::model::{DH_PARAMS, HTM_PARAMS};
 use tabletcal::calibration::{Calibration, FitSettings, Model, ModelKind, calibrate};
 use tabletcal::cli::EXIT_BAD_INPUT;
 use tabletcal::dataset::{Dataset, SimTouch};
+use tabletcal::devices::default_phi_deg;
 use tabletcal::sim::cell::Cell;
 
 fn value(c: &Calibration, name: &str) -> f64 {
@@ -173,7 +174,7 @@ fn moved_cell(yaw: f64, shift: [f64; 2]) -> Cell {
 fn touches(n: usize) -> Vec<SimTouch> {
     (0..n)
         .map(|m| SimTouch {
-            phi: 90.0 - 22.5 * m as f64,
+            phi: default_phi_deg(m, n),
             dx: [-3.0, 2.0, 1.0, -1.0, 0.0, 3.0][m % 6],
             dy: [1.0, -2.0, 0.0, 4.0, -1.0, 2.0][m % 6],
         })

@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use tabletcal::calibration::{Calibration, FitSettings, Model, calibrate};
 use tabletcal::dataset::{self, Dataset, Delta, ImagePoint, LandmarkRecord, PagePoint, Touch};
+use tabletcal::devices::default_phi_deg;
 use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
 use tabletcal::usage::drift::{self, Sighting, Thresholds};
@@ -134,7 +135,8 @@ fn session(cell: &Cell, sim: &mut Sim) -> Dataset {
         .enumerate()
         .map(|(m, l)| {
             let (u, v, depth) = sim.sighting(cell, l.x, l.y);
-            let (hand, delta) = sim.manual_touch(cell, l.x, l.y, 90.0 - 22.5 * m as f64);
+            let (hand, delta) =
+                sim.manual_touch(cell, l.x, l.y, default_phi_deg(m, cell.layout.len()));
             LandmarkRecord {
                 id: l.id,
                 page: PagePoint { x: l.x, y: l.y },

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::calibration::fit::rotation_block;
 use crate::calibration::model::Observation;
 use crate::dataset::{Dataset, Delta, ImagePoint, LandmarkRecord, PagePoint, Touch};
+use crate::devices::default_phi_deg;
 use crate::geometry::DensoPose;
 use crate::sim::cell::Cell;
 
@@ -96,15 +97,6 @@ impl Gaussian {
     }
 }
 
-/// The paper's hand-yaw schedule generalised to M landmarks: φ from +90° to
-/// −90° in equal steps (φ_m = 90 − 22.5 m for M = 9).
-pub fn paper_yaw(m: usize, count: usize) -> f64 {
-    if count <= 1 {
-        return 0.0;
-    }
-    90.0 - 180.0 * m as f64 / (count - 1) as f64
-}
-
 /// One simulated landmark record: the cell's view of page point (x, y) CSS px,
 /// touched with the hand at yaw `phi`, with noise drawn from `g`. `None` when
 /// the point is not in the camera's view.
@@ -158,7 +150,16 @@ pub fn dataset(cell: &Cell, noise: &Noise, seed: u64) -> Dataset {
         .landmarks
         .iter()
         .enumerate()
-        .filter_map(|(m, l)| landmark(cell, l.id, (l.x, l.y), paper_yaw(m, count), noise, &mut g))
+        .filter_map(|(m, l)| {
+            landmark(
+                cell,
+                l.id,
+                (l.x, l.y),
+                default_phi_deg(m, count),
+                noise,
+                &mut g,
+            )
+        })
         .collect();
     Dataset {
         format: crate::dataset::FORMAT.to_string(),
