@@ -189,17 +189,38 @@ fn touched_tip(calibration: &Calibration, hand: &DensoPose) -> [f64; 3] {
 /// The hand height at which the pen of `calibration` meets the screen, with
 /// the hand at base `xy` and yaw `phi_deg`: `plane` (see [`Plan::plane`]) at
 /// the pen tip.
-pub fn contact_height(
-    plane: &[f64; 3],
-    calibration: &Calibration,
-    xy: [f64; 2],
-    phi_deg: f64,
-) -> f64 {
+fn contact_height(plane: &[f64; 3], calibration: &Calibration, xy: [f64; 2], phi_deg: f64) -> f64 {
     let tip = calibration
         .stage1
         .kinematics
         .pen_offset(&HandOrientation::Yaw(phi_deg).block());
     plane[0] + plane[1] * (xy[0] + tip[0]) + plane[2] * (xy[1] + tip[1])
+}
+
+impl PlannedTarget {
+    /// The target for `landmark_id` with the hand at base `xy` and yaw
+    /// `phi_deg`: the contact height from `plane` at the pen tip of
+    /// `calibration`, the poses `settings.safe_height_mm` above it and
+    /// `settings.depth_limit_mm` below it.
+    pub fn on_plane(
+        plane: &[f64; 3],
+        calibration: &Calibration,
+        landmark_id: u32,
+        xy: [f64; 2],
+        phi_deg: f64,
+        settings: &CheckSettings,
+    ) -> PlannedTarget {
+        let contact_z = contact_height(plane, calibration, xy, phi_deg);
+        let at = |z: f64| DensoPose::downward(xy[0], xy[1], z, phi_deg);
+        PlannedTarget {
+            landmark_id,
+            phi_deg,
+            xy,
+            contact_z,
+            above: at(contact_z + settings.safe_height_mm),
+            bottom: at(contact_z - settings.depth_limit_mm),
+        }
+    }
 }
 
 fn intersect(a: &Workspace, b: &Workspace) -> Workspace {
@@ -237,25 +258,7 @@ pub fn plan(
                 }
                 CheckStage::Final => calibration.hand_target(a.u, a.v, a.depth_mm, &orientation),
             };
-            let contact_z = contact_height(&plane, calibration, xy, a.phi_deg);
-            PlannedTarget {
-                landmark_id: a.landmark_id,
-                phi_deg: a.phi_deg,
-                xy,
-                contact_z,
-                above: DensoPose::downward(
-                    xy[0],
-                    xy[1],
-                    contact_z + settings.safe_height_mm,
-                    a.phi_deg,
-                ),
-                bottom: DensoPose::downward(
-                    xy[0],
-                    xy[1],
-                    contact_z - settings.depth_limit_mm,
-                    a.phi_deg,
-                ),
-            }
+            PlannedTarget::on_plane(&plane, calibration, a.landmark_id, xy, a.phi_deg, settings)
         })
         .collect();
     let m = settings.margin_mm;

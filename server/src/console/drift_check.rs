@@ -17,7 +17,6 @@ use serde::Deserialize;
 use super::{ApiError, Console, Event, Job, blocking, lock, now_unix_ms};
 use crate::calibration::Calibration;
 use crate::check::{self, Aim, CheckSettings, Plan, PlannedTarget, Trial, TrialOutcome};
-use crate::geometry::DensoPose;
 use crate::robot::BoxFuture;
 use crate::session::{DriftRecord, Entry, Session};
 use crate::usage::TargetMap;
@@ -100,16 +99,14 @@ fn drift_plan(
     let targets = touches
         .iter()
         .map(|p| {
-            let [x, y] = p.hand_xy;
-            let contact_z = check::contact_height(&base.plane, calibration, p.hand_xy, p.yaw_deg);
-            PlannedTarget {
-                landmark_id: p.id,
-                phi_deg: p.yaw_deg,
-                xy: p.hand_xy,
-                contact_z,
-                above: DensoPose::downward(x, y, contact_z + settings.safe_height_mm, p.yaw_deg),
-                bottom: DensoPose::downward(x, y, contact_z - settings.depth_limit_mm, p.yaw_deg),
-            }
+            PlannedTarget::on_plane(
+                &base.plane,
+                calibration,
+                p.id,
+                p.hand_xy,
+                p.yaw_deg,
+                settings,
+            )
         })
         .collect();
     Plan {
@@ -329,6 +326,7 @@ impl Console {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::DensoPose;
 
     fn trial(id: u32, outcome: TrialOutcome) -> Trial {
         let pose = DensoPose::downward(300.0, 0.0, 200.0, 90.0);
