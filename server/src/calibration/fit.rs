@@ -368,9 +368,25 @@ fn named(names: impl Iterator<Item = (&'static str, &'static str)>, v: &[f64]) -
         .collect()
 }
 
-/// Fits a problem. `progress` is called after every DE generation and can stop
-/// the fit (the result then holds the best found so far).
+/// Fits a problem and computes the fit's parameter covariance (what the
+/// run-time mapping propagates to a target). `progress` is called after every
+/// DE generation and can stop the fit (the result then holds the best found
+/// so far).
 pub fn calibrate(
+    problem: &Problem,
+    intrinsics: &Intrinsics,
+    settings: &FitSettings,
+    progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<Calibration, FitError> {
+    let mut c = fit_only(problem, intrinsics, settings, progress)?;
+    c.covariance = Some(FitCovariance::of(problem, &c));
+    Ok(c)
+}
+
+/// As [`calibrate`] without the covariance (`covariance: None`): for fits
+/// that are compared or thrown away (restarts, held-out refits) before one
+/// is kept.
+pub fn fit_only(
     problem: &Problem,
     intrinsics: &Intrinsics,
     settings: &FitSettings,
@@ -486,7 +502,7 @@ pub fn calibrate(
         mm: s.score.f2,
         px: s.score.f2 / k_mm,
     });
-    let mut c = Calibration {
+    Ok(Calibration {
         settings: settings.clone(),
         seed: settings.stage1.seed,
         capture: problem.capture,
@@ -497,9 +513,7 @@ pub fn calibrate(
         touch_error_stage1: touch1,
         touch_error_stage2: touch2,
         covariance: None,
-    };
-    c.covariance = Some(FitCovariance::of(problem, &c));
-    Ok(c)
+    })
 }
 
 #[cfg(test)]

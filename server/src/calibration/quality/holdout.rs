@@ -17,7 +17,9 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::fit::{Calibration, FitError, FitSettings, MIN_LANDMARKS, calibrate};
+use crate::calibration::fit::{
+    Calibration, FitCovariance, FitError, FitSettings, MIN_LANDMARKS, fit_only,
+};
 use crate::calibration::model::{Observation, Problem};
 use crate::geometry::Intrinsics;
 
@@ -177,8 +179,8 @@ pub struct HoldOut {
 
 /// Fits `problem` `restarts` times (at least once) with consecutive seeds from
 /// `settings.stage1.seed` and keeps the fit with the lowest stage-1 fitness
-/// (the first on ties). DE with the fast settings lands in a local minimum on
-/// some seeds (the six-DoF model's F¹ ≈ 1.698 basin, the depth-scale model's
+/// (the first on ties), with its covariance (computed for the kept fit only).
+/// DE with the fast settings lands in a local minimum on some seeds (the six-DoF model's F¹ ≈ 1.698 basin, the depth-scale model's
 /// 0.961 one); a held-out estimate built from such refits would measure the
 /// optimiser, not the model, so every fit here takes the best of a few seeds.
 pub fn fit_best(
@@ -192,7 +194,7 @@ pub fn fit_best(
         let mut s = settings.clone();
         s.stage1.seed = settings.stage1.seed.wrapping_add(r);
         s.stage2.seed = settings.stage2.seed.wrapping_add(r);
-        let c = calibrate(problem, intrinsics, &s, &mut |_| ControlFlow::Continue(()))?;
+        let c = fit_only(problem, intrinsics, &s, &mut |_| ControlFlow::Continue(()))?;
         if best
             .as_ref()
             .is_none_or(|b| c.stage1.score.total < b.stage1.score.total)
@@ -200,7 +202,9 @@ pub fn fit_best(
             best = Some(c);
         }
     }
-    Ok(best.expect("at least one fit ran"))
+    let mut best = best.expect("at least one fit ran");
+    best.covariance = Some(FitCovariance::of(problem, &best));
+    Ok(best)
 }
 
 /// `problem` restricted to the landmarks not in `held_out` (sorted indices),
