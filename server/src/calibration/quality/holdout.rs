@@ -180,8 +180,9 @@ pub struct HoldOut {
 /// Fits `problem` `restarts` times (at least once) with consecutive seeds from
 /// `settings.stage1.seed` and keeps the fit with the lowest stage-1 fitness
 /// (the first on ties), with its covariance (computed for the kept fit only).
-/// DE with the fast settings lands in a local minimum on some seeds (the six-DoF model's F¹ ≈ 1.698 basin, the depth-scale model's
-/// 0.961 one); a held-out estimate built from such refits would measure the
+/// DE with the fast settings lands in a local minimum on some seeds (the
+/// six-DoF model's F¹ ≈ 1.698 basin, the depth-scale model's 0.961 one); a
+/// held-out estimate built from such refits would measure the
 /// optimiser, not the model, so every fit here takes the best of a few seeds.
 pub fn fit_best(
     problem: &Problem,
