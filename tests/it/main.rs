@@ -15,6 +15,8 @@ mod browser;
 mod quality;
 // The calibration engine: the paper's tables, many seeds, simulated cells, bad datasets.
 mod calibration;
+// Dataset files: version 2 recorded and fitted, version 1 as version 2, bad files named.
+mod dataset;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
 // Using a calibration: targets, exports and import, pen re-calibration, drift check.

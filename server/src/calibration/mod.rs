@@ -11,12 +11,14 @@
 //! - [`de`]: DE/rand/1/bin, deterministic and parallel.
 //! - [`polish`]: bounded Nelder–Mead.
 //! - [`bounds`]: the paper's ranges and data-derived defaults.
+//! - [`capture_set`]: the hand poses of a capture set (several views).
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
 //! - [`quality`]: held-out error, uncertainty, identifiability warnings and
 //!   model selection (issue 8).
 
 pub mod batch;
 pub mod bounds;
+pub mod capture_set;
 pub mod de;
 pub mod fit;
 pub mod model;

@@ -13,7 +13,7 @@ use anyhow::Context;
 use serde::Serialize;
 
 use crate::calibration::{Calibration, FitSettings, Model, ModelKind, Progress, calibrate};
-use crate::dataset::Dataset;
+use crate::dataset::AnyDataset;
 
 use super::EXIT_BAD_INPUT;
 
@@ -33,7 +33,7 @@ pub enum BoundsSource {
 /// Arguments of `tabletcal calibrate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The dataset file (JSON, format "tabletcal-dataset" version 1; see
+    /// The dataset file (JSON, format "tabletcal-dataset" version 1 or 2; see
     /// docs/dataset.md).
     pub dataset: PathBuf,
     /// Stage-1 model: `htm` (six-DoF, the better fit) or `dh` (Denavit–Hartenberg).
@@ -102,7 +102,8 @@ fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let ds = match Dataset::load(&args.dataset) {
+    // The paper's planar models fit a version-2 dataset's first capture.
+    let ds = match AnyDataset::load(&args.dataset).and_then(|d| d.planar()) {
         Ok(ds) => ds,
         Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
     };
@@ -211,7 +212,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
 fn print_tables(
     out: &mut dyn Write,
     args: &Args,
-    ds: &Dataset,
+    ds: &crate::dataset::Dataset,
     runs: &[Calibration],
     times: &[Duration],
 ) -> anyhow::Result<()> {

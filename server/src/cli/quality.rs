@@ -16,12 +16,13 @@ use crate::calibration::quality::compare::{self, Comparison};
 use crate::calibration::quality::holdout::Scheme;
 use crate::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
 use crate::calibration::{FitSettings, Model, ModelKind};
-use crate::dataset::Dataset;
+use crate::dataset::AnyDataset;
 
 /// Arguments of `tabletcal quality`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// The dataset file (tabletcal-dataset JSON, e.g. fixtures/sato2023.json).
+    /// The dataset file (tabletcal-dataset JSON, version 1 or 2, e.g.
+    /// fixtures/sato2023.json).
     pub dataset: PathBuf,
     /// The stage-1 model: htm (six-DoF, the paper's default), dh, or htm-depth
     /// (six-DoF with a depth scale factor).
@@ -98,7 +99,7 @@ fn options(args: &Args) -> Result<Options, String> {
 
 /// Runs `tabletcal quality` (and `calibrate --compare`).
 pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let ds = match Dataset::load(&args.dataset) {
+    let ds = match AnyDataset::load(&args.dataset).and_then(|d| d.planar()) {
         Ok(ds) => ds,
         Err(err) => {
             eprintln!("tabletcal: error: {}: {err}", args.dataset.display());

@@ -1,8 +1,11 @@
-//! The versioned dataset file (`"format": "tabletcal-dataset"`, version 1): what
-//! a calibration session recorded, as JSON, and its validation. The daemon
-//! writes it, `tabletcal calibrate` reads it; `docs/dataset.md` documents every
-//! field with its unit. Pure: parsing and checks on strings and values (reading
-//! the file is the one convenience, [`Dataset::load`]).
+//! The versioned dataset file (`"format": "tabletcal-dataset"`): what a
+//! calibration session recorded, as JSON, and its validation. Version 1
+//! ([`Dataset`], this file) is one capture with every landmark touched, what
+//! the paper's planar models fit; version 2 ([`v2`]) has several captures and
+//! touches anywhere. The daemon writes it, `tabletcal calibrate` reads either
+//! ([`AnyDataset`]); `docs/dataset.md` documents every field with its unit.
+//! Pure: parsing and checks on strings and values (reading the file is the one
+//! convenience, [`Dataset::load`]).
 //!
 //! Every error names the JSON path of the offending field (for example
 //! `landmarks[3].depth_mm`), so an operator can fix the file.
@@ -19,9 +22,13 @@ use crate::calibration::model::{Capture, ModelKind, Observation, Problem};
 use crate::calibration::stage2::STAGE2_PARAMS;
 use crate::geometry::{DensoPose, Intrinsics};
 
+pub mod v2;
+
+pub use v2::{AnyDataset, CaptureRecord, DatasetV2, SeenLandmark, TouchRecord};
+
 /// The `format` value of a dataset file.
 pub const FORMAT: &str = "tabletcal-dataset";
-/// The version this code writes and reads.
+/// The version of [`Dataset`] (version 2 is [`DatasetV2`]).
 pub const VERSION: u32 = 1;
 
 /// A recorded calibration session.
@@ -246,6 +253,56 @@ fn pose(path: &str, p: &DensoPose) -> Result<(), DatasetError> {
     Ok(())
 }
 
+/// The screen's scale and the camera's intrinsics are usable numbers (both
+/// dataset versions).
+fn screen_and_intrinsics(screen: &Screen, k: &Intrinsics) -> Result<(), DatasetError> {
+    positive("screen.ppi", screen.ppi)?;
+    positive("screen.device_pixel_ratio", screen.device_pixel_ratio)?;
+    positive("intrinsics.fx", k.fx)?;
+    positive("intrinsics.fy", k.fy)?;
+    finite("intrinsics.cx", k.cx)?;
+    finite("intrinsics.cy", k.cy)?;
+    if k.width == 0 || k.height == 0 {
+        return Err(invalid("intrinsics", "width and height must be positive"));
+    }
+    Ok(())
+}
+
+/// Every bound names a parameter of its section and has min < max (both
+/// dataset versions).
+fn bounds_section(b: &BoundsSection) -> Result<(), DatasetError> {
+    let htm: Vec<&str> = crate::calibration::model::HTM_PARAMS
+        .iter()
+        .map(|p| p.name)
+        .collect();
+    let dh: Vec<&str> = crate::calibration::model::DH_PARAMS
+        .iter()
+        .map(|p| p.name)
+        .collect();
+    let s2: Vec<&str> = STAGE2_PARAMS.iter().map(|p| p.0).collect();
+    for (section, map, names) in [
+        ("htm", &b.htm, htm),
+        ("dh", &b.dh, dh),
+        ("stage2", &b.stage2, s2),
+    ] {
+        for (name, [lo, hi]) in map {
+            let at = format!("bounds.{section}.{name}");
+            if !names.contains(&name.as_str()) {
+                return Err(invalid(
+                    at,
+                    format!("unknown parameter (expected one of {})", names.join(", ")),
+                ));
+            }
+            finite(&format!("{at}[0]"), *lo)?;
+            finite(&format!("{at}[1]"), *hi)?;
+            if lo >= hi {
+                return Err(invalid(at, format!("min {lo} must be below max {hi}")));
+            }
+        }
+    }
+    Ok(())
+}
+
 impl Dataset {
     /// Parses and validates a dataset from JSON text.
     pub fn from_json(text: &str) -> Result<Dataset, DatasetError> {
@@ -286,16 +343,8 @@ impl Dataset {
                 ),
             ));
         }
-        positive("screen.ppi", self.screen.ppi)?;
-        positive("screen.device_pixel_ratio", self.screen.device_pixel_ratio)?;
+        screen_and_intrinsics(&self.screen, &self.intrinsics)?;
         let k = &self.intrinsics;
-        positive("intrinsics.fx", k.fx)?;
-        positive("intrinsics.fy", k.fy)?;
-        finite("intrinsics.cx", k.cx)?;
-        finite("intrinsics.cy", k.cy)?;
-        if k.width == 0 || k.height == 0 {
-            return Err(invalid("intrinsics", "width and height must be positive"));
-        }
         pose("capture_pose", &self.capture_pose)?;
         if self.landmarks.len() < MIN_LANDMARKS {
             return Err(invalid(
@@ -339,35 +388,7 @@ impl Dataset {
             finite(&format!("{at}.touch.delta.dy"), l.touch.delta.dy)?;
         }
         if let Some(b) = &self.bounds {
-            let htm: Vec<&str> = crate::calibration::model::HTM_PARAMS
-                .iter()
-                .map(|p| p.name)
-                .collect();
-            let dh: Vec<&str> = crate::calibration::model::DH_PARAMS
-                .iter()
-                .map(|p| p.name)
-                .collect();
-            let s2: Vec<&str> = STAGE2_PARAMS.iter().map(|p| p.0).collect();
-            for (section, map, names) in [
-                ("htm", &b.htm, htm),
-                ("dh", &b.dh, dh),
-                ("stage2", &b.stage2, s2),
-            ] {
-                for (name, [lo, hi]) in map {
-                    let at = format!("bounds.{section}.{name}");
-                    if !names.contains(&name.as_str()) {
-                        return Err(invalid(
-                            at,
-                            format!("unknown parameter (expected one of {})", names.join(", ")),
-                        ));
-                    }
-                    finite(&format!("{at}[0]"), *lo)?;
-                    finite(&format!("{at}[1]"), *hi)?;
-                    if lo >= hi {
-                        return Err(invalid(at, format!("min {lo} must be below max {hi}")));
-                    }
-                }
-            }
+            bounds_section(b)?;
         }
         Ok(())
     }

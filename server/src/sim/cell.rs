@@ -277,8 +277,19 @@ impl Cell {
     /// Where the camera at the capture pose sees a page point: (u, v) in px and
     /// the depth in mm, or `None` when it is behind the camera.
     pub fn image_of_page_point(&self, x_css: f64, y_css: f64) -> Option<(f64, f64, f64)> {
-        self.intrinsics
-            .project(&self.camera_point_at_capture(x_css, y_css))
+        self.image_of_page_point_from(&self.capture_pose, x_css, y_css)
+    }
+
+    /// Where the camera sees a page point with the hand at `hand`: (u, v) in
+    /// px and the depth in mm, or `None` when it is behind the camera.
+    pub fn image_of_page_point_from(
+        &self,
+        hand: &DensoPose,
+        x_css: f64,
+        y_css: f64,
+    ) -> Option<(f64, f64, f64)> {
+        let p = self.base_to_camera(hand).inverse() * self.page_to_base(x_css, y_css);
+        self.intrinsics.project(&p)
     }
 
     /// The pen tip in the base frame with the hand at `hand`, mm.
@@ -295,13 +306,27 @@ impl Cell {
         phi_deg: f64,
         height: f64,
     ) -> DensoPose {
+        let o = DensoPose::downward(0.0, 0.0, 0.0, phi_deg);
+        self.hand_pose_touching_oriented(x_css, y_css, [o.rx, o.ry, o.rz], height)
+    }
+
+    /// The hand pose with DENSO orientation `[rx, ry, rz]` (degrees) that puts
+    /// the pen tip on the page point (x, y) CSS px, `height` mm above the
+    /// screen (negative: pressed into it).
+    pub fn hand_pose_touching_oriented(
+        &self,
+        x_css: f64,
+        y_css: f64,
+        [rx, ry, rz]: [f64; 3],
+        height: f64,
+    ) -> DensoPose {
         let target = self.page_to_base(x_css, y_css);
         // "Above" the screen is along the screen's outward normal, −z of the tablet.
         let normal = self.base_to_tablet.rotation() * -Vector3::z();
         let tip = target + normal * height;
-        let orientation = DensoPose::downward(0.0, 0.0, 0.0, phi_deg);
+        let orientation = DensoPose::new(0.0, 0.0, 0.0, rx, ry, rz);
         let hand = tip - orientation.rotation() * self.pen_tip();
-        DensoPose::downward(hand.x, hand.y, hand.z, phi_deg)
+        DensoPose::new(hand.x, hand.y, hand.z, rx, ry, rz)
     }
 }
 

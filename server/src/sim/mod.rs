@@ -10,11 +10,14 @@
 //! - [`noise`]: the cell's error sources, explicit and seeded.
 //! - [`world`]: the running simulated cell (controller, b-CAP client, tablet, camera).
 //! - [`operator`]: the simulated operator who jogs the pen onto a landmark.
+//! - [`recording`]: version-2 datasets of a cell (several captures, a dense
+//!   grid, touches anywhere), seeded.
 
 pub mod camera;
 pub mod cell;
 pub mod controller;
 pub mod noise;
 pub mod operator;
+pub mod recording;
 pub mod tablet;
 pub mod world;
