@@ -4,7 +4,7 @@
 //!
 //! Chromium is looked up as `$TABLETCAL_CHROMIUM`, else `/usr/bin/chromium`, else
 //! `chromium` on PATH. If it is missing the test FAILS with a message saying how
-//! to install it (CI installs Debian's `chromium` in `.ci/run`).
+//! to install it (`./run-tests`, the README's test command, installs Debian's `chromium` when it is missing).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -50,7 +50,7 @@ pub fn chromium_path() -> anyhow::Result<PathBuf> {
     bail!(
         "headless Chromium is required for the browser tests but was not found \
          (looked at $TABLETCAL_CHROMIUM, /usr/bin/chromium, PATH); install it with \
-         `apt-get install chromium chromium-driver` (.ci/run does this)"
+         `apt-get install chromium chromium-driver` (./run-tests does this)"
     )
 }
 
@@ -98,7 +98,7 @@ impl Browser {
             .spawn()
             .with_context(|| {
                 format!(
-                    "cannot start {} (install Debian's chromium: .ci/run does)",
+                    "cannot start {} (install Debian's chromium: ./run-tests does)",
                     exe.display()
                 )
             })?;
