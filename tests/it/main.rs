@@ -17,6 +17,8 @@ mod quality;
 mod calibration;
 // Dataset files: version 2 recorded and fitted, version 1 as version 2, bad files named.
 mod dataset;
+// The 3-D model: exact recovery, the gauge, a bad sample, targets from unseen poses.
+mod rigid;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
 // Using a calibration: targets, exports and import, pen re-calibration, drift check.

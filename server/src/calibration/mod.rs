@@ -12,6 +12,8 @@
 //! - [`polish`]: bounded Nelder–Mead.
 //! - [`bounds`]: the paper's ranges and data-derived defaults.
 //! - [`capture_set`]: the hand poses of a capture set (several views).
+//! - [`rigid`]: the 3-D model (camera and tablet six-DoF, pen x, y, z) and
+//!   its maximum-likelihood fit over every capture and touch (issue 14).
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
 //! - [`quality`]: held-out error, uncertainty, identifiability warnings and
 //!   model selection (issue 8).
@@ -24,6 +26,7 @@ pub mod fit;
 pub mod model;
 pub mod polish;
 pub mod quality;
+pub mod rigid;
 pub mod stage2;
 mod trig;
 

@@ -1,0 +1,282 @@
+//! The 3-D model (issue 14) on simulated cells of known truth: exact data give
+//! the truth back (tilted captures) or the truth up to the height gauge
+//! (straight-down captures, which the fit names); one bad sample is set
+//! aside; and over seeded random cells, targets seen from hand poses the fit
+//! never used land within the acceptance bound of the error the true
+//! parameters make on the same measurements.
+
+use nalgebra::Point3;
+use tabletcal::calibration::capture_set::{CaptureSetPlan, turned};
+use tabletcal::calibration::quality::synth::Gaussian;
+use tabletcal::calibration::rigid::{self, Problem3d, RigidParams};
+use tabletcal::dataset::DatasetV2;
+use tabletcal::geometry::DensoPose;
+use tabletcal::sim::cell::{Cell, SixDof};
+use tabletcal::sim::recording::{
+    Recorder, RecordingNoise, SURFACE_PRO_7_PAGE, dense_grid, with_layout, yaw_touches,
+};
+
+/// The true parameters of `cell` in the 3-D model's terms.
+fn truth(cell: &Cell) -> RigidParams {
+    RigidParams {
+        hand_to_camera: cell.hand_to_camera,
+        pen_tip: cell.pen_tip,
+        base_to_tablet: cell.base_to_tablet,
+    }
+}
+
+/// A recorder for `cell`: the plan's captures (three: the capture pose and
+/// two more), a 7×5 grid with the cell's layout, one touch per layout
+/// landmark at the default yaws.
+fn recorder(cell: &Cell, four_axis: bool) -> Recorder {
+    let plan = CaptureSetPlan {
+        extra: 2,
+        ..CaptureSetPlan::DEFAULT
+    };
+    let plan = if four_axis { plan.four_axis() } else { plan };
+    let grid = dense_grid(cell, (7, 5), 0.7, 100, SURFACE_PRO_7_PAGE).expect("the grid is in view");
+    Recorder {
+        captures: plan.poses(&cell.capture_pose),
+        grid: with_layout(cell, &grid),
+        touches: yaw_touches(&cell.layout),
+        page: SURFACE_PRO_7_PAGE,
+        border_px: 8.0,
+    }
+}
+
+/// Two hand poses no fit here uses: higher and turned one way, lower and
+/// turned the other, tilted 6° (none on a four-axis arm), and the dense
+/// grid as they see it (no touches).
+fn held_out(cell: &Cell, four_axis: bool) -> Recorder {
+    let tilt = if four_axis { 0.0 } else { 6.0 };
+    let mut r = recorder(cell, four_axis);
+    r.captures = vec![
+        turned(&cell.capture_pose, 200.0, 30.0, -15.0, (tilt, 45.0)),
+        turned(&cell.capture_pose, 200.0, -30.0, 20.0, (tilt, 225.0)),
+    ];
+    r.touches.clear();
+    r
+}
+
+/// A random cell (seeded): tablet turned up to ±40° and tilted a few
+/// degrees, camera and pen offsets, heights and screen density varied, a 3×3,
+/// 4×4 or 5×4 layout; the capture pose over the layout's centre.
+fn random_cell(seed: u64) -> Cell {
+    let mut g = Gaussian::new(seed);
+    let mut u = |lo: f64, hi: f64| lo + (hi - lo) * g.uniform();
+    let p = SixDof {
+        xc: u(-15.0, 15.0),
+        yc: u(20.0, 50.0),
+        ac: u(-3.0, 3.0),
+        bc: u(-3.0, 3.0),
+        gc: u(-10.0, 10.0),
+        xp: u(-15.0, 15.0),
+        yp: u(-40.0, -10.0),
+        at: u(-4.0, 4.0),
+        bt: u(-12.0, 12.0),
+        gt: u(-40.0, 40.0),
+        xt: 190.0,
+        yt: 30.0,
+    };
+    let (cols, rows) = [(3, 3), (4, 4), (5, 4)][(seed % 3) as usize];
+    let layout = protocol::layout::Layout::even_grid(
+        cols,
+        rows,
+        (480.0, 880.0),
+        (300.0, 620.0),
+        protocol::layout::GridOrder::Snake,
+    );
+    let screen = protocol::layout::Screen {
+        ppi: u(220.0, 267.0),
+        device_pixel_ratio: 2.0,
+    };
+    let out_of_plane = (u(20.0, 60.0), u(120.0, 180.0), u(150.0, 200.0));
+    Cell::centred(
+        &p,
+        DensoPose::new(300.0, -60.0, 300.0, 180.0, 0.0, 180.0),
+        tabletcal::geometry::Intrinsics::PAPER_SR300,
+        screen,
+        layout,
+        out_of_plane,
+    )
+}
+
+/// Mean and worst distance from the true point of the pen tip at targets
+/// aimed with `params` from every landmark the held-out recording saw, and
+/// in the screen plane only, mm: `[mean 3-D, mean in-plane]`.
+fn target_errors(cell: &Cell, held: &DatasetV2, params: &RigidParams) -> [f64; 2] {
+    let (mut sum, mut plane, mut n) = (0.0, 0.0, 0.0);
+    for c in &held.captures {
+        for (j, l) in c.landmarks.iter().enumerate() {
+            let phi = [-60.0, 0.0, 60.0][j % 3];
+            let o = DensoPose::downward(0.0, 0.0, 0.0, phi);
+            let hand = params.target(
+                &held.intrinsics,
+                &c.hand,
+                [l.image.u, l.image.v],
+                l.depth_mm,
+                [o.rx, o.ry, o.rz],
+            );
+            let tip = cell.pen_tip_in_base(&hand);
+            let want: Point3<f64> = cell.page_to_base(l.page.x, l.page.y);
+            sum += (tip - want).norm();
+            let s = cell.base_to_page(&tip);
+            let k = cell.screen.mm_per_css_px();
+            plane += k * (s.x - l.page.x).hypot(s.y - l.page.y);
+            n += 1.0;
+        }
+    }
+    [sum / n, plane / n]
+}
+
+fn fit(ds: &DatasetV2) -> rigid::RigidFit {
+    rigid::calibrate(ds, 1).expect("the 3-D fit runs").0
+}
+
+#[test]
+fn exact_tilted_captures_give_the_truth_back() {
+    for cell in [Cell::paper(), Cell::alternative()] {
+        let ds = recorder(&cell, false)
+            .record(&cell, &RecordingNoise::NONE, 1)
+            .unwrap();
+        let f = fit(&ds);
+        assert_eq!(f.gauge, None, "tilted captures pin every parameter");
+        let t = truth(&cell);
+        let d = |a: &DensoPose, b: &DensoPose| {
+            (a.to_isometry().to_homogeneous() - b.to_isometry().to_homogeneous()).norm()
+        };
+        assert!(
+            d(&f.params.hand_to_camera, &t.hand_to_camera) < 1e-4,
+            "{f:?}"
+        );
+        assert!(
+            d(&f.params.base_to_tablet, &t.base_to_tablet) < 1e-4,
+            "{f:?}"
+        );
+        for (a, b) in f.params.pen_tip.iter().zip(t.pen_tip) {
+            assert!((a - b).abs() < 1e-4, "{f:?}");
+        }
+        assert!(f.residuals.camera_rms_mm < 1e-5 && f.residuals.touch_rms_mm < 1e-5);
+    }
+}
+
+#[test]
+fn straight_down_captures_name_the_gauge_and_still_aim_right() {
+    let cell = Cell::alternative();
+    let ds = recorder(&cell, true)
+        .record(&cell, &RecordingNoise::NONE, 1)
+        .unwrap();
+    let f = fit(&ds);
+    let gauge = f.gauge.as_deref().expect("the gauge is named");
+    assert!(gauge.contains("camera's z is held at 0"), "{gauge}");
+    assert_eq!(f.params.hand_to_camera.z, 0.0);
+    // The pen's height relative to the camera is what the truth has.
+    let t = truth(&cell);
+    let rel = f.params.pen_tip[2] - f.params.hand_to_camera.z;
+    assert!(
+        (rel - (t.pen_tip[2] - t.hand_to_camera.z)).abs() < 1e-4,
+        "{f:?}"
+    );
+    let held = held_out(&cell, true)
+        .record(&cell, &RecordingNoise::NONE, 2)
+        .unwrap();
+    let [mean, _] = target_errors(&cell, &held, &f.params);
+    assert!(mean < 1e-4, "straight-down targets are exact: {mean}");
+}
+
+#[test]
+fn one_bad_sample_is_set_aside_and_named() {
+    let cell = Cell::paper();
+    let mut ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 3)
+        .unwrap();
+    let clean = fit(&ds);
+    ds.captures[1].landmarks[5].depth_mm += 15.0;
+    let bad = fit(&ds);
+    assert!(
+        bad.downweighted
+            .iter()
+            .any(|d| d.at == "captures[1].landmarks[5]" && d.weight < 0.2),
+        "{:?}",
+        bad.downweighted
+    );
+    // The noise estimates and the aim barely move.
+    assert!(
+        (bad.noise.depth_mm - clean.noise.depth_mm).abs() < 0.1 * clean.noise.depth_mm,
+        "{:?} vs {:?}",
+        bad.noise,
+        clean.noise
+    );
+    let held = held_out(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 4)
+        .unwrap();
+    let a = target_errors(&cell, &held, &clean.params)[0];
+    let b = target_errors(&cell, &held, &bad.params)[0];
+    assert!(
+        (b - a).abs() < 0.05 * a,
+        "clean {a} mm, with the bad sample {b} mm"
+    );
+}
+
+/// Issue 14's acceptance, held-out part: over 30 seeded random cells (half
+/// four-axis) and both built-in cells, targets seen from two poses the fit
+/// never used, against the true parameters' targets from the same
+/// measurements.
+#[test]
+fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
+    let mut cells: Vec<(String, Cell, bool)> = (0..30)
+        .map(|s| (format!("random {s}"), random_cell(1000 + s), s % 2 == 0))
+        .collect();
+    cells.push(("paper".into(), Cell::paper(), false));
+    cells.push(("alternative".into(), Cell::alternative(), true));
+    let mut ratios = Vec::new();
+    let mut plane_ratios = Vec::new();
+    for (i, (name, cell, four_axis)) in cells.iter().enumerate() {
+        let seed = 50 + i as u64;
+        let ds = recorder(cell, *four_axis)
+            .record(cell, &RecordingNoise::DEFAULT, seed)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let held = held_out(cell, *four_axis)
+            .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let f = fit(&ds);
+        let got = target_errors(cell, &held, &f.params);
+        let best = target_errors(cell, &held, &truth(cell));
+        let r = got[0] / best[0];
+        let rp = got[1] / best[1];
+        eprintln!(
+            "{name:12} four_axis {four_axis:5}: fit {:.3} mm, truth {:.3} mm, ratio {r:.3}; \
+             in-plane {:.3} / {:.3} = {rp:.3}; noise {:?}",
+            got[0], best[0], got[1], best[1], f.noise
+        );
+        ratios.push(r);
+        plane_ratios.push(rp);
+    }
+    let stats = |v: &[f64]| {
+        (
+            v.iter().sum::<f64>() / v.len() as f64,
+            v.iter().copied().fold(f64::MIN, f64::max),
+        )
+    };
+    let (mean, worst) = stats(&ratios);
+    let (pmean, pworst) = stats(&plane_ratios);
+    eprintln!(
+        "{} cells: 3-D ratio mean {mean:.3}, worst {worst:.3}; in-plane mean {pmean:.3}, worst {pworst:.3}",
+        ratios.len()
+    );
+    assert!(mean <= 1.10, "mean ratio {mean}");
+    assert!(worst <= 1.25, "worst ratio {worst}");
+}
+
+#[test]
+fn the_problem_sees_every_capture_and_touch() {
+    let cell = Cell::paper();
+    let ds = recorder(&cell, true)
+        .record(&cell, &RecordingNoise::NONE, 1)
+        .unwrap();
+    let p = Problem3d::new(&ds);
+    assert!(p.gauge_open);
+    let seen: usize = ds.captures.iter().map(|c| c.landmarks.len()).sum();
+    let f = fit(&ds);
+    assert_eq!(f.counts, [seen, ds.touches.len()]);
+}
