@@ -62,6 +62,8 @@ fn a_recorded_version_2_dataset_fits_with_the_planar_models_on_its_first_capture
     let (code, text) = cli(&[
         "calibrate",
         path.to_str().unwrap(),
+        "--model",
+        "htm",
         "--seeds",
         "1",
         "--json",

@@ -280,3 +280,188 @@ fn the_problem_sees_every_capture_and_touch() {
     let f = fit(&ds);
     assert_eq!(f.counts, [seen, ds.touches.len()]);
 }
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("tabletcal-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn pose_arg(p: &DensoPose) -> String {
+    p.to_array().map(|v| format!("{v}")).join(",")
+}
+
+#[test]
+fn calibrate_fits_a_version_2_dataset_in_3_d_and_target_aims_from_an_unseen_pose() {
+    use harness::cli;
+    use std::process::ExitCode;
+    let cell = Cell::paper();
+    let ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 11)
+        .unwrap();
+    let dir = temp_dir("htm3d");
+    let data = dir.join("v2.json");
+    std::fs::write(&data, ds.to_json()).unwrap();
+    // The default model for a version-2 dataset is the 3-D one.
+    let (code, text) = cli(&["calibrate", data.to_str().unwrap(), "--json"]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["model"], "htm3d");
+    assert_eq!(v["calibration3d"]["fit"]["gauge"], serde_json::Value::Null);
+    let cal = dir.join("cal.json");
+    std::fs::write(&cal, &text).unwrap();
+    let (code, table) = cli(&["calibrate", data.to_str().unwrap(), "--model", "htm3d"]);
+    assert_eq!(code, ExitCode::SUCCESS);
+    assert!(
+        table.contains("camera in hand") && table.contains("noise (estimated)"),
+        "{table}"
+    );
+
+    // A landmark seen from a pose the fit never used.
+    let held = held_out(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 12)
+        .unwrap();
+    let c = &held.captures[1];
+    let l = c.landmarks[c.landmarks.len() / 2];
+    let (code, text) = cli(&[
+        "target",
+        cal.to_str().unwrap(),
+        "--uv",
+        &format!("{},{}", l.image.u, l.image.v),
+        "--depth",
+        &format!("{}", l.depth_mm),
+        "--image-pose",
+        &pose_arg(&c.hand),
+        "--yaw",
+        "30",
+        "--json",
+    ]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    let t: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let pose: DensoPose = serde_json::from_value(t["pose"].clone()).unwrap();
+    assert_eq!(t["image_pose_assumed"], false);
+    assert_eq!([pose.rx, pose.ry, pose.rz], [180.0, 0.0, 150.0]);
+    let miss = (cell.pen_tip_in_base(&pose) - cell.page_to_base(l.page.x, l.page.y)).norm();
+    assert!(miss < 2.0, "the pen tip lands {miss} mm from the landmark");
+    // The same request through the library gives the same pose.
+    let loaded: rigid::Calibration3d = serde_json::from_value(v["calibration3d"].clone()).unwrap();
+    let o = DensoPose::downward(0.0, 0.0, 0.0, 30.0);
+    let want = loaded.fit.params.target(
+        &loaded.intrinsics,
+        &c.hand,
+        [l.image.u, l.image.v],
+        l.depth_mm,
+        [o.rx, o.ry, o.rz],
+    );
+    assert!((want.x - pose.x).abs() < 1e-9 && (want.z - pose.z).abs() < 1e-9);
+
+    // No image pose: the capture pose, and the text form says so.
+    let l0 = ds.captures[0].landmarks[4];
+    let (code, text) = cli(&[
+        "target",
+        cal.to_str().unwrap(),
+        "--uv",
+        &format!("{},{}", l0.image.u, l0.image.v),
+        "--depth",
+        &format!("{}", l0.depth_mm),
+        "--rotation",
+        "178,3,170",
+    ]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    assert!(
+        text.contains("the capture pose: no --image-pose given"),
+        "{text}"
+    );
+    assert!(text.contains("RX 178.000  RY 3.000  RZ 170.000"), "{text}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn target_refuses_what_a_calibration_cannot_do_naming_the_argument() {
+    use harness::cli;
+    use std::process::ExitCode;
+    use tabletcal::cli::EXIT_BAD_INPUT;
+    let cell = Cell::paper();
+    let ds = recorder(&cell, true)
+        .record(&cell, &RecordingNoise::DEFAULT, 13)
+        .unwrap();
+    let dir = temp_dir("htm3d-bad");
+    let data = dir.join("v2.json");
+    std::fs::write(&data, ds.to_json()).unwrap();
+    let fit_with = |model: &str| {
+        let (code, text) = cli(&[
+            "calibrate",
+            data.to_str().unwrap(),
+            "--model",
+            model,
+            "--seeds",
+            "1",
+            "--json",
+        ]);
+        assert_eq!(code, ExitCode::SUCCESS, "{text}");
+        let path = dir.join(format!("{model}.json"));
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let (rigid_cal, planar_cal) = (fit_with("htm3d"), fit_with("htm"));
+    let moved = DensoPose {
+        x: cell.capture_pose.x + 20.0,
+        ..cell.capture_pose
+    };
+    let run = |cal: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "target",
+            cal.to_str().unwrap(),
+            "--uv",
+            "320,240",
+            "--depth",
+            "170",
+        ];
+        args.extend_from_slice(extra);
+        cli(&args).0
+    };
+    let bad = ExitCode::from(EXIT_BAD_INPUT);
+    // A planar calibration holds at its capture pose only.
+    assert_eq!(run(&planar_cal, &["--image-pose", &pose_arg(&moved)]), bad);
+    assert_eq!(
+        run(
+            &planar_cal,
+            &["--image-pose", &pose_arg(&cell.capture_pose)]
+        ),
+        ExitCode::SUCCESS
+    );
+    assert_eq!(
+        run(&rigid_cal, &["--image-pose", &pose_arg(&moved)]),
+        ExitCode::SUCCESS
+    );
+    // A 3-D calibration knows the hand's z.
+    assert_eq!(run(&rigid_cal, &["--hand-z", "100"]), bad);
+    let behind = [
+        "target",
+        rigid_cal.to_str().unwrap(),
+        "--uv",
+        "320,240",
+        "--depth",
+        "-3",
+    ];
+    assert_eq!(cli(&behind).0, bad);
+    // A 3-D calibration is not a planar one for the planar-only commands.
+    let exported = dir.join("export");
+    let (code, _) = cli(&[
+        "export",
+        rigid_cal.to_str().unwrap(),
+        "--out",
+        exported.to_str().unwrap(),
+    ]);
+    assert_eq!(code, bad);
+    // A broken 3-D calibration names the field.
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&rigid_cal).unwrap()).unwrap();
+    v["calibration3d"]["fit"]["params"]["pen_tip"] = serde_json::json!([1, 2]);
+    let broken = dir.join("broken.json");
+    std::fs::write(&broken, v.to_string()).unwrap();
+    let e = tabletcal::usage::load_any(&broken).unwrap_err().to_string();
+    assert!(e.starts_with("at calibration3d.fit.params.pen_tip"), "{e}");
+    assert_eq!(run(&broken, &[]), bad);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -731,6 +731,50 @@ pub fn calibrate(ds: &DatasetV2, seed: u64) -> Result<(RigidFit, [f64; 12]), Rig
     Ok((fit(&Problem3d::new(ds), &start)?, v))
 }
 
+/// The `format` of a saved 3-D calibration.
+pub const CALIBRATION_3D_FORMAT: &str = "tabletcal-calibration-3d";
+
+/// A 3-D calibration as saved and used: the fit with what a target needs
+/// (intrinsics, the first capture's hand pose as the default image pose).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration3d {
+    /// Always [`CALIBRATION_3D_FORMAT`].
+    pub format: String,
+    /// The camera intrinsics.
+    pub intrinsics: Intrinsics,
+    /// mm per CSS px of the tablet it was fitted on.
+    pub mm_per_css_px: f64,
+    /// The first capture's hand pose: where an image is assumed taken when
+    /// a target request names no image pose.
+    pub capture_pose: DensoPose,
+    /// The planar six-DoF start (HTM vector) and the seed of its fit.
+    pub planar_start: Vec<f64>,
+    /// The seed of the planar start's fit.
+    pub seed: u64,
+    /// The fit.
+    pub fit: RigidFit,
+}
+
+impl Calibration3d {
+    /// [`calibrate`] on `ds` with the planar start's `seed`, packed for
+    /// saving.
+    ///
+    /// # Errors
+    /// As [`calibrate`].
+    pub fn of(ds: &DatasetV2, seed: u64) -> Result<Calibration3d, RigidError> {
+        let (fit, v) = calibrate(ds, seed)?;
+        Ok(Calibration3d {
+            format: CALIBRATION_3D_FORMAT.to_string(),
+            intrinsics: ds.intrinsics,
+            mm_per_css_px: ds.screen.mm_per_css_px(),
+            capture_pose: ds.captures[0].hand,
+            planar_start: v.to_vec(),
+            seed,
+            fit,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use serde::Serialize;
 
+use crate::calibration::rigid::Calibration3d;
 use crate::calibration::{Calibration, FitSettings, Model, ModelKind, Progress, calibrate};
 use crate::dataset::AnyDataset;
 
@@ -36,9 +37,14 @@ pub struct Args {
     /// The dataset file (JSON, format "tabletcal-dataset" version 1 or 2; see
     /// docs/dataset.md).
     pub dataset: PathBuf,
-    /// Stage-1 model: `htm` (six-DoF, the better fit) or `dh` (Denavit–Hartenberg).
-    #[arg(long, value_enum, default_value = "htm")]
-    pub model: ModelArg,
+    /// The model: `htm` (the paper's planar six-DoF, the better of its two),
+    /// `dh` (Denavit–Hartenberg), `htm-depth`, or `htm3d` (the 3-D model:
+    /// camera and tablet in six DoF, pen x, y, z, fitted to every capture
+    /// and touch by maximum likelihood; valid from any hand pose). Default:
+    /// `htm3d` for a version-2 dataset, `htm` for version 1. The planar
+    /// models fit a version-2 dataset's first capture.
+    #[arg(long, value_enum)]
+    pub model: Option<ModelArg>,
     /// Seeds to run, comma-separated; one table column per seed.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5")]
     pub seeds: Vec<u64>,
@@ -86,6 +92,8 @@ pub enum ModelArg {
     Dh,
     /// Six-DoF with a depth scale factor (13 parameters; see `tabletcal quality`).
     HtmDepth,
+    /// The 3-D model (15 parameters, every capture and touch).
+    Htm3d,
 }
 
 /// The JSON output.
@@ -102,16 +110,28 @@ fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    let any = match AnyDataset::load(&args.dataset) {
+        Ok(d) => d,
+        Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
+    };
+    let model = args.model.unwrap_or(if any.version() >= 2 {
+        ModelArg::Htm3d
+    } else {
+        ModelArg::Htm
+    });
+    if model == ModelArg::Htm3d && !args.compare {
+        return run_3d(args, &any, out);
+    }
     // The paper's planar models fit a version-2 dataset's first capture.
-    let ds = match AnyDataset::load(&args.dataset).and_then(|d| d.planar()) {
+    let ds = match any.planar() {
         Ok(ds) => ds,
         Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
     };
     if args.compare {
         return super::quality::run(&super::quality::Args::compare(args), out);
     }
-    let kind = match args.model {
-        ModelArg::Htm => ModelKind::Htm,
+    let kind = match model {
+        ModelArg::Htm | ModelArg::Htm3d => ModelKind::Htm,
         ModelArg::Dh => ModelKind::Dh,
         ModelArg::HtmDepth => ModelKind::HtmDepth,
     };
@@ -206,6 +226,91 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         return Ok(ExitCode::SUCCESS);
     }
     print_tables(out, args, &ds, &runs, &times)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The JSON output of the 3-D model.
+#[derive(Debug, Serialize)]
+struct Output3d<'a> {
+    dataset: String,
+    model: &'static str,
+    calibration3d: &'a Calibration3d,
+}
+
+/// `--model htm3d`: the 3-D model on every capture and touch.
+fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    if args.dh_compat {
+        return bad_input("--dh-compat applies to --model dh only");
+    }
+    let Some(&seed) = args.seeds.first() else {
+        return bad_input("--seeds needs at least one seed");
+    };
+    let ds = any.to_v2();
+    let start = Instant::now();
+    let cal = match Calibration3d::of(&ds, seed) {
+        Ok(c) => c,
+        Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
+    };
+    let took = start.elapsed();
+    if args.json {
+        let o = Output3d {
+            dataset: args.dataset.display().to_string(),
+            model: "htm3d",
+            calibration3d: &cal,
+        };
+        serde_json::to_writer_pretty(&mut *out, &o)?;
+        writeln!(out)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let f = &cal.fit;
+    writeln!(
+        out,
+        "{}: {} captures, {} camera points, {} touches; 3-D model (htm3d), maximum likelihood \
+         from the planar six-DoF fit of captures[0] (seed {seed}), {:.1} ms",
+        args.dataset.display(),
+        ds.captures.len(),
+        f.counts[0],
+        f.counts[1],
+        took.as_secs_f64() * 1e3
+    )?;
+    let pose = |out: &mut dyn Write, name: &str, p: &crate::geometry::DensoPose| {
+        writeln!(
+            out,
+            "{name:<16} X {:>9.3}  Y {:>9.3}  Z {:>9.3} mm  RX {:>9.3}  RY {:>9.3}  RZ {:>9.3} deg",
+            p.x, p.y, p.z, p.rx, p.ry, p.rz
+        )
+    };
+    pose(out, "camera in hand", &f.params.hand_to_camera)?;
+    let [px, py, pz] = f.params.pen_tip;
+    writeln!(
+        out,
+        "{:<16} X {px:>9.3}  Y {py:>9.3}  Z {pz:>9.3} mm",
+        "pen tip in hand"
+    )?;
+    pose(out, "tablet in base", &f.params.base_to_tablet)?;
+    let n = &f.noise;
+    writeln!(
+        out,
+        "noise (estimated): blob {:.3} px, depth {:.3} mm, touch {:.3} mm in the screen, {:.3} mm \
+         along its normal",
+        n.pixel, n.depth_mm, n.touch_plane_mm, n.touch_normal_mm
+    )?;
+    let r = &f.residuals;
+    writeln!(
+        out,
+        "residuals (RMS): camera points {:.3} mm, touches {:.3} mm ({:.3} mm in the screen)",
+        r.camera_rms_mm, r.touch_rms_mm, r.touch_plane_rms_mm
+    )?;
+    if let Some(g) = &f.gauge {
+        writeln!(out, "NOTE: {g}")?;
+    }
+    for d in &f.downweighted {
+        writeln!(
+            out,
+            "WARNING: {} is {:.1} sigma off; weighted {:.2} (a bad sample?)",
+            d.at, d.sigmas, d.weight
+        )?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 

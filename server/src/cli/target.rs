@@ -7,7 +7,9 @@ use std::process::ExitCode;
 
 use super::EXIT_BAD_INPUT;
 use crate::calibration::HandOrientation;
-use crate::usage::{Aim, Stages, TargetRequest};
+use crate::geometry::DensoPose;
+use crate::usage::anywhere::Target3d;
+use crate::usage::{Aim, Loaded, Stages, TargetRequest};
 
 /// Parses "A,B" or "A,B,C" into `N` finite numbers.
 pub(super) fn numbers<const N: usize>(s: &str) -> Result<[f64; N], String> {
@@ -29,10 +31,14 @@ pub(super) fn numbers<const N: usize>(s: &str) -> Result<[f64; N], String> {
 
 /// Arguments of `tabletcal target`.
 ///
-/// The image must have been taken at the calibration's capture pose; the
-/// result is the hand (flange) pose in the base frame, mm and degrees. Points
-/// outside the calibrated tablet area (the landmarks' hull, 1 mm tolerance)
-/// are refused unless --allow-extrapolation is given.
+/// With a 3-D calibration (`calibrate --model htm3d`) the image may have been
+/// taken at any hand pose (--image-pose; default: the calibration's capture
+/// pose) and the result is the full hand pose, z included. With a planar one
+/// (the paper's models) the image must have been taken at the calibration's
+/// capture pose; the result is the hand (flange) pose in the base frame, mm
+/// and degrees, and points outside the calibrated tablet area (the
+/// landmarks' hull, 1 mm tolerance) are refused unless
+/// --allow-extrapolation is given.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The calibration: the file `tabletcal calibrate` wrote, or a
@@ -61,8 +67,13 @@ pub struct Args {
     /// A full hand orientation "RX,RY,RZ" (DENSO degrees) instead of --yaw.
     #[arg(long, value_parser = numbers::<3>, allow_hyphen_values = true)]
     pub rotation: Option<[f64; 3]>,
+    /// The hand pose "X,Y,Z,RX,RY,RZ" (mm, DENSO degrees) the image was taken
+    /// at. A 3-D calibration aims from any pose (default: its capture pose); a
+    /// planar one only from its capture pose.
+    #[arg(long, value_parser = numbers::<6>, allow_hyphen_values = true)]
+    pub image_pose: Option<[f64; 6]>,
     /// Hand Z (mm) to complete the pose: the planar calibration does not know
-    /// the height at which the tip touches.
+    /// the height at which the tip touches (a 3-D one does: not with it).
     #[arg(long, allow_hyphen_values = true)]
     pub hand_z: Option<f64>,
     /// Apply stage 1 only, even when the calibration has stage 2.
@@ -76,25 +87,58 @@ pub struct Args {
     pub json: bool,
 }
 
+fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
+    eprintln!("tabletcal target: {msg}");
+    Ok(ExitCode::from(EXIT_BAD_INPUT))
+}
+
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let map = match super::load_calibration("target", &args.calibration) {
-        Ok(m) => m,
-        Err(code) => return Ok(code),
+    let loaded = match crate::usage::load_any(&args.calibration) {
+        Ok(l) => l,
+        Err(e) => return bad_input(format_args!("{}: {e}", args.calibration.display())),
     };
     let aim = match (args.uv, args.depth, args.camera_point) {
         (Some([u, v]), Some(depth), None) => Aim::Pixel { u, v, depth },
         (None, None, Some([x, y, z])) => Aim::Camera { x, y, z },
-        _ => {
-            eprintln!("tabletcal target: give --uv U,V with --depth Z, or --camera-point X,Y,Z");
-            return Ok(ExitCode::from(EXIT_BAD_INPUT));
-        }
+        _ => return bad_input("give --uv U,V with --depth Z, or --camera-point X,Y,Z"),
     };
+    if let (Aim::Pixel { depth, .. }, true) = (aim, args.depth.is_some_and(|d| d <= 0.0)) {
+        return bad_input(format_args!(
+            "--depth: {depth} mm is not in front of the camera"
+        ));
+    }
+    let orientation = match args.rotation {
+        Some(r) => HandOrientation::Denso(r),
+        None => HandOrientation::Yaw(args.yaw),
+    };
+    let image_pose = args.image_pose.map(DensoPose::from_array);
+    let map = match loaded {
+        Loaded::Rigid(cal) => {
+            if args.hand_z.is_some() {
+                return bad_input(
+                    "--hand-z: a 3-D calibration knows the hand's z at the target; leave it out",
+                );
+            }
+            let t = crate::usage::anywhere::target(&cal, &aim, image_pose, &orientation);
+            return print_3d(&t, args.json, out);
+        }
+        Loaded::Planar(map) => map,
+    };
+    if let Some(p) = image_pose {
+        let at = map.capture;
+        let moved = (p.x - at.translation.x).hypot(p.y - at.translation.y);
+        let turned = p.to_isometry().rotation.angle_to(&at.rotation).to_degrees();
+        if moved > 1e-3 || turned > 1e-3 {
+            return bad_input(format_args!(
+                "--image-pose: this planar calibration aims from its capture pose only ({moved:.1} \
+                 mm and {turned:.1}° away); fit the 3-D model (`tabletcal calibrate --model \
+                 htm3d` on a version-2 dataset) to aim from any pose"
+            ));
+        }
+    }
     let req = TargetRequest {
         aim,
-        orientation: match args.rotation {
-            Some(r) => HandOrientation::Denso(r),
-            None => HandOrientation::Yaw(args.yaw),
-        },
+        orientation,
         hand_z: args.hand_z,
         stages: if args.stage1 {
             Stages::Stage1
@@ -152,5 +196,38 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             u.extrapolated_by_mm
         )?;
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_3d(t: &Target3d, json: bool, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    if json {
+        serde_json::to_writer_pretty(&mut *out, t)?;
+        writeln!(out)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let p = &t.pose;
+    writeln!(
+        out,
+        "hand target (base frame): X {:.3}  Y {:.3}  Z {:.3}  RX {:.3}  RY {:.3}  RZ {:.3}",
+        p.x, p.y, p.z, p.rx, p.ry, p.rz
+    )?;
+    let [x, y, z] = t.tip;
+    let i = &t.image_pose;
+    writeln!(
+        out,
+        "tool tip aimed at base x {x:.3}, y {y:.3}, z {z:.3} mm (3-D model), seen from the hand at \
+         {:.3}, {:.3}, {:.3}, {:.3}, {:.3}, {:.3}{}",
+        i.x,
+        i.y,
+        i.z,
+        i.rx,
+        i.ry,
+        i.rz,
+        if t.image_pose_assumed {
+            " (the capture pose: no --image-pose given)"
+        } else {
+            ""
+        }
+    )?;
     Ok(ExitCode::SUCCESS)
 }

@@ -9,6 +9,7 @@ use std::path::Path;
 use super::export::{FORMAT, TransformsFile};
 use super::map::{MapError, TargetMap};
 use crate::calibration::Calibration;
+use crate::calibration::rigid::{CALIBRATION_3D_FORMAT, Calibration3d};
 use crate::dataset::JsonError;
 
 /// Why a calibration file cannot be used.
@@ -44,10 +45,68 @@ fn calibration(v: serde_json::Value, prefix: &str) -> Result<Calibration, LoadEr
     })
 }
 
+/// A calibration file of either kind.
+#[derive(Debug, Clone)]
+pub enum Loaded {
+    /// A planar (paper's model) calibration or a transforms export.
+    Planar(Box<TargetMap>),
+    /// A 3-D calibration (`calibrate --model htm3d`).
+    Rigid(Box<Calibration3d>),
+}
+
+/// The 3-D calibration in `v`, if it is one: `calibrate --model htm3d
+/// --json`'s output (`"calibration3d"`) or the bare calibration.
+fn rigid(v: &serde_json::Value) -> Option<Result<Calibration3d, LoadError>> {
+    let (inner, prefix) = match v.get("calibration3d") {
+        Some(inner) => (inner, "calibration3d"),
+        None => (v, "$"),
+    };
+    if inner.get("format").and_then(|f| f.as_str()) != Some(CALIBRATION_3D_FORMAT) {
+        return None;
+    }
+    Some(
+        serde_path_to_error::deserialize(inner.clone()).map_err(|e| {
+            let path = e.path().to_string();
+            let at = match (prefix, path.as_str()) {
+                (p, ".") => p.to_string(),
+                ("$", q) => q.to_string(),
+                (p, q) => format!("{p}.{q}"),
+            };
+            LoadError::Format(format!("at {at}: {}", e.into_inner()))
+        }),
+    )
+}
+
+/// A calibration file's text, of either kind.
+pub fn any_from_json(text: &str) -> Result<Loaded, LoadError> {
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| LoadError::Format(format!("not JSON: {e}")))?;
+    match rigid(&v) {
+        Some(r) => Ok(Loaded::Rigid(Box::new(r?))),
+        None => Ok(Loaded::Planar(Box::new(map_from_json(text)?))),
+    }
+}
+
+/// Reads [`any_from_json`] from a file.
+pub fn load_any(path: &Path) -> Result<Loaded, LoadError> {
+    let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    any_from_json(&text)
+}
+
 /// The run-time map of a calibration or transforms file's text.
 pub fn map_from_json(text: &str) -> Result<TargetMap, LoadError> {
     let v: serde_json::Value =
         serde_json::from_str(text).map_err(|e| LoadError::Format(format!("not JSON: {e}")))?;
+    if rigid(&v).is_some() {
+        return Err(LoadError::Format(
+            "a 3-D calibration (htm3d): `tabletcal target` aims with it; this command needs a \
+             planar one (calibrate --model htm)"
+                .into(),
+        ));
+    }
     if v.get("format").and_then(|f| f.as_str()) == Some(FORMAT) {
         return Ok(TransformsFile::from_json(text)?.to_map()?);
     }

@@ -4,6 +4,7 @@
 //! drift check. Pure: values in, values out; the CLI and the HTTP endpoint are
 //! the edges.
 //!
+//! - [`anywhere`]: targets from any hand pose with a 3-D calibration.
 //! - [`map`]: [`TargetMap`] and [`TargetMap::target`].
 //! - [`area`]: the calibrated area (the landmarks' hull).
 //! - [`export`]: the named-transform JSON and its import, the ROS YAML, the
@@ -12,6 +13,7 @@
 //! - [`pen`]: re-fitting only the pen offset after a tool change.
 //! - [`drift`]: the drift check (tablet shift vs camera vs tool).
 
+pub mod anywhere;
 pub mod area;
 pub mod drift;
 pub mod export;
@@ -22,7 +24,7 @@ pub mod pen;
 pub use area::Area;
 pub use drift::{DriftReport, PlannedTouch, Sighting, Thresholds};
 pub use export::{RosFrames, TransformsFile};
-pub use file::{LoadError, load_map, map_from_json};
+pub use file::{LoadError, Loaded, load_any, load_map, map_from_json};
 pub use map::{
     Aim, HandTarget, LandmarkRef, MapError, Stage2Map, Stages, TargetError, TargetMap,
     TargetRequest, TouchErrors, Uncertainty,
