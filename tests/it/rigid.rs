@@ -355,6 +355,35 @@ fn calibrate_fits_a_version_2_dataset_in_3_d_and_target_aims_from_an_unseen_pose
     );
     assert!((want.x - pose.x).abs() < 1e-9 && (want.z - pose.z).abs() < 1e-9);
 
+    // The exports carry the real z (tilted captures pin it).
+    let out = dir.join("export");
+    let (code, text) = cli(&[
+        "export",
+        cal.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("transforms.json")).unwrap())
+            .unwrap();
+    let camera_z = json["transforms"]["hand→camera"]["translation_mm"][2]
+        .as_f64()
+        .unwrap();
+    let pen_z = json["hand→pen_tip"]["z_mm"].as_f64().unwrap();
+    assert!(
+        (camera_z - cell.hand_to_camera.z).abs() < 1.5,
+        "camera z {camera_z}"
+    );
+    assert!((pen_z - cell.pen_tip[2]).abs() < 1.5, "pen z {pen_z}");
+    let yaml = std::fs::read_to_string(out.join("hand_to_camera.yaml")).unwrap();
+    assert!(
+        yaml.contains(&format!("    z: {}", camera_z / 1000.0)),
+        "{yaml}"
+    );
+    let tool = std::fs::read_to_string(out.join("pen_tool.txt")).unwrap();
+    assert!(tool.contains(&format!("Z = {pen_z:.4}")), "{tool}");
+
     // No image pose: the capture pose, and the text form says so.
     let l0 = ds.captures[0].landmarks[4];
     let (code, text) = cli(&[
@@ -445,13 +474,32 @@ fn target_refuses_what_a_calibration_cannot_do_naming_the_argument() {
         "-3",
     ];
     assert_eq!(cli(&behind).0, bad);
-    // A 3-D calibration is not a planar one for the planar-only commands.
+    // A 3-D calibration has its z's: --camera-z/--pen-z are refused, and it
+    // is not a planar one for the planar-only commands.
     let exported = dir.join("export");
+    let export = |extra: &[&str]| {
+        let mut a = vec![
+            "export",
+            rigid_cal.to_str().unwrap(),
+            "--out",
+            exported.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        cli(&a)
+    };
+    assert_eq!(export(&["--pen-z", "150"]).0, bad);
+    let (code, text) = export(&[]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    assert!(
+        text.contains("camera's z is held at 0"),
+        "straight-down poses: {text}"
+    );
     let (code, _) = cli(&[
-        "export",
+        "recalibrate-pen",
         rigid_cal.to_str().unwrap(),
+        data.to_str().unwrap(),
         "--out",
-        exported.to_str().unwrap(),
+        dir.join("pen.json").to_str().unwrap(),
     ]);
     assert_eq!(code, bad);
     // A broken 3-D calibration names the field.

@@ -43,9 +43,13 @@ pub struct Args {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let map = match super::load_calibration("export", &args.calibration) {
-        Ok(m) => m,
-        Err(code) => return Ok(code),
+    let map = match crate::usage::load_any(&args.calibration) {
+        Ok(crate::usage::Loaded::Planar(m)) => m,
+        Ok(crate::usage::Loaded::Rigid(cal)) => return run_3d(args, &cal, out),
+        Err(e) => {
+            eprintln!("tabletcal export: {}: {e}", args.calibration.display());
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
     };
     for (name, v) in [("--camera-z", args.camera_z), ("--pen-z", args.pen_z)] {
         if v.is_some_and(|v| !v.is_finite()) {
@@ -53,13 +57,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             return Ok(ExitCode::from(EXIT_BAD_INPUT));
         }
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let write = |name: &str, text: &str| -> anyhow::Result<PathBuf> {
-        let path = args.out.join(name);
-        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
-        Ok(path)
-    };
+    let write = writer(args)?;
     let file = TransformsFile::from_map(&map, args.camera_z, args.pen_z);
     let frames = RosFrames {
         parent: args.parent_frame.clone(),
@@ -104,6 +102,52 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             out,
             "note: the camera's z on the hand is not observable and is exported as 0 (give --camera-z)"
         )?;
+    }
+    for p in written {
+        writeln!(out, "wrote {}", p.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Creates the output directory; the function that writes one file there.
+fn writer(args: &Args) -> anyhow::Result<impl Fn(&str, &str) -> anyhow::Result<PathBuf> + '_> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    Ok(|name: &str, text: &str| -> anyhow::Result<PathBuf> {
+        let path = args.out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(path)
+    })
+}
+
+/// The exports of a 3-D calibration: every z fitted (or, under the height
+/// gauge, the camera's held at 0 and said so).
+fn run_3d(
+    args: &Args,
+    cal: &crate::calibration::rigid::Calibration3d,
+    out: &mut dyn Write,
+) -> anyhow::Result<ExitCode> {
+    use crate::usage::export3d;
+    if args.camera_z.is_some() || args.pen_z.is_some() {
+        eprintln!(
+            "tabletcal export: --camera-z/--pen-z: a 3-D calibration has fitted both; leave them out"
+        );
+        return Ok(ExitCode::from(EXIT_BAD_INPUT));
+    }
+    let write = writer(args)?;
+    let frames = RosFrames {
+        parent: args.parent_frame.clone(),
+        child: args.child_frame.clone(),
+    };
+    let json = serde_json::to_string_pretty(&export3d::transforms_3d(cal))? + "\n";
+    let written = [
+        write("transforms.json", &json)?,
+        write("hand_to_camera.yaml", &export3d::ros_yaml_3d(cal, &frames))?,
+        write("hand_to_camera.txt", &export3d::matrix_text_3d(cal))?,
+        write("pen_tool.txt", &export3d::denso_tool_text_3d(cal))?,
+    ];
+    if let Some(g) = &cal.fit.gauge {
+        writeln!(out, "note: {g}")?;
     }
     for p in written {
         writeln!(out, "wrote {}", p.display())?;

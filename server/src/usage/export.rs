@@ -176,7 +176,7 @@ fn quaternion_xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [s * c.x, s * c.y, s * c.z, s * c.w]
 }
 
-fn named(
+pub(super) fn named(
     parent: &str,
     child: &str,
     meaning: &str,
@@ -396,16 +396,21 @@ pub fn ros_static_transform_yaml(
     if let Some(z) = camera_z {
         iso.translation.vector.z = z;
     }
-    let t = iso.translation.vector / 1000.0;
-    let [qx, qy, qz, qw] = quaternion_xyzw(&iso.rotation);
-    let (p, c) = (&frames.parent, &frames.child);
     let z_note = if camera_z.is_some() {
         "z was given at export (measured by other means)."
     } else {
         "z is NOT observed by the planar calibration and is 0 here: measure the camera's\n#   height below the flange and export again with --camera-z."
     };
+    depth_scale_note(map) + &ros_yaml(&iso, frames, z_note)
+}
+
+/// The ROS YAML of a hand→camera transform, with `z_note` saying where its
+/// z comes from (one comment line, `#   ` continues it).
+pub fn ros_yaml(iso: &Isometry3<f64>, frames: &RosFrames, z_note: &str) -> String {
+    let t = iso.translation.vector / 1000.0;
+    let [qx, qy, qz, qw] = quaternion_xyzw(&iso.rotation);
+    let (p, c) = (&frames.parent, &frames.child);
     let mut out = String::new();
-    out.push_str(&depth_scale_note(map));
     out.push_str(&format!(
         "# tabletcal: the camera in the hand (flange) frame, hand→camera: the pose of\n\
          # `{c}` in `{p}` (p_{p} = T · p_{c}).\n\
@@ -418,7 +423,7 @@ pub fn ros_static_transform_yaml(
          # The same transform as a 4×4, row-major, millimetres:\n",
         t.x, t.y, t.z, t.x, t.y, t.z
     ));
-    out.push_str(&matrix_text(&iso, "#   "));
+    out.push_str(&matrix_text(iso, "#   "));
     let f = yaml_float;
     out.push_str(&format!(
         "header:\n  frame_id: {p}\nchild_frame_id: {c}\ntransform:\n  translation:\n    x: {}\n    y: {}\n    z: {}\n  rotation:\n    x: {}\n    y: {}\n    z: {}\n    w: {}\n",

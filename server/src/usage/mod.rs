@@ -9,6 +9,7 @@
 //! - [`area`]: the calibrated area (the landmarks' hull).
 //! - [`export`]: the named-transform JSON and its import, the ROS YAML, the
 //!   4×4, DENSO tool data.
+//! - [`export3d`]: the same exports of a 3-D calibration, z included.
 //! - [`file`](mod@file): reading a calibration or a transforms export.
 //! - [`pen`]: re-fitting only the pen offset after a tool change.
 //! - [`drift`]: the drift check (tablet shift vs camera vs tool).
@@ -17,6 +18,7 @@ pub mod anywhere;
 pub mod area;
 pub mod drift;
 pub mod export;
+pub mod export3d;
 pub mod file;
 pub mod map;
 pub mod pen;
