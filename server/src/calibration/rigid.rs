@@ -599,7 +599,7 @@ impl RigidParams {
 }
 
 /// Fits the 3-D model to `problem` from `start`: both tablet tilts tried
-/// with the starting noise levels, then from the better one [`ROUNDS`] of
+/// with the starting noise levels, then from the better one five rounds of
 /// (solve, re-estimate the noise, re-weight).
 ///
 /// # Errors
