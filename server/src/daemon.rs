@@ -13,7 +13,6 @@ use tokio_util::sync::CancellationToken;
 
 use crate::console::Console;
 use crate::devices::Devices;
-use crate::http::listener::CappedListener;
 use crate::http::{self, Access, AppState, Limits};
 use crate::session::{SessionError, SessionStore};
 use crate::tablet::{HubError, TabletHub};
@@ -36,6 +35,9 @@ pub struct Config {
     /// Where sessions are kept (one directory each); `None` → the console
     /// refuses to record ("no data directory").
     pub data_dir: Option<PathBuf>,
+    /// A name this daemon is reached by besides its address (`--public-host`):
+    /// requests whose Host names neither are refused ([`http::origin`]).
+    pub public_host: Option<String>,
 }
 
 impl Default for Config {
@@ -50,6 +52,7 @@ impl Default for Config {
             access: Access::Open,
             limits: Limits::default(),
             data_dir: None,
+            public_host: None,
         }
     }
 }
@@ -112,6 +115,9 @@ impl Daemon {
         let console = Console::new(hub.clone(), devices.clone(), store, shutdown.clone());
         Ok(Self {
             state: AppState::new(hub, config.access, config.limits, shutdown)
+                .with_hosts(http::origin::HostNames {
+                    public_host: config.public_host,
+                })
                 .with_devices(devices)
                 .with_console(console),
         })
@@ -139,12 +145,10 @@ impl Daemon {
             return Err(DaemonError::OpenOnNetwork(addr));
         }
         let shutdown = self.state.shutdown.clone();
-        let listener = CappedListener::new(listener, self.state.limits.max_connections);
+        let limits = self.state.limits;
         let app = http::router(self.state);
         tracing::info!(%addr, "serving");
-        axum::serve(listener, app)
-            .with_graceful_shutdown(shutdown.cancelled_owned())
-            .await?;
+        http::listener::serve(listener, app, limits, shutdown).await?;
         Ok(())
     }
 }

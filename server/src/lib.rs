@@ -14,7 +14,10 @@
 //!   camera and tablet).
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
 //! - [`tablet`]: the tablet hub (connected tablets, what they show, Δ in px and mm).
-//! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth, limits.
+//! - [`http`]: the axum router: tablet page, tablet WebSocket, token auth,
+//!   same-origin rules, limits, the accept loop.
+//! - [`admission`]: who gets a connection (per-peer and total caps that
+//!   never make anyone wait), for every listener.
 //! - [`daemon`]: `Config` and `run(config, listener, shutdown)`.
 //! - [`usage`]: using a calibration: pixel-to-target, exports and import, pen
 //!   re-calibration after a tool change, the drift check (pure).
@@ -27,6 +30,7 @@
 //! Pure modules (geometry, calibration, vision) take inputs and return values:
 //! no tokio, no logging. Sockets, tasks and logging live at the edges.
 
+pub mod admission;
 pub mod calibration;
 pub mod camera;
 pub mod check;

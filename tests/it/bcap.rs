@@ -20,7 +20,7 @@ use tokio_util::sync::CancellationToken;
 const LIMIT: Duration = Duration::from_secs(10);
 
 /// The pose of the captured CurPos reply, so replayed replies match bytes.
-const HOME: DensoPose = DensoPose::new(350.0, 0.0, 400.0, 180.0, 0.0, 180.0);
+pub(crate) const HOME: DensoPose = DensoPose::new(350.0, 0.0, 400.0, 180.0, 0.0, 180.0);
 
 /// The next packet on `conn` within [`LIMIT`]; a closed link or a timeout
 /// fails the test, naming `what` was awaited.
@@ -31,7 +31,7 @@ async fn next_packet(conn: &mut Connection<TcpStream>, what: &str) -> Packet {
         .unwrap_or_else(|| panic!("{what}: the link closed"))
 }
 
-async fn sim(max_speed_mm_s: f64) -> SimRobot {
+pub(crate) async fn sim(max_speed_mm_s: f64) -> SimRobot {
     let config = SimConfig {
         initial_pose: HOME,
         max_speed_mm_s,
@@ -42,7 +42,7 @@ async fn sim(max_speed_mm_s: f64) -> SimRobot {
         .expect("bind the simulator on port 0")
 }
 
-fn config(sim: &SimRobot) -> BcapConfig {
+pub(crate) fn config(sim: &SimRobot) -> BcapConfig {
     let mut c = BcapConfig::new(sim.local_addr().to_string());
     c.read_timeout = Duration::from_millis(500);
     c.wdt = Some(Duration::from_millis(100));
@@ -51,13 +51,13 @@ fn config(sim: &SimRobot) -> BcapConfig {
     c
 }
 
-async fn robot(sim: &SimRobot) -> BcapRobot {
+pub(crate) async fn robot(sim: &SimRobot) -> BcapRobot {
     within(LIMIT, "client connect", BcapRobot::connect(config(sim)))
         .await
         .expect("connect to the simulator")
 }
 
-async fn armed(sim: &SimRobot) -> BcapRobot {
+pub(crate) async fn armed(sim: &SimRobot) -> BcapRobot {
     let r = robot(sim).await;
     r.take_arm().await.unwrap();
     r.set_motor(true).await.unwrap();

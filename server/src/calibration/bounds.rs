@@ -132,7 +132,7 @@ pub fn coarse_cell(problem: &Problem) -> Option<CoarseCell> {
         b[rx] = o.hand_xy[0];
         b[ry] = o.hand_xy[1];
     }
-    let svd = a.svd(true, true);
+    let svd = super::bounded::svd(a)?;
     let sv = &svd.singular_values;
     let smax = sv.max();
     let pen_identified = sv.min() > 1e-6 * smax;

@@ -11,11 +11,14 @@
 //! - [`de`]: DE/rand/1/bin, deterministic and parallel.
 //! - [`polish`]: bounded Nelder–Mead.
 //! - [`bounds`]: the paper's ranges and data-derived defaults.
+//! - [`bounded`]: SVD and eigen-decompositions with a finite check and an
+//!   iteration cap (no input can spin them).
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
 //! - [`quality`]: held-out error, uncertainty, identifiability warnings and
 //!   model selection (issue 8).
 
 pub mod batch;
+pub mod bounded;
 pub mod bounds;
 pub mod de;
 pub mod fit;

@@ -38,7 +38,8 @@ pub struct Args {
 
     /// Host name or address to print in the tablet's URL (defaults to the
     /// listen address; set it to this machine's LAN address when listening on
-    /// 0.0.0.0).
+    /// 0.0.0.0). Requests must name this daemon in their Host header: its
+    /// address as reached, `localhost` on loopback, or this name.
     #[arg(long)]
     pub public_host: Option<String>,
 
@@ -265,6 +266,7 @@ impl Args {
             // Set by `run` with the devices (like the tokens), so that the
             // flags' defaults stay `Config::default()`.
             data_dir: None,
+            public_host: self.public_host.clone(),
         })
     }
 }
@@ -342,21 +344,16 @@ fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
     )
 }
 
-async fn connect_robot(addr: &str, out: &mut dyn Write) -> anyhow::Result<Option<Arc<dyn Robot>>> {
-    match BcapRobot::connect(BcapConfig::new(addr)).await {
-        Ok(r) => {
-            writeln!(out, "  robot:       b-CAP controller at {addr}")?;
-            Ok(Some(Arc::new(r)))
-        }
-        Err(e) => {
-            // The console still serves (sessions, export); it says why.
-            writeln!(
-                out,
-                "  robot:       NOT connected ({addr}: {e}); restart when the controller is reachable"
-            )?;
-            Ok(None)
-        }
-    }
+/// The controller at `addr`, connecting in the background: the daemon
+/// serves at once (a controller that stalls cannot hold HTTP up), the console
+/// says "robot not connected" until the first round trip, and the link keeps
+/// trying.
+fn connect_robot(addr: &str, out: &mut dyn Write) -> anyhow::Result<Option<Arc<dyn Robot>>> {
+    writeln!(
+        out,
+        "  robot:       b-CAP controller at {addr} (the console shows when it answers)"
+    )?;
+    Ok(Some(Arc::new(BcapRobot::start(BcapConfig::new(addr)))))
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
@@ -439,7 +436,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             writeln!(out, "  camera:      {d}")?;
         }
         let robot = match &args.devices.robot {
-            Some(addr) => connect_robot(addr, out).await?,
+            Some(addr) => connect_robot(addr, out)?,
             None => None,
         };
         writeln!(out, "  sessions in: {}", args.devices.data_dir.display())?;

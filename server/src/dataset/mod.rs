@@ -19,6 +19,8 @@ use crate::calibration::model::{Capture, ModelKind, Observation, Problem};
 use crate::calibration::stage2::STAGE2_PARAMS;
 use crate::geometry::{DensoPose, Intrinsics};
 
+pub mod edge;
+
 /// The `format` value of a dataset file.
 pub const FORMAT: &str = "tabletcal-dataset";
 /// The version this code writes and reads.
@@ -249,6 +251,7 @@ fn pose(path: &str, p: &DensoPose) -> Result<(), DatasetError> {
 impl Dataset {
     /// Parses and validates a dataset from JSON text.
     pub fn from_json(text: &str) -> Result<Dataset, DatasetError> {
+        edge::check_document(text)?;
         let ds: Dataset = JsonError::parse(text)?;
         ds.validate()?;
         Ok(ds)
@@ -256,10 +259,7 @@ impl Dataset {
 
     /// Reads, parses and validates a dataset file.
     pub fn load(path: &Path) -> Result<Dataset, DatasetError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = edge::read_text(path)?;
         Dataset::from_json(&text)
     }
 
@@ -277,13 +277,10 @@ impl Dataset {
                 format!("expected \"{FORMAT}\", got \"{}\"", self.format),
             ));
         }
-        if self.version != VERSION {
+        if !edge::SUPPORTED_VERSIONS.contains(&self.version) {
             return Err(invalid(
                 "version",
-                format!(
-                    "this tabletcal reads version {VERSION}, the file is version {}",
-                    self.version
-                ),
+                format!("version {} is not supported by this build", self.version),
             ));
         }
         positive("screen.ppi", self.screen.ppi)?;
@@ -369,7 +366,7 @@ impl Dataset {
                 }
             }
         }
-        Ok(())
+        edge::check_ranges(self)
     }
 
     /// The observations prepared for the models.

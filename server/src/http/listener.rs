@@ -1,77 +1,185 @@
-//! A TCP listener with a cap on the connections served at once.
+//! The daemon's accept loop: which TCP connections are served, for how long,
+//! and how they end at shutdown.
 //!
-//! `axum::serve` accepts every connection the kernel hands it; idle
-//! keep-alive connections and WebSockets each hold a socket and a task, and
-//! tower's concurrency limits count requests, not connections. This adapter
-//! takes a semaphore permit before each `accept` and keeps it inside the
-//! connection's IO until the connection is dropped, so at most `max`
-//! connections are open: the next one waits in the kernel's backlog until one
-//! closes (back-pressure, nothing is dropped).
+//! `axum::serve` accepts whatever the kernel hands it and sets no header-read
+//! timeout, so a peer that opens sockets and sends nothing holds them for
+//! ever, and a connection cap that makes newcomers wait then locks out
+//! everyone, STOP included (issue 20). Here instead:
+//!
+//! - **Header-read and idle timeout** ([`Limits::header_timeout`]): a
+//!   connection must deliver a request's whole header within this time of
+//!   opening or of its previous response, or it is closed (hyper's
+//!   `header_read_timeout`, which restarts whenever the connection goes idle).
+//! - **Caps that never make anyone wait** ([`crate::admission`]): at most
+//!   [`Limits::max_connections_per_peer`] connections per peer address and
+//!   [`Limits::max_connections`] in all. Every connection is accepted at once;
+//!   when one more would pass a cap, the longest-idle connection (no request
+//!   in flight, not a WebSocket) of that peer, or for the total of any peer,
+//!   is closed to make room. Idle sockets therefore cannot starve STOP or
+//!   anything else: a new connection always takes the place of the stalest
+//!   idle one. Only when every connection is busy with a request or is a
+//!   WebSocket (both need a token on a LAN daemon) is a newcomer refused.
+//! - **Shutdown**: no new connections; idle ones close, requests in flight
+//!   finish, for at most [`DRAIN_DEADLINE`].
+//!
+//! Each request carries a [`ConnInfo`] extension (the addresses of its
+//! connection), which the same-origin rules ([`super::origin`]) use to know
+//! which Host names this daemon.
 
+use std::convert::Infallible;
 use std::io;
 use std::net::SocketAddr;
-use std::pin::Pin;
-use std::sync::Arc;
+use std::pin::{Pin, pin};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
-use axum::serve::Listener;
+use axum::Router;
+use axum::http::{Request, StatusCode};
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioIo, TokioTimer};
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+use tower::ServiceExt;
 
-/// A [`TcpListener`] serving at most a fixed number of connections at once.
-#[derive(Debug)]
-pub struct CappedListener {
-    inner: TcpListener,
-    slots: Arc<Semaphore>,
+use super::Limits;
+use crate::admission::{Admission, Slot};
+
+/// How long shutdown waits for requests in flight before it gives up on them.
+pub const DRAIN_DEADLINE: Duration = Duration::from_secs(10);
+
+/// Largest request head (request line and headers) hyper buffers, bytes.
+const MAX_HEAD_BYTES: usize = 16 * 1024;
+
+/// The addresses of the connection a request came on (a request extension).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConnInfo {
+    /// This daemon's address as the peer reached it.
+    pub local: SocketAddr,
+    /// The peer.
+    pub peer: SocketAddr,
 }
 
-impl CappedListener {
-    /// `inner`, serving at most `max` connections at once (at least one).
-    pub fn new(inner: TcpListener, max: usize) -> Self {
-        let max = max.clamp(1, Semaphore::MAX_PERMITS);
-        Self {
-            inner,
-            slots: Arc::new(Semaphore::new(max)),
-        }
-    }
-}
-
-/// An accepted connection holding its slot until dropped.
-#[derive(Debug)]
-pub struct CappedStream {
-    io: TcpStream,
-    _slot: OwnedSemaphorePermit,
-}
-
-impl Listener for CappedListener {
-    type Io = CappedStream;
-    type Addr = SocketAddr;
-
-    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
-        let slot = self
-            .slots
-            .clone()
-            .acquire_owned()
-            .await
-            .expect("the listener never closes its semaphore");
-        loop {
-            match self.inner.accept().await {
-                Ok((io, addr)) => return (CappedStream { io, _slot: slot }, addr),
-                Err(e) if is_connection_error(&e) => {}
-                Err(e) => {
-                    // Out of file descriptors and the like: as axum's own
-                    // TcpListener does, log, wait a little and go on.
-                    tracing::error!("accept failed: {e}");
-                    tokio::time::sleep(Duration::from_secs(1)).await;
+/// Serves `app` on `listener` under `limits` until `shutdown` is cancelled,
+/// then drains (see the module docs).
+///
+/// # Errors
+/// When the listener's own address cannot be read.
+pub async fn serve(
+    listener: TcpListener,
+    app: Router,
+    limits: Limits,
+    shutdown: CancellationToken,
+) -> io::Result<()> {
+    let local = listener.local_addr()?;
+    let admission = Admission::new(limits.max_connections, limits.max_connections_per_peer);
+    let tracker = TaskTracker::new();
+    loop {
+        let accepted = tokio::select! {
+            () = shutdown.cancelled() => break,
+            a = listener.accept() => a,
+        };
+        let (stream, peer) = match accepted {
+            Ok(a) => a,
+            Err(e) if is_connection_error(&e) => continue,
+            Err(e) => {
+                // Out of file descriptors and the like: as axum's own
+                // listener does, log, wait a little and go on.
+                tracing::error!(cause = %e, "accept failed");
+                tokio::select! {
+                    () = shutdown.cancelled() => break,
+                    () = tokio::time::sleep(Duration::from_secs(1)) => continue,
                 }
             }
-        }
+        };
+        let Some(slot) = admission.admit(peer.ip()) else {
+            tracing::warn!(%peer, "connection refused: every connection is busy");
+            continue;
+        };
+        let _ = stream.set_nodelay(true);
+        let info = ConnInfo {
+            local: stream.local_addr().unwrap_or(local),
+            peer,
+        };
+        tracker.spawn(serve_connection(
+            stream,
+            slot,
+            info,
+            app.clone(),
+            limits,
+            shutdown.clone(),
+        ));
     }
+    drop(listener);
+    tracker.close();
+    if tokio::time::timeout(DRAIN_DEADLINE, tracker.wait())
+        .await
+        .is_err()
+    {
+        tracing::warn!(
+            connections = tracker.len(),
+            "requests still in flight after {DRAIN_DEADLINE:?}; stopping anyway"
+        );
+    }
+    Ok(())
+}
 
-    fn local_addr(&self) -> io::Result<Self::Addr> {
-        self.inner.local_addr()
+async fn serve_connection(
+    stream: TcpStream,
+    slot: Slot,
+    info: ConnInfo,
+    app: Router,
+    limits: Limits,
+    shutdown: CancellationToken,
+) {
+    let activity = slot.activity();
+    let evicted = slot.evicted();
+    let service = hyper::service::service_fn(move |mut req: Request<Incoming>| {
+        req.extensions_mut().insert(info);
+        let app = app.clone();
+        let activity = activity.clone();
+        async move {
+            let busy = activity.begin_request();
+            let res = app.oneshot(req).await?;
+            if res.status() == StatusCode::SWITCHING_PROTOCOLS {
+                // A WebSocket now owns the socket: it lives as long as its
+                // session and is never taken for an idle one.
+                activity.set_pinned(true);
+            }
+            drop(busy);
+            Ok::<_, Infallible>(res)
+        }
+    });
+    let io = TokioIo::new(AdmittedStream {
+        io: stream,
+        _slot: slot,
+    });
+    let mut builder = hyper::server::conn::http1::Builder::new();
+    builder
+        .timer(TokioTimer::new())
+        .header_read_timeout(limits.header_timeout)
+        .max_buf_size(MAX_HEAD_BYTES)
+        .keep_alive(true);
+    let mut connection = pin!(builder.serve_connection(io, service).with_upgrades());
+    let mut draining = false;
+    loop {
+        tokio::select! {
+            result = connection.as_mut() => {
+                if let Err(e) = result {
+                    tracing::debug!(peer = %info.peer, cause = %e, "connection ended");
+                }
+                return;
+            }
+            () = evicted.cancelled() => {
+                tracing::debug!(peer = %info.peer, "idle connection closed to make room");
+                return;
+            }
+            () = shutdown.cancelled(), if !draining => {
+                draining = true;
+                connection.as_mut().graceful_shutdown();
+            }
+        }
     }
 }
 
@@ -85,7 +193,14 @@ fn is_connection_error(e: &io::Error) -> bool {
     )
 }
 
-impl AsyncRead for CappedStream {
+/// An accepted connection holding its slot until dropped.
+#[derive(Debug)]
+struct AdmittedStream {
+    io: TcpStream,
+    _slot: Slot,
+}
+
+impl AsyncRead for AdmittedStream {
     fn poll_read(
         self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -95,7 +210,7 @@ impl AsyncRead for CappedStream {
     }
 }
 
-impl AsyncWrite for CappedStream {
+impl AsyncWrite for AdmittedStream {
     fn poll_write(
         self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -122,62 +237,5 @@ impl AsyncWrite for CappedStream {
 
     fn is_write_vectored(&self) -> bool {
         self.io.is_write_vectored()
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use axum::Router;
-    use axum::routing::get;
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-    const LIMIT: Duration = Duration::from_secs(10);
-
-    async fn request(addr: SocketAddr) -> io::Result<String> {
-        let mut s = TcpStream::connect(addr).await?;
-        s.write_all(b"GET / HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
-            .await?;
-        let mut out = String::new();
-        s.read_to_string(&mut out).await?;
-        Ok(out)
-    }
-
-    #[tokio::test]
-    async fn a_connection_beyond_the_cap_waits_until_one_closes() {
-        let inner = TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = inner.local_addr().unwrap();
-        let listener = CappedListener::new(inner, 2);
-        let app = Router::new().route("/", get(|| async { "hello" }));
-        tokio::spawn(async move { axum::serve(listener, app).await });
-
-        // Two idle connections take both slots (a request on each proves
-        // they were accepted).
-        let mut idle = Vec::new();
-        for _ in 0..2 {
-            let mut s = TcpStream::connect(addr).await.unwrap();
-            s.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
-                .await
-                .unwrap();
-            let mut buf = [0u8; 256];
-            let n = tokio::time::timeout(LIMIT, s.read(&mut buf))
-                .await
-                .expect("an accepted connection is answered")
-                .unwrap();
-            assert!(String::from_utf8_lossy(&buf[..n]).contains("hello"));
-            idle.push(s);
-        }
-        // A third is not served while both are open...
-        let mut third = tokio::spawn(request(addr));
-        let early = tokio::time::timeout(Duration::from_millis(300), &mut third).await;
-        assert!(early.is_err(), "a third connection was served at once");
-        // ...and is as soon as one closes.
-        drop(idle.pop());
-        let reply = tokio::time::timeout(LIMIT, third)
-            .await
-            .expect("served once a slot is free")
-            .unwrap()
-            .unwrap();
-        assert!(reply.contains("hello"), "{reply}");
     }
 }

@@ -1,6 +1,7 @@
 //! The daemon's HTTP face: the axum router (tablet page and its assets, the
-//! tablet WebSocket, a status API), token auth for LAN mode, and the limits on
-//! request size, message size, tablet connections and connections in all
+//! tablet WebSocket, a status API), token auth for LAN mode, the same-origin
+//! rules ([`origin`]), and the limits on request size, message size, tablet
+//! connections, connections per peer and in all, and header-read time
 //! ([`listener`]).
 //!
 //! [`router`] builds the whole app from an [`AppState`] and binds nothing, so
@@ -11,10 +12,12 @@
 pub mod assets;
 pub mod auth;
 pub mod listener;
+pub mod origin;
 mod tablet_ws;
 pub mod target;
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use axum::extract::State;
 use axum::routing::get;
@@ -37,9 +40,15 @@ pub struct Limits {
     pub max_message_bytes: usize,
     /// Largest HTTP request body, bytes.
     pub max_body_bytes: usize,
-    /// TCP connections served at once (browsers keep several open per page);
-    /// further ones wait in the kernel's backlog until one closes.
+    /// TCP connections served at once (browsers keep several open per
+    /// page); beyond it the longest-idle one is closed ([`listener`]).
     pub max_connections: usize,
+    /// TCP connections one peer address may hold at once; beyond it that
+    /// peer's longest-idle one is closed.
+    pub max_connections_per_peer: usize,
+    /// How long a connection may take to send a request's header, from
+    /// opening or from its previous response (so also the idle timeout).
+    pub header_timeout: Duration,
 }
 
 impl Default for Limits {
@@ -49,6 +58,8 @@ impl Default for Limits {
             max_message_bytes: protocol::tablet::MAX_MESSAGE_BYTES,
             max_body_bytes: 64 * 1024,
             max_connections: 128,
+            max_connections_per_peer: 32,
+            header_timeout: Duration::from_secs(10),
         }
     }
 }
@@ -70,6 +81,8 @@ pub struct AppState {
     pub devices: Devices,
     /// The operator console (sessions, capture, record, calibrate, check).
     pub console: Arc<Console>,
+    /// The Host names besides its own address that name this daemon.
+    pub hosts: Arc<origin::HostNames>,
     tablet_slots: Arc<Semaphore>,
 }
 
@@ -89,6 +102,7 @@ impl AppState {
             shutdown,
             calibration: target::ActiveCalibration::default(),
             devices: Devices::none(),
+            hosts: Arc::default(),
             tablet_slots: Arc::new(Semaphore::new(limits.max_tablets)),
         }
     }
@@ -96,6 +110,12 @@ impl AppState {
     /// The same state driving `devices`.
     pub fn with_devices(mut self, devices: Devices) -> Self {
         self.devices = devices;
+        self
+    }
+
+    /// The same state answering to `hosts` too (see [`origin`]).
+    pub fn with_hosts(mut self, hosts: origin::HostNames) -> Self {
+        self.hosts = Arc::new(hosts);
         self
     }
 
@@ -125,13 +145,18 @@ pub fn routes() -> Router<AppState> {
         .merge(target::routes())
 }
 
-/// Puts `routes` behind token auth and the body-size limit, and gives them `state`.
+/// Puts `routes` behind token auth, the same-origin rules and the body-size
+/// limit, and gives them `state`.
 pub fn finish(routes: Router<AppState>, state: AppState) -> Router {
     let body_limit = state.limits.max_body_bytes;
     routes
         .layer(middleware::from_fn_with_state(
             state.clone(),
             auth::require_token,
+        ))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            origin::same_origin,
         ))
         .layer(RequestBodyLimitLayer::new(body_limit))
         .with_state(state)

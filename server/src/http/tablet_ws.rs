@@ -12,8 +12,8 @@ use axum::extract::State;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::response::Response;
 use protocol::tablet::{
-    DaemonMessage, DecodeError, ErrorCode, ErrorReply, Hello, PROTOCOL_VERSION, PageMessage,
-    Welcome,
+    Contact, ContactPoint, DaemonMessage, DecodeError, ErrorCode, ErrorReply, Hello,
+    PROTOCOL_VERSION, PageMessage, Welcome,
 };
 use tokio::sync::OwnedSemaphorePermit;
 
@@ -100,7 +100,15 @@ impl Session {
             Ok(Some(Ok(text))) => text,
         };
         match PageMessage::decode(&text) {
-            Ok(PageMessage::Hello(hello)) if hello.protocol == PROTOCOL_VERSION => Some(hello),
+            Ok(PageMessage::Hello(hello)) if hello.protocol == PROTOCOL_VERSION => {
+                match check_hello(&hello) {
+                    Ok(()) => Some(hello),
+                    Err(why) => {
+                        self.close_with(ErrorCode::Malformed, why).await;
+                        None
+                    }
+                }
+            }
             Ok(PageMessage::Hello(hello)) => {
                 let why = format!(
                     "protocol version {} is not supported (this daemon speaks {PROTOCOL_VERSION}): reload the page",
@@ -240,12 +248,19 @@ fn handle(hub: &TabletHub, id: TabletId, text: &str) -> Option<DaemonMessage> {
             None,
         ),
         Ok(PageMessage::Hello(hello)) => {
+            if let Err(why) = check_hello(&hello) {
+                return error(ErrorCode::Malformed, why, None);
+            }
             warn_on_ratio_mismatch(hub, &hello);
             // Registered tablets are never removed while their session runs.
             if let Err(err) = hub.update(id, hello) {
                 return error(ErrorCode::Malformed, err.to_string(), None);
             }
             None
+        }
+        Ok(PageMessage::Contact(contact)) if check_contact(&contact).is_err() => {
+            let why = check_contact(&contact).expect_err("checked in the guard");
+            error(ErrorCode::Malformed, why, Some(contact.seq))
         }
         Ok(PageMessage::Contact(contact)) => match hub.contact(id, &contact) {
             Ok(ack) => Some(DaemonMessage::Ack(ack)),
@@ -277,4 +292,53 @@ fn warn_on_ratio_mismatch(hub: &TabletHub, hello: &Hello) {
              check the browser zoom (100 %) and the display scaling"
         );
     }
+}
+
+/// A number within `[lo, hi]`, or a sentence naming `field`.
+fn plausible(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{field} = {v} is not plausible (expected {lo} to {hi})"
+        ))
+    }
+}
+
+/// The hello's numbers and strings within what a browser reports (issue
+/// 20: dpr 0, −1 and 1e308 were accepted and made every Δ in mm wrong).
+fn check_hello(h: &Hello) -> Result<(), String> {
+    plausible("hello.device_pixel_ratio", h.device_pixel_ratio, 0.25, 8.0)?;
+    for (name, size) in [("viewport", h.viewport), ("screen", h.screen)] {
+        plausible(&format!("hello.{name}.width"), size.width, 1.0, 100_000.0)?;
+        plausible(&format!("hello.{name}.height"), size.height, 1.0, 100_000.0)?;
+    }
+    for (name, text, max) in [
+        ("page_version", &h.page_version, 64),
+        ("user_agent", &h.user_agent, 1024),
+    ] {
+        if text.len() > max {
+            return Err(format!(
+                "hello.{name} is {} bytes long (at most {max})",
+                text.len()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A contact's points on a plausible page: coordinates within ±10⁶ CSS px,
+/// pressure 0..=1, a finite timestamp.
+fn check_contact(c: &Contact) -> Result<(), String> {
+    let point = |at: &str, p: &ContactPoint| {
+        plausible(&format!("{at}.x"), p.x, -1e6, 1e6)?;
+        plausible(&format!("{at}.y"), p.y, -1e6, 1e6)?;
+        plausible(&format!("{at}.pressure"), p.pressure, 0.0, 1.0)?;
+        plausible(&format!("{at}.timestamp_ms"), p.timestamp_ms, 0.0, 1e15)
+    };
+    point("contact.point", &c.point)?;
+    for (i, p) in c.coalesced.iter().enumerate() {
+        point(&format!("contact.coalesced[{i}]"), p)?;
+    }
+    Ok(())
 }

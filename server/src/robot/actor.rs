@@ -10,6 +10,18 @@
 //! link; a motion command never is ([`RobotError::MotionOutcomeUnknown`]).
 //! On shutdown the arm is given back and the session closed.
 //!
+//! Halts do not queue (issue 20): a second session, [`HaltLink`], serves
+//! nothing but Robot_Halt, so a halt reaches the controller while the main
+//! link is stuck in a call (a controller that keeps a CurPos alive with
+//! keep-alives for as long as it likes). The main link is the fallback. When
+//! the main link is lost while the arm may be moving, the halt link halts it
+//! at once, and the reconnected session halts it again before TakeArm.
+//!
+//! While idle the task makes a round trip every [`BcapConfig::heartbeat`]
+//! (`@BUSY_STATUS`), so [`Robot::is_connected`] says whether the *last round
+//! trip* succeeded lately, not merely that a controller was configured, and a
+//! dead link is found (and re-opened) before anyone needs it.
+//!
 //! Motion commands never queue (house style B3: a stale move is a safety
 //! problem): [`Robot::start_move`] waits at most [`MOVE_GRACE`] for the
 //! requests ahead of it (a live-pose query from the console takes a round trip
@@ -17,9 +29,9 @@
 //! instead of waiting its turn behind a stalled link or another move.
 //! Queries and halts queue as before.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use tokio::sync::Notify;
 
@@ -29,6 +41,7 @@ use tokio::net::TcpStream;
 use tokio::sync::{mpsc, oneshot};
 
 use super::client::{CallError, Client};
+use super::halt::HaltLink;
 use super::{BoxFuture, Robot, RobotError, Speed};
 use crate::geometry::DensoPose;
 
@@ -59,6 +72,13 @@ pub struct BcapConfig {
     pub poll_interval: Duration,
     /// Longest [`Robot::wait_idle`] waits.
     pub motion_timeout: Duration,
+    /// Round trip made while idle, to keep [`Robot::is_connected`] true to
+    /// the link (and the halt session open).
+    pub heartbeat: Duration,
+    /// Longest the opening of one session (connect, Service_Start,
+    /// Controller_Connect, GetRobot, …) may take in all: a controller that
+    /// stalls there cannot hold the daemon up.
+    pub session_timeout: Duration,
 }
 
 impl BcapConfig {
@@ -77,6 +97,8 @@ impl BcapConfig {
             reconnect_deadline: Duration::from_secs(10),
             poll_interval: Duration::from_millis(10),
             motion_timeout: Duration::from_secs(120),
+            heartbeat: Duration::from_secs(1),
+            session_timeout: Duration::from_secs(5),
         }
     }
 }
@@ -161,14 +183,49 @@ impl Drop for Pending {
     }
 }
 
+/// When the main link last completed a round trip, shared by the handles
+/// and the task.
+#[derive(Debug)]
+pub(super) struct LinkState {
+    last_ok: Mutex<Option<Instant>>,
+    /// How old the last round trip may be and still count as connected.
+    fresh: Duration,
+    /// A move was sent and not yet seen finished or halted.
+    pub(super) motion_possible: AtomicBool,
+}
+
+impl LinkState {
+    fn new(config: &BcapConfig) -> Self {
+        Self {
+            last_ok: Mutex::new(None),
+            fresh: (config.heartbeat * 3).max(Duration::from_secs(2)),
+            motion_possible: AtomicBool::new(false),
+        }
+    }
+
+    fn round_trip(&self, ok: bool) {
+        *self.last_ok.lock().unwrap_or_else(|p| p.into_inner()) = ok.then(Instant::now);
+    }
+
+    fn is_connected(&self) -> bool {
+        self.last_ok
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .is_some_and(|t| t.elapsed() <= self.fresh)
+    }
+}
+
 /// A b-CAP robot: a cloneable handle to the connection task.
 #[derive(Debug, Clone)]
 pub struct BcapRobot {
     tx: mpsc::Sender<Msg>,
-    /// Halts jump the queue: the actor serves this channel first.
+    /// Fallback halts jump the queue: the actor serves this channel first.
     halt_tx: mpsc::Sender<Msg>,
+    /// The second session, for halts only.
+    halt_link: HaltLink,
     /// Requests queued or in flight, over all clones (see [`Pending`]).
     pending: Arc<Outstanding>,
+    link: Arc<LinkState>,
     poll_interval: Duration,
     motion_timeout: Duration,
 }
@@ -176,23 +233,42 @@ pub struct BcapRobot {
 impl BcapRobot {
     /// Connects, opens the session (so a wrong address fails here, within
     /// `reconnect_deadline`) and spawns the connection task.
+    ///
+    /// # Errors
+    /// [`RobotError::Link`] when no session could be opened in time.
     pub async fn connect(config: BcapConfig) -> Result<Self, RobotError> {
-        let mut actor = Actor {
-            config: config.clone(),
-            session: None,
-            arm_wanted: false,
-        };
+        let link = Arc::new(LinkState::new(&config));
+        let halt_link = HaltLink::spawn(config.clone(), link.clone());
+        let mut actor = Actor::new(config, link, halt_link.clone());
         actor.ensure_session().await?;
+        Ok(Self::spawn(actor, halt_link))
+    }
+
+    /// Starts the connection task and returns at once: the session is opened
+    /// in the background (the daemon serves meanwhile, and says "robot not
+    /// connected" until it is). Moves fail busy while it opens.
+    pub fn start(config: BcapConfig) -> Self {
+        let link = Arc::new(LinkState::new(&config));
+        let halt_link = HaltLink::spawn(config.clone(), link.clone());
+        let actor = Actor::new(config, link, halt_link.clone());
+        Self::spawn(actor, halt_link)
+    }
+
+    fn spawn(actor: Actor, halt_link: HaltLink) -> Self {
         let (tx, rx) = mpsc::channel(32);
         let (halt_tx, halt_rx) = mpsc::channel(4);
-        tokio::spawn(actor.run(rx, halt_rx));
-        Ok(Self {
+        let pending = Arc::new(Outstanding::default());
+        let robot = Self {
             tx,
             halt_tx,
-            pending: Arc::new(Outstanding::default()),
-            poll_interval: config.poll_interval,
-            motion_timeout: config.motion_timeout,
-        })
+            halt_link,
+            pending: pending.clone(),
+            link: actor.link.clone(),
+            poll_interval: actor.config.poll_interval,
+            motion_timeout: actor.config.motion_timeout,
+        };
+        tokio::spawn(actor.run(rx, halt_rx, pending));
+        robot
     }
 
     async fn op(&self, op: Op) -> Result<Option<Variant>, RobotError> {
@@ -288,7 +364,15 @@ impl Robot for BcapRobot {
     }
 
     fn halt(&self) -> BoxFuture<'_, Result<(), RobotError>> {
-        Box::pin(async move { unit(self.op(Op::Halt).await) })
+        Box::pin(async move {
+            match self.halt_link.halt().await {
+                Ok(()) => Ok(()),
+                Err(e) => {
+                    tracing::warn!(cause = %e, "halt session failed; halting on the main link");
+                    unit(self.op(Op::Halt).await)
+                }
+            }
+        })
     }
 
     fn take_arm(&self) -> BoxFuture<'_, Result<(), RobotError>> {
@@ -301,6 +385,10 @@ impl Robot for BcapRobot {
 
     fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>> {
         Box::pin(async move { unit(self.op(Op::Motor(on)).await) })
+    }
+
+    fn is_connected(&self) -> bool {
+        self.link.is_connected()
     }
 }
 
@@ -318,10 +406,36 @@ struct Actor {
     session: Option<Session>,
     /// The arm was taken and not given back: re-take it after a reconnect.
     arm_wanted: bool,
+    /// The link was lost while the arm may have been moving: the next
+    /// session halts it before anything else.
+    halt_on_reconnect: bool,
+    link: Arc<LinkState>,
+    halt_link: HaltLink,
 }
 
 impl Actor {
-    async fn run(mut self, mut rx: mpsc::Receiver<Msg>, mut halt_rx: mpsc::Receiver<Msg>) {
+    fn new(config: BcapConfig, link: Arc<LinkState>, halt_link: HaltLink) -> Self {
+        Self {
+            config,
+            session: None,
+            arm_wanted: false,
+            halt_on_reconnect: false,
+            link,
+            halt_link,
+        }
+    }
+
+    async fn run(
+        mut self,
+        mut rx: mpsc::Receiver<Msg>,
+        mut halt_rx: mpsc::Receiver<Msg>,
+        pending: Arc<Outstanding>,
+    ) {
+        if self.session.is_none() {
+            // Started in the background (`BcapRobot::start`): open now.
+            let _pending = Pending::queue(&pending);
+            self.heartbeat().await;
+        }
         loop {
             // `biased`: a queued halt goes out before any queued query or
             // move, so it waits for at most the one request in flight.
@@ -332,6 +446,13 @@ impl Actor {
                     Some(m) => m,
                     None => break,
                 },
+                () = tokio::time::sleep(self.config.heartbeat) => {
+                    // Counted like a request, so that a move arriving now
+                    // is refused busy rather than sent after a stall.
+                    let _pending = Pending::queue(&pending);
+                    self.heartbeat().await;
+                    continue;
+                }
             };
             match msg {
                 Msg::Op(op, reply, pending) => {
@@ -384,25 +505,76 @@ fn request(op: Op, s: &Session) -> Request {
 }
 
 impl Actor {
+    /// One round trip while idle (or one attempt to open the session).
+    async fn heartbeat(&mut self) {
+        if self.session.is_none() {
+            if let Ok(s) = self.open_session_in_time().await {
+                tracing::info!(addr = %self.config.addr, "b-CAP session open");
+                self.session = Some(s);
+                self.halt_on_reconnect = false;
+            }
+            return;
+        }
+        let session = self.session.as_mut().expect("checked above");
+        let req = request(Op::IsMoving, session);
+        match session.client.call(&req).await {
+            Ok(v) => {
+                self.link.round_trip(true);
+                if v.as_ref().and_then(Variant::as_f64) == Some(0.0) {
+                    self.link.motion_possible.store(false, Ordering::Release);
+                }
+            }
+            Err(CallError::Answered(_)) => self.link.round_trip(true),
+            Err(CallError::Link { error, .. }) => self.link_lost(&error),
+        }
+    }
+
+    /// The main link is gone: forget the session; if the arm may be moving,
+    /// halt it now on the halt session (the reconnect halts it again).
+    fn link_lost(&mut self, error: &RobotError) {
+        tracing::warn!(cause = %error, "b-CAP link lost; will reconnect");
+        self.session = None;
+        self.link.round_trip(false);
+        if self.link.motion_possible.load(Ordering::Acquire) {
+            self.halt_on_reconnect = true;
+            let halt = self.halt_link.clone();
+            tokio::spawn(async move {
+                if let Err(e) = halt.halt().await {
+                    tracing::warn!(cause = %e, "halt after the lost link failed");
+                }
+            });
+        }
+    }
+
     async fn run_op(&mut self, op: Op) -> Result<Option<Variant>, RobotError> {
         // At most two attempts: the second only for a query lost with the link.
         for attempt in 0..2 {
             self.ensure_session().await?;
             let session = self.session.as_mut().expect("ensure_session succeeded");
             let req = request(op, session);
+            if let Op::StartMove(..) = op {
+                self.link.motion_possible.store(true, Ordering::Release);
+            }
             match session.client.call(&req).await {
                 Ok(v) => {
+                    self.link.round_trip(true);
                     match op {
                         Op::TakeArm => self.arm_wanted = true,
                         Op::GiveArm => self.arm_wanted = false,
+                        Op::Halt => self.link.motion_possible.store(false, Ordering::Release),
+                        Op::IsMoving if v.as_ref().and_then(Variant::as_f64) == Some(0.0) => {
+                            self.link.motion_possible.store(false, Ordering::Release);
+                        }
                         _ => {}
                     }
                     return Ok(v);
                 }
-                Err(CallError::Answered(e)) => return Err(e),
+                Err(CallError::Answered(e)) => {
+                    self.link.round_trip(true);
+                    return Err(e);
+                }
                 Err(CallError::Link { sent, error }) => {
-                    tracing::warn!(cause = %error, "b-CAP link lost; will reconnect");
-                    self.session = None;
+                    self.link_lost(&error);
                     if sent && req.is_motion() {
                         return Err(RobotError::MotionOutcomeUnknown {
                             function: name_of(req.function_id()),
@@ -426,10 +598,11 @@ impl Actor {
         let give_up = tokio::time::Instant::now() + self.config.reconnect_deadline;
         let mut backoff = self.config.initial_backoff;
         loop {
-            match self.open_session().await {
+            match self.open_session_in_time().await {
                 Ok(s) => {
                     tracing::info!(addr = %self.config.addr, "b-CAP session open");
                     self.session = Some(s);
+                    self.halt_on_reconnect = false;
                     return Ok(());
                 }
                 Err(e) => {
@@ -450,59 +623,27 @@ impl Actor {
         }
     }
 
+    /// [`Actor::open_session`] within `session_timeout`.
+    async fn open_session_in_time(&self) -> Result<Session, RobotError> {
+        let limit = self.config.session_timeout;
+        match tokio::time::timeout(limit, self.open_session()).await {
+            Ok(r) => r,
+            Err(_) => Err(RobotError::Link {
+                addr: self.config.addr.clone(),
+                reason: format!("the controller did not open a session within {limit:?}"),
+            }),
+        }
+    }
+
     async fn open_session(&self) -> Result<Session, RobotError> {
         let c = &self.config;
-        let link = |reason: String| RobotError::Link {
-            addr: c.addr.clone(),
-            reason,
-        };
-        let stream = tokio::time::timeout(c.read_timeout, TcpStream::connect(&c.addr))
-            .await
-            .map_err(|_| link(format!("connect timed out after {:?}", c.read_timeout)))?
-            .map_err(|e| link(format!("connect: {e}")))?;
-        let _ = stream.set_nodelay(true);
-        let mut client = Client::new(stream, c.addr.clone(), c.read_timeout, c.call_timeout);
-        let mut call = async |req: Request| match client.call(&req).await {
-            Ok(v) => Ok(v),
-            Err(CallError::Answered(e) | CallError::Link { error: e, .. }) => Err(e),
-        };
-        let handle = |v: Option<Variant>, function: &'static str| {
-            v.as_ref()
-                .and_then(Variant::as_i64)
-                .and_then(|h| i32::try_from(h).ok())
-                .ok_or(RobotError::BadReply {
-                    function,
-                    reason: format!("expected a VT_I4 handle, got {v:?}"),
-                })
-        };
-        let options = ServiceOptions {
-            wdt: c.wdt,
-            ..ServiceOptions::default()
-        };
-        call(Request::ServiceStart {
-            option: options.to_option_string(),
-        })
-        .await?;
-        let controller = handle(
-            call(Request::ControllerConnect {
-                name: "tabletcal".into(),
-                provider: c.provider.clone(),
-                machine: "localhost".into(),
-                option: String::new(),
-            })
-            .await?,
-            "Controller_Connect",
-        )?;
-        let robot = handle(
-            call(Request::ControllerGetRobot {
-                controller,
-                name: c.robot_name.clone(),
-                option: String::new(),
-            })
-            .await?,
-            "Controller_GetRobot",
-        )?;
-        let busy = handle(
+        let RobotSession {
+            mut client,
+            controller,
+            robot,
+        } = open_robot(c, c.read_timeout, c.call_timeout).await?;
+        let mut call = async |req: Request| call(&mut client, req).await;
+        let busy = vt_i4_handle(
             call(Request::RobotGetVariable {
                 robot,
                 name: "@BUSY_STATUS".into(),
@@ -511,6 +652,15 @@ impl Actor {
             .await?,
             "Robot_GetVariable(@BUSY_STATUS)",
         )?;
+        if self.halt_on_reconnect {
+            // The link was lost while the arm may have been moving: halt it
+            // before anything else on this session.
+            call(Request::RobotHalt {
+                robot,
+                option: String::new(),
+            })
+            .await?;
+        }
         if self.arm_wanted {
             call(Request::RobotExecute {
                 robot,
@@ -519,6 +669,7 @@ impl Actor {
             })
             .await?;
         }
+        self.link.round_trip(true);
         Ok(Session {
             client,
             controller,
@@ -561,4 +712,94 @@ impl Actor {
         use tokio::io::AsyncWriteExt;
         let _ = s.client.connection().get_mut().shutdown().await;
     }
+}
+
+/// A b-CAP session as far as the robot handle: the start of both the main
+/// session and the halt session.
+#[derive(Debug)]
+pub(super) struct RobotSession {
+    pub(super) client: Client<TcpStream>,
+    pub(super) controller: i32,
+    pub(super) robot: i32,
+}
+
+/// Connects to `c.addr` and opens a session up to Controller_GetRobot, with
+/// the client's per-read and per-call timeouts.
+pub(super) async fn open_robot(
+    c: &BcapConfig,
+    read_timeout: Duration,
+    call_timeout: Duration,
+) -> Result<RobotSession, RobotError> {
+    let link = |reason: String| RobotError::Link {
+        addr: c.addr.clone(),
+        reason,
+    };
+    let stream = tokio::time::timeout(read_timeout, TcpStream::connect(&c.addr))
+        .await
+        .map_err(|_| link(format!("connect timed out after {read_timeout:?}")))?
+        .map_err(|e| link(format!("connect: {e}")))?;
+    let _ = stream.set_nodelay(true);
+    let mut client = Client::new(stream, c.addr.clone(), read_timeout, call_timeout);
+    let options = ServiceOptions {
+        wdt: c.wdt,
+        ..ServiceOptions::default()
+    };
+    call(
+        &mut client,
+        Request::ServiceStart {
+            option: options.to_option_string(),
+        },
+    )
+    .await?;
+    let controller = vt_i4_handle(
+        call(
+            &mut client,
+            Request::ControllerConnect {
+                name: "tabletcal".into(),
+                provider: c.provider.clone(),
+                machine: "localhost".into(),
+                option: String::new(),
+            },
+        )
+        .await?,
+        "Controller_Connect",
+    )?;
+    let robot = vt_i4_handle(
+        call(
+            &mut client,
+            Request::ControllerGetRobot {
+                controller,
+                name: c.robot_name.clone(),
+                option: String::new(),
+            },
+        )
+        .await?,
+        "Controller_GetRobot",
+    )?;
+    Ok(RobotSession {
+        client,
+        controller,
+        robot,
+    })
+}
+
+/// One call; any failure as a [`RobotError`].
+pub(super) async fn call(
+    client: &mut Client<TcpStream>,
+    req: Request,
+) -> Result<Option<Variant>, RobotError> {
+    match client.call(&req).await {
+        Ok(v) => Ok(v),
+        Err(CallError::Answered(e) | CallError::Link { error: e, .. }) => Err(e),
+    }
+}
+
+fn vt_i4_handle(v: Option<Variant>, function: &'static str) -> Result<i32, RobotError> {
+    v.as_ref()
+        .and_then(Variant::as_i64)
+        .and_then(|h| i32::try_from(h).ok())
+        .ok_or(RobotError::BadReply {
+            function,
+            reason: format!("expected a VT_I4 handle, got {v:?}"),
+        })
 }

@@ -147,6 +147,10 @@ impl<R: Robot> Robot for MotionGuard<R> {
     fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>> {
         self.inner.set_motor(on)
     }
+
+    fn is_connected(&self) -> bool {
+        self.inner.is_connected()
+    }
 }
 
 #[cfg(test)]

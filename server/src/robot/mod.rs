@@ -17,11 +17,20 @@
 //! therefore sent with the `NEXT` option: the controller replies as soon as it
 //! has *accepted* the motion ([`Robot::start_move`]), and the connection stays
 //! free. [`Robot::wait_idle`] then polls the robot variable `@BUSY_STATUS`
-//! until the motion has *finished*; a [`Robot::halt`] from any caller goes out
-//! between two polls, i.e. within one round trip: halts travel on their own
-//! channel that the connection task serves before anything else queued. (`@BUSY_STATUS` is the RC8
-//! robot variable for "motion in progress"; the simulator implements it, and it
-//! should be checked once on real hardware.)
+//! until the motion has *finished*. (`@BUSY_STATUS` is the RC8 robot variable
+//! for "motion in progress"; the simulator implements it, and it should be
+//! checked once on real hardware.)
+//!
+//! # Halts that do not queue
+//! A [`Robot::halt`] never waits for the call in flight on the main link (a
+//! controller can stall a CurPos for as long as it keeps sending keep-alives):
+//! [`BcapRobot`] keeps a second b-CAP session used for nothing but
+//! Robot_Halt, and falls back to the main link (ahead of anything queued)
+//! only if that one fails. After the link is lost while the arm may be
+//! moving, the arm is halted at once on the halt session and again first
+//! thing on the reconnected main session, before TakeArm. Whether an RC8
+//! accepts Robot_Halt on a session that does not hold the arm is not in the
+//! spec (§10.3); the simulator does, and the fallback covers a refusal.
 //!
 //! # Speed
 //! [`Speed`] is a percentage of the controller's maximum internal speed, as
@@ -41,6 +50,7 @@ pub mod actor;
 pub mod client;
 pub mod connection;
 pub mod guard;
+pub mod halt;
 
 pub use actor::{BcapConfig, BcapRobot};
 pub use guard::{GuardError, MotionGuard, Workspace};
@@ -171,6 +181,12 @@ pub trait Robot: Send + Sync + fmt::Debug {
     /// Switches the servo motors on or off.
     fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>>;
 
+    /// True while the controller answers: the last round trip on the link
+    /// succeeded, and recently. A robot without a link of its own says true.
+    fn is_connected(&self) -> bool {
+        true
+    }
+
     /// Moves to `target` and waits until the arm has stopped.
     fn move_to(&self, target: DensoPose, speed: Speed) -> BoxFuture<'_, Result<(), RobotError>> {
         Box::pin(async move {
@@ -202,5 +218,8 @@ impl<R: Robot + ?Sized> Robot for std::sync::Arc<R> {
     }
     fn set_motor(&self, on: bool) -> BoxFuture<'_, Result<(), RobotError>> {
         (**self).set_motor(on)
+    }
+    fn is_connected(&self) -> bool {
+        (**self).is_connected()
     }
 }

@@ -234,7 +234,8 @@ pub fn check(
             e[2 * m + r] = p.hand[r] - predicted[r];
         }
     }
-    let svd = a.clone().svd(true, true);
+    let svd = crate::calibration::bounded::svd(a.clone())
+        .ok_or(DriftError::Degenerate { spread_deg: spread })?;
     let smin = svd
         .singular_values
         .iter()

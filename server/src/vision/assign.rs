@@ -9,7 +9,7 @@
 //! homography, re-matching each time); the caller verifies the residuals.
 //! Pure arithmetic.
 
-use nalgebra::{DMatrix, Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{DMatrix, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::DetectorConfig;
@@ -392,7 +392,7 @@ fn fit_affine(src: &[(f64, f64)], dst: &[(f64, f64)]) -> Option<Matrix3<f64>> {
     let (ts, td) = (normaliser(src)?, normaliser(dst)?);
     let (s, d) = (transform_all(&ts, src), transform_all(&td, dst));
     let a = DMatrix::from_fn(s.len(), 3, |r, c| [s[r].0, s[r].1, 1.0][c]);
-    let svd = a.svd(true, true);
+    let svd = crate::calibration::bounded::svd(a)?;
     let bu = nalgebra::DVector::from_iterator(d.len(), d.iter().map(|p| p.0));
     let bv = nalgebra::DVector::from_iterator(d.len(), d.iter().map(|p| p.1));
     let xu = svd.solve(&bu, 1e-12).ok()?;
@@ -412,7 +412,7 @@ fn fit_homography(src: &[(f64, f64)], dst: &[(f64, f64)]) -> Option<Matrix3<f64>
         let r2 = nalgebra::SVector::<f64, 9>::from([0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
         ata += r1 * r1.transpose() + r2 * r2.transpose();
     }
-    let eig = SymmetricEigen::new(ata);
+    let eig = crate::calibration::bounded::symmetric_eigen9(ata)?;
     let (k, _) = eig
         .eigenvalues
         .iter()

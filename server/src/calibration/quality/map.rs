@@ -58,7 +58,7 @@ pub(super) fn page_to_camera(problem: &Problem) -> Option<DMatrix<f64>> {
         1 => problem.observations[i].page_mm[1],
         _ => 1.0,
     });
-    let svd = a.svd(true, true);
+    let svd = crate::calibration::bounded::svd(a)?;
     let mut c = DMatrix::zeros(3, 3);
     for k in 0..3 {
         let b = DVector::from_fn(m, |i, _| problem.observations[i].camera_point[k]);

@@ -291,7 +291,10 @@ fn pseudo_inverse_sandwich(
     nalgebra::linalg::SVD<f64, nalgebra::Dyn, nalgebra::Dyn>,
 ) {
     let p = a.nrows();
-    let svd = a.clone().svd(true, true);
+    // A non-finite or non-converging matrix (never from a validated
+    // dataset) reads as "every direction flat" instead of spinning.
+    let svd = crate::calibration::bounded::svd(a.clone())
+        .unwrap_or_else(|| DMatrix::<f64>::zeros(p, p).svd(true, true));
     let smax = svd.singular_values.max().max(1e-300);
     let u = svd.u.as_ref().expect("requested U");
     let mut inv = DMatrix::<f64>::zeros(p, p);
@@ -329,7 +332,8 @@ pub fn estimate<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
             null.push(col);
         }
     }
-    let eig = cov_s.clone().symmetric_eigen();
+    let eig = crate::calibration::bounded::symmetric_eigen(cov_s.clone())
+        .unwrap_or_else(|| DMatrix::<f64>::zeros(p, p).symmetric_eigen());
     let mut weak: Vec<FlatDirection> = (0..p)
         .filter(|&i| eig.eigenvalues[i].max(0.0).sqrt() > WEAK)
         .map(|i| {

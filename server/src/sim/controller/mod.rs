@@ -11,5 +11,5 @@
 pub mod server;
 pub mod state;
 
-pub use server::{Fault, SimRobot};
+pub use server::{Fault, SimEvent, SimEventKind, SimRobot};
 pub use state::{SimConfig, SimController};

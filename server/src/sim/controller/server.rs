@@ -1,9 +1,18 @@
 //! The thin accept loop around [`SimController`]: one task per b-CAP
 //! connection, S_EXECUTING keep-alives every WDT during a blocking move,
 //! E_BUSY_PROC for a request that arrives while one is executing, each reply
-//! written in one piece, the connection closed only on an undecodable frame.
+//! written in one piece, the connection closed on an undecodable frame.
 //! Faults ([`Fault`]) are injected here, at the edge, so the state machine
-//! stays pure.
+//! stays pure; every request's arrival and reply is logged ([`SimEvent`]) so
+//! tests can say what reached the controller in which order.
+//!
+//! Connection hygiene (issue 20), as for the daemon ([`crate::admission`]):
+//! every connection is accepted at once; at most [`MAX_CONNECTIONS`] in all
+//! (the reference server's 20) and [`MAX_PER_PEER`] per address, the
+//! longest-idle one that holds no arm and runs no request closing to make
+//! room; a connection that delivers no complete packet for
+//! [`SimRobot::set_idle_timeout`] (60 s by default; the daemon's client talks
+//! every second) is closed. Idle sockets cannot lock a client out.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -17,11 +26,18 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 use super::state::{ConnId, Outcome, SimConfig, SimController};
+use crate::admission::{Activity, Admission};
 use crate::geometry::DensoPose;
 use crate::robot::connection::Connection;
 
 /// The reference server's connection limit (spec §1.9).
-const MAX_CONNECTIONS: usize = 20;
+pub const MAX_CONNECTIONS: usize = 20;
+/// Connections one peer address may hold at once.
+pub const MAX_PER_PEER: usize = 16;
+/// Default longest wait for a complete packet on a connection.
+const IDLE_TIMEOUT: Duration = Duration::from_secs(60);
+/// Events kept in the log (the oldest go first).
+const MAX_EVENTS: usize = 10_000;
 /// How often the arm's pose is published while it moves.
 const POSE_TICK: Duration = Duration::from_millis(5);
 
@@ -50,6 +66,40 @@ pub enum Fault {
         /// Function ID to match.
         function: Option<i32>,
     },
+    /// Execute, but hold the reply back for `delay`, sending every 100 ms
+    /// either an S_EXECUTING keep-alive or (with `stale`) a reply carrying
+    /// another serial: a stalling controller that never lets the client's
+    /// per-read timeout fire.
+    Stall {
+        /// Function ID to match.
+        function: Option<i32>,
+        /// How long the reply is held back.
+        delay: Duration,
+        /// Stale-serial replies instead of keep-alives.
+        stale: bool,
+    },
+}
+
+/// What happened to a request, in the controller's log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SimEventKind {
+    /// The request arrived.
+    Received,
+    /// Its final reply was sent.
+    Replied,
+}
+
+/// One entry of the controller's request log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SimEvent {
+    /// When.
+    pub at: Instant,
+    /// On which connection (ids count up from 1 in connection order).
+    pub conn: ConnId,
+    /// The b-CAP function ID.
+    pub function: i32,
+    /// Arrived or answered.
+    pub kind: SimEventKind,
 }
 
 impl Fault {
@@ -57,7 +107,8 @@ impl Fault {
         match self {
             Fault::DropLink { function, .. }
             | Fault::Fail { function, .. }
-            | Fault::Busy { function } => *function,
+            | Fault::Busy { function }
+            | Fault::Stall { function, .. } => *function,
         }
     }
 }
@@ -71,6 +122,24 @@ struct Shared {
     requests: HashMap<i32, u64>,
     /// Requests answered E_BUSY_PROC because another was executing.
     busy_replies: u64,
+    /// Arrivals and replies, oldest first.
+    events: std::collections::VecDeque<SimEvent>,
+    /// Longest wait for a complete packet.
+    idle_timeout: Duration,
+}
+
+impl Shared {
+    fn log(&mut self, conn: ConnId, function: i32, kind: SimEventKind) {
+        if self.events.len() == MAX_EVENTS {
+            self.events.pop_front();
+        }
+        self.events.push_back(SimEvent {
+            at: Instant::now(),
+            conn,
+            function,
+            kind,
+        });
+    }
 }
 
 /// A running simulated controller. Cheap to clone; all clones see one arm.
@@ -97,6 +166,8 @@ impl SimRobot {
             reply_delay: Duration::ZERO,
             requests: HashMap::new(),
             busy_replies: 0,
+            events: std::collections::VecDeque::new(),
+            idle_timeout: IDLE_TIMEOUT,
         }));
         let (pose_tx, pose) = watch::channel(config.initial_pose);
         let tracker = TaskTracker::new();
@@ -171,6 +242,18 @@ impl SimRobot {
         self.lock().busy_replies
     }
 
+    /// The request log: every arrival and final reply, oldest first (the
+    /// last 10,000).
+    pub fn events(&self) -> Vec<SimEvent> {
+        self.lock().events.iter().copied().collect()
+    }
+
+    /// Closes connections that deliver no complete packet for `timeout`
+    /// (from the next packet on).
+    pub fn set_idle_timeout(&self, timeout: Duration) {
+        self.lock().idle_timeout = timeout;
+    }
+
     /// Injects a one-shot fault for the next matching request.
     pub fn inject(&self, fault: Fault) {
         self.lock().faults.push(fault);
@@ -221,26 +304,32 @@ async fn accept_loop(
     shutdown: CancellationToken,
     tracker: TaskTracker,
 ) {
-    let slots = Arc::new(tokio::sync::Semaphore::new(MAX_CONNECTIONS));
+    let admission = Admission::new(MAX_CONNECTIONS, MAX_PER_PEER);
     loop {
-        let permit = tokio::select! {
-            _ = shutdown.cancelled() => return,
-            p = slots.clone().acquire_owned() => p.expect("the semaphore is never closed"),
-        };
         let accepted = tokio::select! {
             _ = shutdown.cancelled() => return,
             a = listener.accept() => a,
         };
         match accepted {
             Ok((stream, peer)) => {
+                let Some(slot) = admission.admit(peer.ip()) else {
+                    tracing::warn!(%peer, "b-CAP connection refused: every connection is busy");
+                    continue;
+                };
                 let _ = stream.set_nodelay(true);
                 let shared = shared.clone();
                 let shutdown = shutdown.clone();
                 tracker.spawn(async move {
                     tracing::debug!(%peer, "b-CAP client connected");
-                    serve_connection(stream, shared, shutdown).await;
+                    let evicted = slot.evicted();
+                    tokio::select! {
+                        () = serve_connection(stream, shared, shutdown, slot.activity()) => {}
+                        () = evicted.cancelled() => {
+                            tracing::debug!(%peer, "idle b-CAP connection closed to make room");
+                        }
+                    }
                     tracing::debug!(%peer, "b-CAP client gone");
-                    drop(permit);
+                    drop(slot);
                 });
             }
             Err(err) => {
@@ -263,11 +352,19 @@ async fn serve_connection(
     stream: TcpStream,
     shared: Arc<Mutex<Shared>>,
     shutdown: CancellationToken,
+    activity: Activity,
 ) {
     let conn_id = lock(&shared).controller.connect();
+    // Cancelled with the task (evicted): the guard still releases the arm.
+    struct Disconnect(Arc<Mutex<Shared>>, ConnId);
+    impl Drop for Disconnect {
+        fn drop(&mut self) {
+            lock(&self.0).controller.disconnect(self.1, Instant::now());
+        }
+    }
+    let _disconnect = Disconnect(shared.clone(), conn_id);
     let mut conn = Connection::new(stream);
-    let _ = run_connection(&mut conn, conn_id, &shared, &shutdown).await;
-    lock(&shared).controller.disconnect(conn_id, Instant::now());
+    let _ = run_connection(&mut conn, conn_id, &shared, &shutdown, &activity).await;
 }
 
 async fn run_connection(
@@ -275,12 +372,19 @@ async fn run_connection(
     id: ConnId,
     shared: &Mutex<Shared>,
     shutdown: &CancellationToken,
+    activity: &Activity,
 ) -> Result<(), Stop> {
     loop {
+        let idle_timeout = lock(shared).idle_timeout;
         let packet = tokio::select! {
             _ = shutdown.cancelled() => return Err(Stop::Closed),
+            () = tokio::time::sleep(idle_timeout) => {
+                tracing::debug!(?idle_timeout, "closing an idle b-CAP connection");
+                return Err(Stop::Closed);
+            }
             p = conn.read_packet() => p,
         };
+        let _busy = activity.begin_request();
         let packet = match packet {
             Ok(Some(p)) => p,
             Ok(None) => return Err(Stop::Closed),
@@ -292,9 +396,11 @@ async fn run_connection(
             }
         };
         let serial = packet.serial;
+        let function = packet.code;
         let fault = {
             let mut s = lock(shared);
             *s.requests.entry(packet.code).or_default() += 1;
+            s.log(id, function, SimEventKind::Received);
             let at = s
                 .faults
                 .iter()
@@ -321,8 +427,8 @@ async fn run_connection(
                 ..
             }) => return Err(Stop::Closed),
             Some(Fault::Fail { hresult, .. }) => {
-                reply_after_delay(conn, id, shared, serial, Response::error(serial, hresult))
-                    .await?;
+                let r = Response::error(serial, hresult);
+                reply_after_delay(conn, id, shared, function, r).await?;
                 continue;
             }
             Some(Fault::Busy { .. }) => {
@@ -335,7 +441,13 @@ async fn run_connection(
             }
             _ => {}
         }
-        let outcome = lock(shared).controller.handle(id, &request, Instant::now());
+        let outcome = {
+            let mut s = lock(shared);
+            let outcome = s.controller.handle(id, &request, Instant::now());
+            // A session holding the arm is never closed to make room.
+            activity.set_pinned(s.controller.arm_owner() == Some(id));
+            outcome
+        };
         if matches!(fault, Some(Fault::DropLink { .. })) {
             return Err(Stop::Closed);
         }
@@ -346,11 +458,22 @@ async fn run_connection(
                     hresult,
                     value,
                 };
-                reply_after_delay(conn, id, shared, serial, r).await?;
+                match fault {
+                    Some(Fault::Stall { delay, stale, .. }) => {
+                        let hold = Hold {
+                            delay,
+                            every: Some(STALL_TICK),
+                            stale,
+                        };
+                        hold_then_reply(conn, id, shared, function, r, hold).await?;
+                    }
+                    _ => reply_after_delay(conn, id, shared, function, r).await?,
+                }
             }
             Outcome::Blocking => {
                 if wait_for_motion(conn, id, shared, serial).await? {
-                    reply_after_delay(conn, id, shared, serial, Response::ok(serial, None)).await?;
+                    let r = Response::ok(serial, None);
+                    reply_after_delay(conn, id, shared, function, r).await?;
                 }
             }
         }
@@ -385,34 +508,73 @@ async fn answer_busy(
     }
 }
 
+/// How often a [`Fault::Stall`] sends its keep-alive or stale reply.
+const STALL_TICK: Duration = Duration::from_millis(100);
+
+/// How a reply is held back.
+#[derive(Debug, Clone, Copy)]
+struct Hold {
+    delay: Duration,
+    /// Send something every this often meanwhile.
+    every: Option<Duration>,
+    /// That something is a stale-serial reply, not S_EXECUTING.
+    stale: bool,
+}
+
 /// Waits the configured reply delay (answering intruding requests busy,
 /// sending keep-alives if WDT is set), then sends `reply`.
 async fn reply_after_delay(
     conn: &mut Connection<TcpStream>,
     id: ConnId,
     shared: &Mutex<Shared>,
-    serial: u16,
+    function: i32,
     reply: Response,
 ) -> Result<(), Stop> {
-    let (delay, wdt) = {
+    let hold = {
         let s = lock(shared);
-        (s.reply_delay, s.controller.options(id).wdt)
+        Hold {
+            delay: s.reply_delay,
+            every: s.controller.options(id).wdt,
+            stale: false,
+        }
     };
-    if !delay.is_zero() {
-        let until = tokio::time::Instant::now() + delay;
-        let mut keepalive =
-            wdt.map(|w| tokio::time::interval_at(tokio::time::Instant::now() + w, w));
+    hold_then_reply(conn, id, shared, function, reply, hold).await
+}
+
+/// Holds `reply` back as `hold` says (answering intruding requests busy),
+/// then sends and logs it.
+async fn hold_then_reply(
+    conn: &mut Connection<TcpStream>,
+    id: ConnId,
+    shared: &Mutex<Shared>,
+    function: i32,
+    reply: Response,
+    hold: Hold,
+) -> Result<(), Stop> {
+    let serial = reply.serial;
+    if !hold.delay.is_zero() {
+        let until = tokio::time::Instant::now() + hold.delay;
+        let mut keepalive = hold
+            .every
+            .map(|w| tokio::time::interval_at(tokio::time::Instant::now() + w, w));
         loop {
             tokio::select! {
                 _ = tokio::time::sleep_until(until) => break,
                 _ = tick(&mut keepalive) => {
-                    send(conn, &Response::executing(serial).to_packet()).await?;
+                    let p = if hold.stale {
+                        Response::ok(serial.wrapping_add(1000), None).to_packet()
+                    } else {
+                        Response::executing(serial).to_packet()
+                    };
+                    send(conn, &p).await?;
                 }
                 read = conn.read_packet() => answer_busy(conn, shared, read).await?,
             }
         }
     }
-    send(conn, &reply.to_packet()).await
+    send(conn, &reply.to_packet()).await?;
+    lock(shared).log(id, function, SimEventKind::Replied);
+    Ok(())
 }
 
 async fn tick(i: &mut Option<tokio::time::Interval>) {

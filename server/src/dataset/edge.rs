@@ -1,0 +1,248 @@
+//! The dataset file at the edge, before and after serde (issue 20): a regular
+//! file of bounded size (a FIFO or `/dev/zero` is refused, not read), exactly
+//! one JSON document, a version this build reads (said before any field of
+//! another version's shape is complained about), `bounds` an object, at most
+//! [`MAX_LANDMARKS`] landmarks, and every number within a plausible range for
+//! its field, so that no finite-but-absurd value (1e308, 1e-320) reaches the
+//! optimiser. Each error names the field's JSON path. Pure, but for
+//! [`read_text`].
+
+use std::io::Read;
+use std::path::Path;
+
+use super::{DatasetError, JsonError, LandmarkRecord};
+use crate::geometry::DensoPose;
+
+/// The dataset versions this build reads.
+pub const SUPPORTED_VERSIONS: &[u32] = &[super::VERSION];
+
+/// Largest dataset file read, bytes (a 1,000-landmark file is about 0.5 MB).
+pub const MAX_FILE_BYTES: u64 = 16 * 1024 * 1024;
+
+/// Most landmarks a dataset may hold. The fit's cost is linear in the count
+/// and the quality report's k-fold refits are too; at this size `calibrate`
+/// takes well under a second per seed and `quality` well under a minute.
+pub const MAX_LANDMARKS: usize = 1000;
+
+/// Reads `path` as text: a regular file of at most [`MAX_FILE_BYTES`].
+///
+/// # Errors
+/// [`DatasetError::Io`] naming the file.
+pub fn read_text(path: &Path) -> Result<String, DatasetError> {
+    let io = |source: std::io::Error| DatasetError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    // `metadata` does not open the file, so a FIFO without a writer cannot
+    // block us here.
+    let meta = std::fs::metadata(path).map_err(io)?;
+    if !meta.is_file() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file (a dataset is a JSON file)",
+        )));
+    }
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(io(too_large(meta.len())));
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .map_err(io)?
+        .take(MAX_FILE_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(io)?;
+    if text.len() as u64 > MAX_FILE_BYTES {
+        return Err(io(too_large(text.len() as u64)));
+    }
+    Ok(text)
+}
+
+fn too_large(bytes: u64) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::InvalidData,
+        format!("{bytes} bytes is larger than a dataset can be ({MAX_FILE_BYTES} bytes at most)"),
+    )
+}
+
+/// The checks on the JSON text before it is read as a dataset: one document,
+/// a supported version, `bounds` an object.
+///
+/// # Errors
+/// A [`JsonError`] naming the path (`$` for the document itself).
+pub fn check_document(text: &str) -> Result<(), JsonError> {
+    let doc: serde_json::Value = serde_json::from_str(text).map_err(|e| {
+        let message = if e.to_string().starts_with("trailing characters") {
+            format!(
+                "text after the JSON document (line {}, column {}): a dataset file holds exactly one document",
+                e.line(),
+                e.column()
+            )
+        } else {
+            e.to_string()
+        };
+        JsonError::Parse {
+            path: "$".into(),
+            message,
+        }
+    })?;
+    if let Some(v) = doc.get("version") {
+        match v.as_u64().and_then(|v| u32::try_from(v).ok()) {
+            Some(v) if SUPPORTED_VERSIONS.contains(&v) => {}
+            Some(v) => {
+                return Err(JsonError::invalid(
+                    "version",
+                    format!(
+                        "version {v} is not supported by this build (it reads version {})",
+                        supported()
+                    ),
+                ));
+            }
+            None => {
+                return Err(JsonError::invalid(
+                    "version",
+                    format!("must be a version number ({}), got {v}", supported()),
+                ));
+            }
+        }
+    }
+    if let Some(b) = doc.get("bounds") {
+        let object = |v: &serde_json::Value, at: &str| {
+            if v.is_object() {
+                Ok(())
+            } else {
+                Err(JsonError::invalid(
+                    at,
+                    format!("must be an object of parameter ranges, got {v}"),
+                ))
+            }
+        };
+        object(b, "bounds")?;
+        for section in ["htm", "dh", "stage2"] {
+            if let Some(s) = b.get(section) {
+                object(s, &format!("bounds.{section}"))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// "1" or "1, 2".
+fn supported() -> String {
+    SUPPORTED_VERSIONS
+        .iter()
+        .map(u32::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// A closed range of plausible values for a field, with its unit.
+#[derive(Debug, Clone, Copy)]
+struct Range {
+    lo: f64,
+    hi: f64,
+    unit: &'static str,
+}
+
+impl Range {
+    const fn new(lo: f64, hi: f64, unit: &'static str) -> Self {
+        Self { lo, hi, unit }
+    }
+
+    fn check(self, path: &str, v: f64) -> Result<(), DatasetError> {
+        if v.is_finite() && v >= self.lo && v <= self.hi {
+            return Ok(());
+        }
+        Err(JsonError::invalid(
+            path,
+            format!(
+                "{v} is not plausible here: expected {} to {} {}",
+                self.lo, self.hi, self.unit
+            ),
+        )
+        .into())
+    }
+}
+
+/// Panel densities from a phone to a poster, pixels per inch.
+const PPI: Range = Range::new(20.0, 2000.0, "pixels per inch");
+const DPR: Range = Range::new(0.25, 8.0, "(devicePixelRatio)");
+const FOCAL: Range = Range::new(1.0, 100_000.0, "px");
+/// Positions in the robot base frame: a cell is a few metres across.
+const POSITION: Range = Range::new(-10_000.0, 10_000.0, "mm");
+const ANGLE: Range = Range::new(-720.0, 720.0, "degrees");
+const PAGE: Range = Range::new(-100_000.0, 100_000.0, "CSS px");
+const DEPTH: Range = Range::new(1e-3, 10_000.0, "mm");
+const DELTA: Range = Range::new(-10_000.0, 10_000.0, "CSS px");
+const BLOB: Range = Range::new(-1e9, 1e9, "");
+/// A bound of a parameter (mm, degrees, scale factors).
+const BOUND: Range = Range::new(-1e6, 1e6, "");
+
+fn pose(path: &str, p: &DensoPose) -> Result<(), DatasetError> {
+    for (name, v) in ["x", "y", "z"].iter().zip([p.x, p.y, p.z]) {
+        POSITION.check(&format!("{path}.{name}"), v)?;
+    }
+    for (name, v) in ["rx", "ry", "rz"].iter().zip([p.rx, p.ry, p.rz]) {
+        ANGLE.check(&format!("{path}.{name}"), v)?;
+    }
+    Ok(())
+}
+
+/// Plausible ranges of every number of a parsed dataset (after the finite
+/// and sign checks of [`super::Dataset::validate`]).
+///
+/// # Errors
+/// The first implausible field, by JSON path.
+pub fn check_ranges(ds: &super::Dataset) -> Result<(), DatasetError> {
+    PPI.check("screen.ppi", ds.screen.ppi)?;
+    DPR.check("screen.device_pixel_ratio", ds.screen.device_pixel_ratio)?;
+    let k = &ds.intrinsics;
+    FOCAL.check("intrinsics.fx", k.fx)?;
+    FOCAL.check("intrinsics.fy", k.fy)?;
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    if k.width > 100_000 || k.height > 100_000 {
+        return Err(
+            JsonError::invalid("intrinsics", "width and height must be at most 100000 px").into(),
+        );
+    }
+    Range::new(-w, 2.0 * w, "px").check("intrinsics.cx", k.cx)?;
+    Range::new(-h, 2.0 * h, "px").check("intrinsics.cy", k.cy)?;
+    pose("capture_pose", &ds.capture_pose)?;
+    if ds.landmarks.len() > MAX_LANDMARKS {
+        return Err(JsonError::invalid(
+            "landmarks",
+            format!(
+                "{} landmarks are more than a dataset may hold ({MAX_LANDMARKS})",
+                ds.landmarks.len()
+            ),
+        )
+        .into());
+    }
+    for (i, l) in ds.landmarks.iter().enumerate() {
+        landmark(&format!("landmarks[{i}]"), l)?;
+    }
+    if let Some(b) = &ds.bounds {
+        for (section, map) in [("htm", &b.htm), ("dh", &b.dh), ("stage2", &b.stage2)] {
+            for (name, [lo, hi]) in map {
+                let at = format!("bounds.{section}.{name}");
+                BOUND.check(&format!("{at}[0]"), *lo)?;
+                BOUND.check(&format!("{at}[1]"), *hi)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn landmark(at: &str, l: &LandmarkRecord) -> Result<(), DatasetError> {
+    PAGE.check(&format!("{at}.page.x"), l.page.x)?;
+    PAGE.check(&format!("{at}.page.y"), l.page.y)?;
+    DEPTH.check(&format!("{at}.depth_mm"), l.depth_mm)?;
+    if let Some(b) = &l.blob {
+        BLOB.check(&format!("{at}.blob.area_px"), b.area_px)?;
+        BLOB.check(&format!("{at}.blob.contrast"), b.contrast)?;
+        BLOB.check(&format!("{at}.blob.depth_spread_mm"), b.depth_spread_mm)?;
+    }
+    pose(&format!("{at}.touch.hand"), &l.touch.hand)?;
+    DELTA.check(&format!("{at}.touch.delta.dx"), l.touch.delta.dx)?;
+    DELTA.check(&format!("{at}.touch.delta.dy"), l.touch.delta.dy)?;
+    Ok(())
+}
