@@ -25,3 +25,5 @@ mod workflow;
 mod console;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
 mod sessions;
+// Issue 20: connection hygiene, same-origin rules, the halt path, hostile input.
+mod security;

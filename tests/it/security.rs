@@ -122,7 +122,12 @@ async fn silent_and_slow_header_connections_are_closed() {
     };
     let d = TestDaemon::start(config).await.unwrap();
     let mut silent = connect_from(1, d.addr).await;
-    within(LIMIT, "the silent socket to be closed", until_closed(&mut silent)).await;
+    within(
+        LIMIT,
+        "the silent socket to be closed",
+        until_closed(&mut silent),
+    )
+    .await;
     // A header sent a byte at a time, never finished.
     let mut slow = connect_from(1, d.addr).await;
     slow.write_all(b"GET / HTTP/1.1\r\n").await.unwrap();
@@ -141,7 +146,12 @@ async fn silent_and_slow_header_connections_are_closed() {
     kept.write_all(format!("GET /api/status HTTP/1.1\r\nHost: {}\r\n\r\n", d.addr).as_bytes())
         .await
         .unwrap();
-    within(LIMIT, "the idle keep-alive to be closed", until_closed(&mut kept)).await;
+    within(
+        LIMIT,
+        "the idle keep-alive to be closed",
+        until_closed(&mut kept),
+    )
+    .await;
 }
 
 #[tokio::test]
@@ -214,7 +224,10 @@ async fn websocket_upgrades_from_another_origin_are_refused() {
                  Sec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nOrigin: {origin}\r\n\r\n"
             )
         };
-        for (origin, want) in [("http://evil.example", "403"), (&*format!("http://{host}"), "101")] {
+        for (origin, want) in [
+            ("http://evil.example", "403"),
+            (&*format!("http://{host}"), "101"),
+        ] {
             let mut s = connect_from(1, rig.addr).await;
             s.write_all(upgrade(origin).as_bytes()).await.unwrap();
             let mut buf = [0u8; 12];
@@ -243,7 +256,10 @@ async fn a_huge_host_header_is_refused_in_words() {
     let (s, _) = raw(
         1,
         rig.addr,
-        &format!("GET /api/console/tablet-qr.svg HTTP/1.1\r\nHost: {}", rig.addr),
+        &format!(
+            "GET /api/console/tablet-qr.svg HTTP/1.1\r\nHost: {}",
+            rig.addr
+        ),
         "",
     )
     .await;
@@ -256,7 +272,8 @@ async fn a_huge_host_header_is_refused_in_words() {
 fn edited(pointer: &str, v: f64) -> String {
     let text = std::fs::read_to_string(harness::fixture("sato2023.json")).unwrap();
     let mut doc: serde_json::Value = serde_json::from_str(&text).unwrap();
-    *doc.pointer_mut(pointer).unwrap_or_else(|| panic!("{pointer}")) = v.into();
+    *doc.pointer_mut(pointer)
+        .unwrap_or_else(|| panic!("{pointer}")) = v.into();
     serde_json::to_string_pretty(&doc).unwrap()
 }
 
@@ -335,7 +352,11 @@ fn huge_and_tiny_finite_numbers_are_refused_naming_the_field() {
                 let started = std::time::Instant::now();
                 let (code, _) = harness::cli(&[command, file.to_str().unwrap()]);
                 slowest = slowest.max(started.elapsed());
-                assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT), "{command} {pointer} = {v}");
+                assert_eq!(
+                    code,
+                    ExitCode::from(EXIT_BAD_INPUT),
+                    "{command} {pointer} = {v}"
+                );
             }
             cases += 1;
         }
@@ -351,7 +372,10 @@ fn malformed_documents_are_refused_in_words() {
     let text = std::fs::read_to_string(harness::fixture("sato2023.json")).unwrap();
     let msg = |t: &str| Dataset::from_json(t).unwrap_err().to_string();
     let trailing = msg(&format!("{text}\nnot json"));
-    assert!(trailing.contains("text after the JSON document"), "{trailing}");
+    assert!(
+        trailing.contains("text after the JSON document"),
+        "{trailing}"
+    );
     let two = msg(&format!("{text}{text}"));
     assert!(two.contains("text after the JSON document"), "{two}");
     let mut doc: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -365,7 +389,8 @@ fn malformed_documents_are_refused_in_words() {
     let e = Dataset::from_json(&v2.to_string()).unwrap_err();
     assert_eq!(e.path(), "version", "{e}");
     assert!(
-        e.to_string().contains("version 99 is not supported by this build"),
+        e.to_string()
+            .contains("version 99 is not supported by this build"),
         "{e}"
     );
 }
@@ -448,11 +473,18 @@ async fn halt_under_a_stalled_call(stale: bool) {
     assert_ne!(halt.conn, curpos.conn, "the halt went on its own session");
     println!(
         "halt under a stalled CurPos ({}): at the controller {:?} after it was asked",
-        if stale { "stale replies" } else { "keep-alives" },
+        if stale {
+            "stale replies"
+        } else {
+            "keep-alives"
+        },
         halt.at.saturating_duration_since(asked)
     );
     // The stalled call still completes.
-    within(LIMIT, "the stalled call", stalled).await.unwrap().unwrap();
+    within(LIMIT, "the stalled call", stalled)
+        .await
+        .unwrap()
+        .unwrap();
 }
 
 #[tokio::test]
