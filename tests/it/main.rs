@@ -17,6 +17,11 @@ mod quality;
 mod calibration;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
+// Camera sources without a camera: the exec: grabber, the camera check, an absent RealSense.
+mod camera;
+// Through librealsense itself: synthetic frames recorded by the SDK, played back.
+#[cfg(feature = "realsense")]
+mod realsense;
 // Using a calibration: targets, exports and import, pen re-calibration, drift check.
 mod usage;
 // The whole workflow on the simulated cell: capture, record, calibrate, check.

@@ -22,7 +22,7 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use crate::console::{ConsoleClient, LIMIT, post, sim_robot, temp_dir};
 
 /// The environment variable that turns [`daemon_child`] into a daemon.
-const CHILD_ENV: &str = "TABLETCAL_IT_DAEMON_ARGS";
+pub(crate) const CHILD_ENV: &str = "TABLETCAL_IT_DAEMON_ARGS";
 
 /// The daemon child process: `tabletcal <args>` from [`CHILD_ENV`].
 #[test]

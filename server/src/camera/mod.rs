@@ -7,10 +7,17 @@
 //!   capture can be re-run offline.
 //! - `crate::sim::camera`: renders what the camera sees from the simulated cell.
 //! - `realsense` (cargo feature `realsense`, off by default): an Intel RealSense
-//!   device through librealsense2. Nothing else in tabletcal depends on it.
+//!   device or `.bag` recording through librealsense2; its settings and the
+//!   device-independent sentences are in [`realsense_settings`], in every build.
+//! - [`exec`]: an external grabber program that writes a capture folder.
+//! - [`source`]: the `--camera` value (files, RealSense, recording, grabber)
+//!   and opening it, with a RealSense that is re-opened when it comes back.
+//! - [`check`]: the camera check's verdict on one capture, in words.
 //!
 //! This module owns no detection (see [`crate::vision`]) and no tasks: capture
-//! is blocking, so the daemon calls it from a blocking thread.
+//! is blocking, so the daemon calls it from a blocking thread. A capture may
+//! take several frames (one per pattern the tablet shows): each
+//! [`FrameSource::capture`] returns a frame of the scene as it is when called.
 
 use std::path::PathBuf;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -19,9 +26,13 @@ use image::{ImageBuffer, Luma, RgbImage};
 
 use crate::geometry::Intrinsics;
 
+pub mod check;
+pub mod exec;
 pub mod file;
 #[cfg(feature = "realsense")]
 pub mod realsense;
+pub mod realsense_settings;
+pub mod source;
 
 pub use file::FileSource;
 
@@ -110,6 +121,8 @@ impl Frame {
 /// `capture` blocks until a frame is available (or fails); it must return a frame
 /// that passes [`Frame::validate`], with depth aligned to colour, and must not
 /// panic on a device or file that misbehaves: it returns a [`CameraError`].
+/// A live camera returns a frame exposed after the call began (callers take
+/// several frames per capture, changing what the tablet shows in between).
 pub trait FrameSource: Send {
     /// A short human description ("files in captures/0003", "simulated SR300").
     fn describe(&self) -> String;
@@ -151,7 +164,14 @@ pub enum CameraError {
     /// The parts of a frame disagree (sizes, scale).
     #[error("invalid frame: {0}")]
     Invalid(String),
-    /// The device failed (RealSense).
+    /// The device failed or refused what it was asked (RealSense).
     #[error("camera device: {0}")]
     Device(String),
+    /// There is no such camera to open (none plugged in, another serial
+    /// number, a build without the driver): the sentence says which.
+    #[error("{0}")]
+    NotConnected(String),
+    /// The external grabber program failed, timed out or wrote a bad capture.
+    #[error("camera grabber: {0}")]
+    Grabber(String),
 }

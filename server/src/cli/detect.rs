@@ -38,6 +38,34 @@ pub struct Args {
     pub json: bool,
 }
 
+/// The layout in `path` (default: the paper's 3×3 grid); a file that is not a
+/// layout is reported and gives the bad-input exit status.
+pub(super) fn load_layout(
+    path: Option<&std::path::Path>,
+) -> anyhow::Result<Result<Layout, ExitCode>> {
+    let Some(path) = path else {
+        return Ok(Ok(Layout::paper()));
+    };
+    let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(match serde_json::from_slice(&text) {
+        Ok(layout) => Ok(layout),
+        Err(e) => {
+            eprintln!("tabletcal: {}: {e}", path.display());
+            Err(ExitCode::from(super::EXIT_BAD_INPUT))
+        }
+    })
+}
+
+/// The `--orientation` value (0, 90, 180, 270; clap checks it).
+pub(super) fn orientation(degrees: &str) -> Orientation {
+    match degrees {
+        "90" => Orientation::Deg90,
+        "180" => Orientation::Deg180,
+        "270" => Orientation::Deg270,
+        _ => Orientation::Deg0,
+    }
+}
+
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     let frame = match Frame::load(&args.capture) {
         Ok(frame) => frame,
@@ -46,26 +74,11 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             return Ok(ExitCode::from(super::EXIT_BAD_INPUT));
         }
     };
-    let layout = match &args.layout {
-        None => Layout::paper(),
-        Some(path) => {
-            let text =
-                std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-            match serde_json::from_slice(&text) {
-                Ok(layout) => layout,
-                Err(e) => {
-                    eprintln!("tabletcal: {}: {e}", path.display());
-                    return Ok(ExitCode::from(super::EXIT_BAD_INPUT));
-                }
-            }
-        }
+    let layout = match load_layout(args.layout.as_deref())? {
+        Ok(layout) => layout,
+        Err(code) => return Ok(code),
     };
-    let orientation = match args.orientation.as_str() {
-        "90" => Orientation::Deg90,
-        "180" => Orientation::Deg180,
-        "270" => Orientation::Deg270,
-        _ => Orientation::Deg0,
-    };
+    let orientation = orientation(&args.orientation);
     let config = DetectorConfig {
         orientation,
         ..DetectorConfig::default()

@@ -8,6 +8,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod calibrate;
+pub mod camera_args;
+mod camera_check;
 mod detect;
 mod drift_check;
 mod export;
@@ -87,6 +89,12 @@ pub enum Command {
     Detect(detect::Args),
     /// Save the simulated camera's capture frame as a capture folder.
     SimCapture(sim_capture::Args),
+    /// Check the camera before starting: one capture of the tablet's landmark
+    /// page (run `tabletcal serve` without --camera and open its tablet page),
+    /// the detection drawn over it, and a verdict in words: landmarks found n
+    /// of N, their contrast, clipped highlights, where depth is missing.
+    /// Exits 0 when ready, 1 when not.
+    CameraCheck(camera_check::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -99,6 +107,7 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::Calibrate(args) => calibrate::run(&args, out),
         Command::Detect(args) => detect::run(&args, out),
         Command::SimCapture(args) => sim_capture::run(&args, out),
+        Command::CameraCheck(args) => camera_check::run(&args, out),
         Command::Target(args) => target::run(&args, out),
         Command::Export(args) => export::run(&args, out),
         Command::RecalibratePen(args) => recalibrate_pen::run(&args, out),

@@ -16,9 +16,9 @@ use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio_util::sync::CancellationToken;
 
 use super::EXIT_BAD_INPUT;
+use super::camera_args::CameraArgs;
 use std::sync::{Arc, Mutex};
 
-use crate::camera::{FileSource, FrameSource};
 use crate::daemon::{Config, Daemon};
 use crate::devices::{Devices, SharedCamera};
 use crate::http::{Access, Limits, Tokens};
@@ -104,12 +104,9 @@ pub struct DeviceArgs {
     #[arg(long, value_name = "ADDR", env = "TABLETCAL_ROBOT")]
     pub robot: Option<String>,
 
-    /// Where frames come from: `files:DIR` plays saved capture folders (DIR
-    /// itself, or each of its subfolders in name order; the `camera` file
-    /// layout: colour.png, depth.png, camera.json), `realsense` opens an Intel
-    /// RealSense (needs a build with the `realsense` feature).
-    #[arg(long, value_name = "SOURCE")]
-    pub camera: Option<CameraArg>,
+    /// The camera: `--camera SOURCE` and its settings.
+    #[command(flatten)]
+    pub camera: CameraArgs,
 
     /// Where sessions are kept: one folder per session with its log, frames,
     /// calibrations and exported dataset. Created if missing.
@@ -136,31 +133,6 @@ pub struct DeviceArgs {
     /// Speed cap of every autonomous move, % of the controller's maximum.
     #[arg(long, value_name = "PERCENT", default_value_t = 10.0)]
     pub max_speed: f64,
-}
-
-/// `--camera` values.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum CameraArg {
-    /// Saved capture folders.
-    Files(PathBuf),
-    /// An Intel RealSense.
-    RealSense,
-}
-
-impl std::str::FromStr for CameraArg {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        if s == "realsense" {
-            return Ok(Self::RealSense);
-        }
-        match s.strip_prefix("files:") {
-            Some(dir) if !dir.is_empty() => Ok(Self::Files(PathBuf::from(dir))),
-            _ => Err(format!(
-                "{s:?} is not a camera source: use files:DIR or realsense"
-            )),
-        }
-    }
 }
 
 /// `--grid-order` values.
@@ -290,56 +262,19 @@ impl Args {
         (workspace, speed)
     }
 
-    /// Opens the camera these flags name.
+    /// Opens the camera these flags name. A RealSense that is not there is
+    /// not an error: the second value says why in one sentence, and the
+    /// source opens it at the first capture after it is plugged in.
     ///
     /// # Errors
-    /// A sentence naming the folder or device that failed.
-    pub fn open_camera(&self) -> anyhow::Result<Option<SharedCamera>> {
-        let source: Box<dyn FrameSource> = match &self.devices.camera {
-            None => return Ok(None),
-            Some(CameraArg::Files(dir)) => {
-                let mut dirs: Vec<PathBuf> = if dir.join(crate::camera::file::CAMERA_FILE).exists()
-                {
-                    vec![dir.clone()]
-                } else {
-                    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-                        .with_context(|| {
-                            format!("--camera files:{}: cannot read the folder", dir.display())
-                        })?
-                        .filter_map(Result::ok)
-                        .map(|e| e.path())
-                        .filter(|p| p.join(crate::camera::file::CAMERA_FILE).exists())
-                        .collect();
-                    v.sort();
-                    v
-                };
-                if dirs.is_empty() {
-                    anyhow::bail!(
-                        "--camera files:{}: no capture folder (with camera.json) there",
-                        dir.display()
-                    );
-                }
-                dirs.dedup();
-                Box::new(FileSource::new(dirs)?)
-            }
-            Some(CameraArg::RealSense) => open_realsense()?,
+    /// A sentence naming the bad flag or the folder that holds no capture.
+    pub fn open_camera(&self) -> anyhow::Result<Option<(SharedCamera, Option<String>)>> {
+        let Some(spec) = self.devices.camera.spec()? else {
+            return Ok(None);
         };
-        Ok(Some(Arc::new(Mutex::new(source))))
+        let (source, problem) = crate::camera::source::open(&spec, &self.devices.data_dir)?;
+        Ok(Some((Arc::new(Mutex::new(source)), problem)))
     }
-}
-
-#[cfg(feature = "realsense")]
-fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
-    Ok(Box::new(crate::camera::realsense::RealSense::open(
-        640, 480,
-    )?))
-}
-
-#[cfg(not(feature = "realsense"))]
-fn open_realsense() -> anyhow::Result<Box<dyn FrameSource>> {
-    anyhow::bail!(
-        "--camera realsense: this tabletcal was built without RealSense support (cargo build --features realsense)"
-    )
 }
 
 async fn connect_robot(addr: &str, out: &mut dyn Write) -> anyhow::Result<Option<Arc<dyn Robot>>> {
@@ -433,11 +368,22 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             simulate(&args.sim, config, listener, &base, shutdown, guard, out).await?;
             return anyhow::Ok(());
         }
-        let camera = args.open_camera()?;
-        if let Some(c) = &camera {
-            let d = c.lock().map(|c| c.describe()).unwrap_or_default();
-            writeln!(out, "  camera:      {d}")?;
-        }
+        let camera = match args.open_camera()? {
+            Some((camera, None)) => {
+                let d = camera.lock().map(|c| c.describe()).unwrap_or_default();
+                writeln!(out, "  camera:      {d}")?;
+                Some(camera)
+            }
+            Some((camera, Some(problem))) => {
+                // The console still serves; each capture tries the camera again.
+                writeln!(
+                    out,
+                    "  camera:      NOT connected: {problem}; each capture tries again"
+                )?;
+                Some(camera)
+            }
+            None => None,
+        };
         let robot = match &args.devices.robot {
             Some(addr) => connect_robot(addr, out).await?,
             None => None,
@@ -487,6 +433,8 @@ mod tests {
     use clap::Parser;
 
     use super::*;
+    use crate::camera::realsense_settings::{Emitter, Exposure, RealSenseDevice};
+    use crate::camera::source::{CameraSpec, SourceArg};
     use crate::cli::{Cli, Command};
 
     fn args(flags: &[&str]) -> Result<Args, clap::Error> {
@@ -501,7 +449,7 @@ mod tests {
     fn device_flags_parse_and_validate() {
         let a = args(&[]).unwrap();
         assert_eq!(a.devices.robot, None);
-        assert_eq!(a.devices.camera, None);
+        assert_eq!(a.devices.camera.source, None);
         assert_eq!(a.devices.data_dir, PathBuf::from("tabletcal-data"));
         let (ws, speed) = a.guard();
         assert!(ws.contains([1e6, -1e6, 0.0]), "no --workspace: unbounded");
@@ -522,20 +470,69 @@ mod tests {
         .unwrap();
         assert_eq!(a.devices.robot.as_deref(), Some("192.168.0.1:5007"));
         assert_eq!(
-            a.devices.camera,
-            Some(CameraArg::Files(PathBuf::from("caps")))
+            a.devices.camera.source,
+            Some(SourceArg::Files(PathBuf::from("caps")))
         );
         let (ws, speed) = a.guard();
         assert_eq!(ws.min, [100.0, -200.0, 0.0]);
         assert_eq!(ws.max, [500.0, 200.0, 300.0]);
         assert_eq!(speed.as_percent(), 25.0);
         assert_eq!(
-            args(&["--camera", "realsense"]).unwrap().devices.camera,
-            Some(CameraArg::RealSense)
+            args(&["--camera", "realsense"])
+                .unwrap()
+                .devices
+                .camera
+                .source,
+            Some(SourceArg::RealSense(RealSenseDevice::First))
         );
+        let a = args(&[
+            "--camera",
+            "realsense:817612070123",
+            "--exposure",
+            "156",
+            "--emitter",
+            "off",
+            "--camera-size",
+            "848x480",
+            "--camera-fps",
+            "15",
+        ])
+        .unwrap();
+        match a.devices.camera.spec().unwrap() {
+            Some(CameraSpec::RealSense(s)) => {
+                assert_eq!(s.device, RealSenseDevice::Serial("817612070123".into()));
+                assert_eq!(s.exposure, Exposure::Manual(156.0));
+                assert_eq!(s.emitter, Emitter::Off);
+                assert_eq!((s.width, s.height, s.fps), (848, 480, 15));
+            }
+            other => panic!("not a RealSense: {other:?}"),
+        }
+        match args(&["--camera", "exec:grab --fast", "--camera-timeout", "2.5"])
+            .unwrap()
+            .devices
+            .camera
+            .spec()
+            .unwrap()
+        {
+            Some(CameraSpec::Exec(e)) => {
+                assert_eq!(e.command, "grab --fast");
+                assert_eq!(e.timeout, std::time::Duration::from_millis(2500));
+            }
+            other => panic!("not exec: {other:?}"),
+        }
+        let err = args(&["--camera", "exec:x", "--camera-timeout", "0"])
+            .unwrap()
+            .devices
+            .camera
+            .spec()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--camera-timeout"), "{err}");
 
         let err = args(&["--camera", "webcam"]).unwrap_err().to_string();
-        assert!(err.contains("files:DIR or realsense"), "{err}");
+        assert!(err.contains(crate::camera::source::SYNTAX), "{err}");
+        let err = args(&["--exposure", "bright"]).unwrap_err().to_string();
+        assert!(err.contains("auto"), "{err}");
         let err = args(&["--workspace", "1,2,3"])
             .unwrap()
             .to_config()
@@ -587,6 +584,14 @@ mod tests {
             assert!(err.contains(flag), "--help lacks {flag}:\n{err}");
         }
         assert!(err.contains("files:DIR"), "{err}");
+        for flag in [
+            "exec:COMMAND",
+            "--exposure",
+            "--emitter",
+            "--camera-timeout",
+        ] {
+            assert!(err.contains(flag), "--help lacks {flag}:\n{err}");
+        }
     }
 }
 /// `tabletcal serve --simulate` and its options.
