@@ -100,20 +100,17 @@ def record(path, frames, colour=None):
     depth_sensor = dev.add_sensor("Stereo Module")
     colour_sensor = dev.add_sensor("RGB Camera")
 
-    ds = rs.video_stream()
-    ds.type, ds.index, ds.uid = rs.stream.depth, 0, 0
-    ds.width, ds.height, ds.fps, ds.bpp = WIDTH, HEIGHT, FPS, 2
-    ds.fmt = rs.format.z16
-    ds.intrinsics = intrinsics(rs, DEPTH)
-    depth_profile = depth_sensor.add_video_stream(ds)
+    def add_stream(sensor, kind, uid, bpp, fmt, k):
+        vs = rs.video_stream()
+        vs.type, vs.index, vs.uid = kind, 0, uid
+        vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = WIDTH, HEIGHT, FPS, bpp, fmt
+        vs.intrinsics = intrinsics(rs, k)
+        return sensor.add_video_stream(vs)
+
+    depth_profile = add_stream(depth_sensor, rs.stream.depth, 0, 2, rs.format.z16, DEPTH)
     depth_sensor.add_read_only_option(rs.option.depth_units, DEPTH_UNITS_M)
 
-    cs = rs.video_stream()
-    cs.type, cs.index, cs.uid = rs.stream.color, 0, 1
-    cs.width, cs.height, cs.fps, cs.bpp = WIDTH, HEIGHT, FPS, 3
-    cs.fmt = rs.format.rgb8
-    cs.intrinsics = intrinsics(rs, COLOUR)
-    colour_profile = colour_sensor.add_video_stream(cs)
+    colour_profile = add_stream(colour_sensor, rs.stream.color, 1, 3, rs.format.rgb8, COLOUR)
 
     e = rs.extrinsics()
     e.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]

@@ -4,7 +4,7 @@
 //! camera plugged in (it says so in one sentence and keeps serving).
 
 use std::path::{Path, PathBuf};
-use std::process::{ExitCode, Stdio};
+use std::process::ExitCode;
 use std::time::Duration;
 
 use harness::within;
@@ -14,7 +14,6 @@ use tabletcal::camera::{CameraError, Frame, FrameSource};
 use tabletcal::sim::camera::{DepthHole, SimCameraConfig, render};
 use tabletcal::sim::cell::Cell;
 use tabletcal::vision::{self, DetectorConfig};
-use tokio::io::{AsyncBufReadExt, BufReader};
 
 use crate::console::{LIMIT, temp_dir};
 
@@ -23,7 +22,8 @@ fn sim_capture(name: &str, config: &SimCameraConfig) -> (PathBuf, Frame) {
     let dir = temp_dir(name);
     let frame = render(&Cell::paper(), config, 3);
     frame.save(&dir).unwrap();
-    (dir, Frame::load(&dir).unwrap())
+    let loaded = Frame::load(&dir).unwrap();
+    (dir, loaded)
 }
 
 /// An executable shell script `name` in `dir` with `body`.
@@ -272,21 +272,7 @@ async fn serve_with_no_realsense_plugged_in_says_so_in_one_sentence_and_keeps_se
         "--data-dir",
         data.display().to_string(),
     ]);
-    let mut process = tokio::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "sessions::daemon_child",
-            "--exact",
-            "--ignored",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(crate::sessions::CHILD_ENV, args.to_string())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .kill_on_drop(true)
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(process.stdout.take().unwrap()).lines();
+    let (mut process, mut lines) = crate::sessions::spawn_daemon_child(&args);
     let (base, camera) = within(LIMIT, "the daemon to start", async {
         let mut base = None;
         loop {

@@ -101,7 +101,9 @@ fn colour_u(x: f64, z_mm: f64) -> f64 {
     f(&c["fx"]) * ((x - 0.5 - f(&d["ppx"])) / f(&d["fx"]) + tx_mm / z_mm) + f(&c["ppx"])
 }
 
-fn colour_v(y: f64, z_mm: f64) -> f64 {
+/// Where the colour camera sees depth pixel row `y` (its top edge): the
+/// baseline is along x, so rows keep their direction at every depth.
+fn colour_v(y: f64) -> f64 {
     let s = scene();
     let (c, d) = (&s["colour"], &s["depth"]);
     f(&c["fy"]) * ((y - 0.5 - f(&d["ppy"])) / f(&d["fy"])) + f(&c["ppy"])
@@ -139,7 +141,7 @@ fn check_against_scene(dir: &Path) {
     };
     // The box, shifted by the baseline for its own depth.
     let (left, right) = (colour_u(f(&b["x0"]), near), colour_u(f(&b["x1"]), near));
-    let (top, bottom) = (colour_v(f(&b["y0"]), near), colour_v(f(&b["y1"]), near));
+    let (top, bottom) = (colour_v(f(&b["y0"])), colour_v(f(&b["y1"])));
     let (mid_u, mid_v) = ((left + right) / 2.0, (top + bottom) / 2.0);
     close(depth(mid_u, mid_v), near, "the box's centre");
     close(depth(left + 2.0, mid_v), near, "inside the box's left edge");

@@ -22,7 +22,7 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use crate::console::{ConsoleClient, LIMIT, post, sim_robot, temp_dir};
 
 /// The environment variable that turns [`daemon_child`] into a daemon.
-pub(crate) const CHILD_ENV: &str = "TABLETCAL_IT_DAEMON_ARGS";
+const CHILD_ENV: &str = "TABLETCAL_IT_DAEMON_ARGS";
 
 /// The daemon child process: `tabletcal <args>` from [`CHILD_ENV`].
 #[test]
@@ -34,6 +34,32 @@ fn daemon_child() {
     let cli = tabletcal::cli::Cli::try_parse_from(args).unwrap();
     let code = tabletcal::cli::run(cli, &mut std::io::stdout());
     assert_eq!(code, std::process::ExitCode::SUCCESS);
+}
+
+/// Starts `tabletcal <args>` (a JSON array, "tabletcal" first) as a child
+/// process (this test binary re-executed) and the lines of its stdout.
+pub(crate) fn spawn_daemon_child(
+    args: &Value,
+) -> (
+    tokio::process::Child,
+    tokio::io::Lines<BufReader<tokio::process::ChildStdout>>,
+) {
+    let mut process = tokio::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "sessions::daemon_child",
+            "--exact",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env(CHILD_ENV, args.to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let stdout = process.stdout.take().unwrap();
+    (process, BufReader::new(stdout).lines())
 }
 
 /// A daemon child process and where it listens.
@@ -58,22 +84,7 @@ impl Child {
             "--data-dir",
             data.display().to_string(),
         ]);
-        let mut process = tokio::process::Command::new(std::env::current_exe().unwrap())
-            .args([
-                "sessions::daemon_child",
-                "--exact",
-                "--ignored",
-                "--nocapture",
-                "--test-threads=1",
-            ])
-            .env(CHILD_ENV, args.to_string())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .kill_on_drop(true)
-            .spawn()
-            .unwrap();
-        let stdout = process.stdout.take().unwrap();
-        let mut lines = BufReader::new(stdout).lines();
+        let (process, mut lines) = spawn_daemon_child(&args);
         // The daemon prints its address once it listens.
         let base = within(LIMIT, "the daemon child to listen", async {
             loop {

@@ -12,8 +12,10 @@ use serde::Serialize;
 use super::Frame;
 use crate::vision::Analysis;
 
-/// A landmark's contrast at or above this is comfortably detected.
-pub const GOOD_CONTRAST: f64 = 0.15;
+/// A landmark's contrast at or above this is comfortably detected: 1.5 × the
+/// detector's default threshold (0.04). One-CSS-px landmarks at the paper's
+/// distance show 0.09–0.17 (simulated).
+pub const GOOD_CONTRAST: f64 = 0.06;
 /// Clipped pixels above this fraction of the image call for less exposure.
 pub const SATURATION_LIMIT: f64 = 0.02;
 /// A ninth of the image with more depth missing than this is named.
@@ -312,7 +314,11 @@ mod tests {
         assert_eq!((c.found, c.total), (9, 9));
         let lines = c.lines();
         assert_eq!(lines.last().unwrap(), &c.verdict());
-        assert!(c.verdict().starts_with("verdict: ready: all 9"), "{}", c.verdict());
+        assert!(
+            c.verdict().starts_with("verdict: ready: all 9"),
+            "{}",
+            c.verdict()
+        );
         assert!(lines[0].starts_with("landmarks: 9 of 9 found with depth (grid fit"));
     }
 
@@ -334,12 +340,12 @@ mod tests {
         let (frame, mut analysis, n) = paper_capture();
         for l in &mut analysis.landmarks {
             if let Some(o) = &mut l.observation {
-                o.quality.contrast = 0.05;
+                o.quality.contrast = 0.045;
             }
         }
         let c = check(&frame, &analysis, n);
         assert_eq!(c.verdict(), "verdict: NOT ready: weak contrast");
-        assert!(c.lines().iter().any(|l| l.contains("weak (below 0.15)")));
+        assert!(c.lines().iter().any(|l| l.contains("weak (below 0.06)")));
 
         let (mut frame, _, n) = paper_capture();
         frame.colour = image::RgbImage::new(frame.colour.width(), frame.colour.height());
@@ -347,7 +353,10 @@ mod tests {
         let dark = analyse(&frame, &cell.layout, &DetectorConfig::default());
         let c = check(&frame, &dark, n);
         assert_eq!((c.found, c.total), (0, 9));
-        assert_eq!(c.verdict(), "verdict: NOT ready: 9 of 9 landmarks not found");
+        assert_eq!(
+            c.verdict(),
+            "verdict: NOT ready: 9 of 9 landmarks not found"
+        );
         assert!(
             c.lines().iter().any(|l| l.contains("no lit screen")),
             "{:?}",
@@ -373,8 +382,17 @@ mod tests {
             .find(|(name, _)| name == "bottom right")
             .expect("named");
         assert!(bottom_right.1 > 0.99, "{bottom_right:?}");
-        assert!(c.depth.regions.iter().all(|(name, _)| name == "bottom right"));
-        let line = c.lines().into_iter().find(|l| l.starts_with("depth:")).unwrap();
+        assert!(
+            c.depth
+                .regions
+                .iter()
+                .all(|(name, _)| name == "bottom right")
+        );
+        let line = c
+            .lines()
+            .into_iter()
+            .find(|l| l.starts_with("depth:"))
+            .unwrap();
         assert!(line.contains("(bottom right 100 %)"), "{line}");
     }
 }

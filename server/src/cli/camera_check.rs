@@ -73,7 +73,9 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         eprintln!("tabletcal camera-check: {problem}");
         return Ok(ExitCode::FAILURE);
     }
-    writeln!(out, "camera: {}", source.describe())?;
+    if !args.json {
+        writeln!(out, "camera: {}", source.describe())?;
+    }
     let frame = match source.capture() {
         Ok(frame) => frame,
         Err(e) => {
