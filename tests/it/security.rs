@@ -582,5 +582,13 @@ async fn a_controller_that_stalls_at_start_holds_nothing_up() {
     )
     .await
     .unwrap_err();
-    assert!(err.to_string().contains("busy"), "{err}");
+    // Refused busy, or failed for want of a session: never sent late.
+    assert!(
+        matches!(
+            err,
+            tabletcal::robot::RobotError::Busy { .. } | tabletcal::robot::RobotError::Link { .. }
+        ),
+        "{err}"
+    );
+    assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 0, "a move went out");
 }

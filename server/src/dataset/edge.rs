@@ -155,7 +155,7 @@ impl Range {
         Err(JsonError::invalid(
             path,
             format!(
-                "{v} is not plausible here: expected {} to {} {}",
+                "{v:?} is not plausible here: expected {} to {} {}",
                 self.lo, self.hi, self.unit
             ),
         )
