@@ -67,24 +67,28 @@ fn too_large(bytes: u64) -> std::io::Error {
 /// The checks on the JSON text before it is read as a dataset: one document,
 /// a supported version, `bounds` an object.
 ///
+/// A syntax error other than text after the document passes here: the typed
+/// read names the field it was in.
+///
 /// # Errors
 /// A [`JsonError`] naming the path (`$` for the document itself).
 pub fn check_document(text: &str) -> Result<(), JsonError> {
-    let doc: serde_json::Value = serde_json::from_str(text).map_err(|e| {
-        let message = if e.to_string().starts_with("trailing characters") {
-            format!(
-                "text after the JSON document (line {}, column {}): a dataset file holds exactly one document",
-                e.line(),
-                e.column()
-            )
-        } else {
-            e.to_string()
-        };
-        JsonError::Parse {
-            path: "$".into(),
-            message,
+    let doc: serde_json::Value = match serde_json::from_str(text) {
+        Ok(doc) => doc,
+        Err(e) if e.to_string().starts_with("trailing characters") => {
+            return Err(JsonError::Parse {
+                path: "$".into(),
+                message: format!(
+                    "text after the JSON document (line {}, column {}): a dataset file holds exactly one document",
+                    e.line(),
+                    e.column()
+                ),
+            });
         }
-    })?;
+        // Any other syntax error: the typed read that follows reports it
+        // with the path of the field it was reading (`landmarks[0].…`).
+        Err(_) => return Ok(()),
+    };
     if let Some(v) = doc.get("version") {
         match v.as_u64().and_then(|v| u32::try_from(v).ok()) {
             Some(v) if SUPPORTED_VERSIONS.contains(&v) => {}
