@@ -21,6 +21,11 @@ mod dataset;
 mod rigid;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
+// Camera sources without a camera: the exec: grabber, the camera check, an absent RealSense.
+mod camera;
+// Through librealsense itself: synthetic frames recorded by the SDK, played back.
+#[cfg(feature = "realsense")]
+mod realsense;
 // Using a calibration: targets, exports and import, pen re-calibration, drift check.
 mod usage;
 // The whole workflow on the simulated cell: capture, record, calibrate, check.
@@ -29,3 +34,5 @@ mod workflow;
 mod console;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
 mod sessions;
+// Issue 20: connection hygiene, same-origin rules, the halt path, hostile input.
+mod security;

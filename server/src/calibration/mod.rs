@@ -14,11 +14,14 @@
 //! - [`capture_set`]: the hand poses of a capture set (several views).
 //! - [`rigid`]: the 3-D model (camera and tablet six-DoF, pen x, y, z) and
 //!   its maximum-likelihood fit over every capture and touch (issue 14).
+//! - [`bounded`]: SVD and eigen-decompositions with a finite check and an
+//!   iteration cap (no input can spin them).
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
 //! - [`quality`]: held-out error, uncertainty, identifiability warnings and
 //!   model selection (issue 8).
 
 pub mod batch;
+pub mod bounded;
 pub mod bounds;
 pub mod capture_set;
 pub mod de;

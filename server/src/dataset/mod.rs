@@ -22,6 +22,8 @@ use crate::calibration::model::{Capture, ModelKind, Observation, Problem};
 use crate::calibration::stage2::STAGE2_PARAMS;
 use crate::geometry::{DensoPose, Intrinsics};
 
+pub mod edge;
+
 pub mod v2;
 
 pub use v2::{AnyDataset, CaptureRecord, DatasetV2, SeenLandmark, TouchRecord};
@@ -306,6 +308,7 @@ fn bounds_section(b: &BoundsSection) -> Result<(), DatasetError> {
 impl Dataset {
     /// Parses and validates a dataset from JSON text.
     pub fn from_json(text: &str) -> Result<Dataset, DatasetError> {
+        edge::check_document(text)?;
         let ds: Dataset = JsonError::parse(text)?;
         ds.validate()?;
         Ok(ds)
@@ -313,10 +316,7 @@ impl Dataset {
 
     /// Reads, parses and validates a dataset file.
     pub fn load(path: &Path) -> Result<Dataset, DatasetError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = edge::read_text(path)?;
         Dataset::from_json(&text)
     }
 
@@ -338,7 +338,7 @@ impl Dataset {
             return Err(invalid(
                 "version",
                 format!(
-                    "this tabletcal reads version {VERSION}, the file is version {}",
+                    "a version-{VERSION} dataset was expected here, the file is version {}",
                     self.version
                 ),
             ));
@@ -390,7 +390,7 @@ impl Dataset {
         if let Some(b) = &self.bounds {
             bounds_section(b)?;
         }
-        Ok(())
+        edge::check_ranges(self)
     }
 
     /// The observations prepared for the models.

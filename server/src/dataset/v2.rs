@@ -138,6 +138,7 @@ impl AnyDataset {
     /// A [`DatasetError`] naming the JSON path; another version is refused at
     /// `version`.
     pub fn from_json(text: &str) -> Result<AnyDataset, DatasetError> {
+        super::edge::check_document(text)?;
         let head: Head = JsonError::parse(text)?;
         if head.format != FORMAT {
             return Err(invalid(
@@ -163,10 +164,7 @@ impl AnyDataset {
     /// # Errors
     /// As [`AnyDataset::from_json`], or the file cannot be read.
     pub fn load(path: &Path) -> Result<AnyDataset, DatasetError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DatasetError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = super::edge::read_text(path)?;
         AnyDataset::from_json(&text)
     }
 
@@ -205,6 +203,7 @@ impl DatasetV2 {
     /// # Errors
     /// A [`DatasetError`] naming the JSON path of the first problem.
     pub fn from_json(text: &str) -> Result<DatasetV2, DatasetError> {
+        super::edge::check_document(text)?;
         let ds: DatasetV2 = JsonError::parse(text)?;
         ds.validate()?;
         Ok(ds)
@@ -393,7 +392,7 @@ impl DatasetV2 {
         if let Some(b) = &self.bounds {
             bounds_section(b)?;
         }
-        Ok(())
+        super::edge::check_ranges_v2(self)
     }
 
     fn capture(
