@@ -1,13 +1,15 @@
 // tabletcal tablet page: draws the landmarks the daemon asks for, exactly one
 // CSS px (s×s device px) or one device px each, on a canvas sized in device px,
 // and reports every pen contact in fractional CSS px. The daemon, not this page,
-// computes the Δ against the landmark; the page only shows it.
+// computes the Δ against the landmark; the page only shows it. While the camera
+// captures, the daemon switches the show's pattern (the blank page, every
+// landmark, coded groups); the page says "shown" once each is on screen.
 //
 // Protocol: protocol::tablet in the Rust workspace; golden examples of every
 // message in fixtures/tablet/. Plain script, no build step.
 "use strict";
 (() => {
-  const PROTOCOL = 1;
+  const PROTOCOL = 2;
   const PAGE_VERSION = document.documentElement.dataset.version || "dev";
   const LIGHT = "#c8c8c8"; // marks and text: never dark, never a landmark to the camera
   const DARK = "#000";
@@ -22,6 +24,7 @@
   let seq = 0;
   let backoff = 500;     // ms, doubled up to 8 s while the daemon is away
   let dpr = window.devicePixelRatio || 1;
+  let painting = false;  // a "shown" report is waiting for its animation frames
 
   // ---- drawing ----------------------------------------------------------------
 
@@ -41,12 +44,40 @@
     return [Math.round(x * dpr - n / 2), Math.round(y * dpr - n / 2), n];
   }
 
+  // Whether the pattern draws landmark `id`: "all", "blank" or {only: [ids]}.
+  function drawn(pattern, id) {
+    if (!pattern || pattern.draw === "all") return true;
+    if (pattern.draw === "blank") return false;
+    return Array.isArray(pattern.draw.only) && pattern.draw.only.includes(id);
+  }
+
+  // Tells the daemon which pattern is on screen. A requestAnimationFrame
+  // callback runs before the frame it belongs to is painted: what was drawn by
+  // then is on screen once the next callback runs. Patterns that come faster
+  // than frames are reported as the latest one painted.
+  function reportShown() {
+    if (painting) return;
+    painting = true;
+    requestAnimationFrame(() => {
+      const seq = show && show.pattern ? show.pattern.seq : null;
+      requestAnimationFrame(() => {
+        painting = false;
+        if (seq === null) return;
+        if (send({ type: "shown", seq, painted_at_ms: performance.timeOrigin + performance.now() })) {
+          document.documentElement.dataset.shown = String(seq);
+        }
+        if (show && show.pattern && show.pattern.seq !== seq) reportShown();
+      });
+    });
+  }
+
   function draw() {
     // What is on screen, for people debugging and for the browser test, which
     // waits on it instead of sleeping.
     const root = document.documentElement.dataset;
     root.phase = show ? show.phase : "none";
     root.canvas = canvas.width + "x" + canvas.height;
+    root.pattern = show && show.pattern ? String(show.pattern.seq) : "none";
     ctx.setTransform(1, 0, 0, 1, 0, 0); // device px, no scaling
     ctx.imageSmoothingEnabled = false;
     ctx.fillStyle = "#fff";
@@ -55,6 +86,7 @@
     const n = show.landmark_size === "device_pixel" ? 1 : Math.max(1, Math.round(dpr));
     ctx.fillStyle = DARK;
     for (const l of show.layout.landmarks) {
+      if (!drawn(show.pattern, l.id)) continue;
       const [sx, sy, size] = square(l.x, l.y, n);
       ctx.fillRect(sx, sy, size, size);
     }
@@ -128,6 +160,7 @@
         case "show":
           show = msg;
           draw();
+          reportShown();
           break;
         case "ack":
           if (msg.delta) { lastDelta = msg.delta; draw(); }

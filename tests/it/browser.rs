@@ -9,7 +9,7 @@ use harness::browser::Browser;
 use harness::daemon::TestDaemon;
 use harness::within;
 use protocol::layout::Screen;
-use protocol::tablet::{LandmarkSize, Phase, PointerType};
+use protocol::tablet::{Draw, LandmarkSize, Phase, PointerType};
 use serde_json::json;
 use tabletcal::daemon::Config;
 
@@ -104,6 +104,48 @@ async fn page_draws_each_landmark_as_one_css_pixel_and_nothing_else() {
         not_white, 0,
         "the capture phase shows the landmarks and nothing else"
     );
+    b.close().await.unwrap();
+}
+
+/// The dark device pixels of landmarks drawn as one CSS px at ratio 2.
+fn squares_of(d: &TestDaemon, ids: &[u32]) -> BTreeSet<(u32, u32)> {
+    d.hub
+        .show()
+        .layout
+        .landmarks
+        .iter()
+        .filter(|l| ids.contains(&l.id))
+        .flat_map(|l| {
+            let (x, y) = (l.x as u32 * 2, l.y as u32 * 2);
+            [(x - 1, y - 1), (x, y - 1), (x - 1, y), (x, y)]
+        })
+        .collect()
+}
+
+#[tokio::test]
+async fn the_page_paints_each_capture_page_and_says_when_it_is_shown() {
+    let d = TestDaemon::start(Config::default()).await.unwrap();
+    let mut b = open_page(&d).await;
+    let limit = Duration::from_secs(10);
+    for (draw, ids) in [
+        (Draw::Blank, vec![]),
+        (Draw::Only(vec![1, 3, 5, 7]), vec![1, 3, 5, 7]),
+        (Draw::Only(vec![8]), vec![8]),
+        (Draw::All, (0..9).collect()),
+    ] {
+        // The hub returns once the page has reported the pattern painted: the
+        // screenshot after it shows exactly that page.
+        let seq = within(
+            LIMIT,
+            "the page to paint",
+            d.hub.show_pattern(draw.clone(), limit),
+        )
+        .await
+        .unwrap();
+        assert_eq!(d.hub.status().tablets[0].shown, Some(seq));
+        let shot = b.screenshot().await.unwrap();
+        assert_eq!(dark_pixels(&shot), squares_of(&d, &ids), "{draw:?}");
+    }
     b.close().await.unwrap();
 }
 
@@ -219,6 +261,7 @@ async fn pen_contacts_arrive_at_the_exact_css_position_and_mouse_clicks_are_igno
             let golden = match kind.as_str() {
                 "hello" => include_str!("../../fixtures/tablet/hello.json"),
                 "contact" => include_str!("../../fixtures/tablet/contact.json"),
+                "shown" => include_str!("../../fixtures/tablet/shown.json"),
                 other => panic!("the page sent an unexpected {other:?}"),
             };
             let golden: serde_json::Value = serde_json::from_str(golden).unwrap();

@@ -1,13 +1,21 @@
 //! Camera frames and landmark detection against the simulated camera's ground
 //! truth: accuracy, any grid and ids, every named failure, hostile images, the
-//! file format and the overlay.
+//! file format and the overlay; on a real screen (the LCD's sub-pixel moiré,
+//! blur, glare, the emitter's speckle) from single frames and from coded
+//! captures (difference images, ids read from the codes, strays ignored).
 
-use protocol::layout::{GridOrder, Landmark, Layout};
+use protocol::layout::{GridOrder, Landmark, Layout, Screen};
+use tabletcal::camera::pages::{load_pages, pages_frame, save_pages};
 use tabletcal::camera::{CameraError, FileSource, Frame, FrameSource};
-use tabletcal::sim::camera::{DarkBar, DepthHole, SimCamera, SimCameraConfig, Speck, render};
-use tabletcal::sim::cell::Cell;
+use tabletcal::geometry::{DensoPose, Intrinsics};
+use tabletcal::sim::camera::{
+    DarkBar, DepthHole, Emitter, Glare, Scene, SimCamera, SimCameraConfig, Speck, coded_pages,
+    render,
+};
+use tabletcal::sim::cell::{Cell, SixDof};
 use tabletcal::vision::{
-    self, Detection, DetectorConfig, LandmarkProblem, Problem, VisionError, analyse, detect,
+    self, Detection, DetectorConfig, LandmarkProblem, Method, PageRole, Pages, Plan, Problem,
+    StrayReason, VisionError, analyse, analyse_pages, detect, detect_pages,
 };
 
 /// Centre errors (px) and depth errors (mm) of a detection against the cell.
@@ -535,5 +543,488 @@ fn a_camera_mounted_upside_down_needs_the_orientation_setting() {
             let worst = worst_centre(&cell, &wrong);
             assert!(worst > 50.0, "a 180° camera matched under the 0° prior");
         }
+    }
+}
+
+// ---- a real screen: issue 18 -------------------------------------------------
+//
+// The frames below are rendered with the LCD's structure (RGB stripes and the
+// black matrix at 267 ppi, a lens sharp enough to pass them and the rest of
+// the blur after the sensor, so the stripes alias into colour moiré), a glare
+// spot, sensor noise of 1.5 grey levels per channel, the tablet turned up to
+// ±40° and the hand tilted. Expected scatter, so that the tolerances mean
+// something: a spot of volume A (the landmark's light, ≈ 0.44 px² × the
+// screen's 200 grey levels ≈ 75–90 grey·px² here) and width s in white noise
+// σ_n has a centre error of σ_n·√(8π)·s²/A per axis (Cramér–Rao; the spot fit
+// reaches it, see `vision::spot`). One frame's equal-weight grey has σ_n =
+// 1.5/√3 = 0.87: at blur 1.0 (s² ≈ 1.1) that is 0.06 px per axis, 0.09 px
+// radial RMS, against the issue's 0.15 px. A coded capture's centre comes from
+// every frame (about half with the landmark, half without: σ_n ≈ 0.87 ×
+// √(4/24) = 0.36 for 8 pages × 3 frames): at blur 1.5 (s² ≈ 2.4) 0.05 px per
+// axis, 0.075 px radial, against the issue's 0.1 px.
+
+/// The 7×5 grid of one-CSS-px landmarks (100 CSS px apart, ≈ 60 camera px).
+fn seven_by_five() -> Layout {
+    Layout::even_grid(7, 5, (400.0, 1000.0), (200.0, 600.0), GridOrder::Snake)
+}
+
+/// The paper's cell with the tablet turned `turn_deg` on the table, the hand
+/// tilted `tilt_deg` about its x axis, the capture pose over the layout's
+/// centre at 200 mm (so that a grid turned 40° stays in view).
+fn turned_cell(layout: Layout, turn_deg: f64, tilt_deg: f64) -> Cell {
+    let p = SixDof {
+        gt: turn_deg,
+        ..SixDof::PAPER_OPTIMUM
+    };
+    Cell::centred(
+        &p,
+        DensoPose::new(320.0, -70.0, 290.0, 180.0 + tilt_deg, 0.0, 180.0),
+        Intrinsics::PAPER_SR300,
+        Screen::SURFACE_PRO_7,
+        layout,
+        (Cell::PAPER_CAMERA_Z, Cell::PAPER_PEN_Z, 200.0),
+    )
+}
+
+/// A real screen seen with blur `sigma`, a lamp's glare between the first two
+/// landmarks (40 grey levels, radius 25 px: over the landmarks nearby but not
+/// saturating).
+fn real_screen(cell: &Cell, sigma: f64) -> SimCameraConfig {
+    let a = truth(cell, cell.layout.landmarks[0].id);
+    let b = truth(cell, cell.layout.landmarks[1].id);
+    SimCameraConfig {
+        blur_sigma_px: sigma,
+        glare: vec![Glare {
+            u: (a.0 + b.0) / 2.0,
+            v: (a.1 + b.1) / 2.0,
+            radius_px: 25.0,
+            level: 40.0,
+        }],
+        ..SimCameraConfig::default()
+    }
+}
+
+/// The detector told the camera's blur.
+fn detector_for(sigma: f64) -> DetectorConfig {
+    DetectorConfig {
+        spot_sigma_px: sigma.max(0.8),
+        ..DetectorConfig::default()
+    }
+}
+
+/// Every case of the acceptance: (grid name, layout), turn, tilt.
+fn acceptance_cells() -> Vec<(String, Cell)> {
+    let mut cells = Vec::new();
+    for (name, layout) in [("3×3", Layout::paper()), ("7×5", seven_by_five())] {
+        for (turn, tilt) in [(-40.0, 0.0), (0.0, 0.0), (25.0, 10.0), (40.0, -6.0)] {
+            cells.push((
+                format!("{name}, turned {turn}°, tilted {tilt}°"),
+                turned_cell(layout.clone(), turn, tilt),
+            ));
+        }
+    }
+    cells
+}
+
+#[test]
+fn issue_18_single_frames_of_a_real_screen_find_every_landmark_within_0_15_px() {
+    // See: issue 18. Before it, the detector took the luma (77/150/29), in
+    // which the moiré stays, and a threshold of 5 sigmas of that: on these
+    // frames it locked on the moiré and the bezel or missed the landmarks.
+    for sigma in [0.6, 1.0] {
+        let mut errs = Vec::new();
+        for (name, cell) in acceptance_cells() {
+            let frame = render(&cell, &real_screen(&cell, sigma), 31);
+            let detection = detect(&frame, &cell.layout, &detector_for(sigma))
+                .unwrap_or_else(|e| panic!("{name}, blur {sigma}: {e}"));
+            assert_eq!(detection.method, Method::SingleFrame);
+            for (id, centre, _) in errors(&cell, &detection) {
+                assert!(
+                    centre < 0.5,
+                    "{name}, blur {sigma}: landmark {id} {centre} px off"
+                );
+                errs.push(centre);
+            }
+        }
+        let rms = rms(errs.iter().copied());
+        println!(
+            "single frame, blur {sigma}: centre RMS {rms:.4} px over {} landmarks",
+            errs.len()
+        );
+        assert!(rms <= 0.15, "blur {sigma}: RMS {rms}");
+    }
+}
+
+#[test]
+fn issue_18_coded_captures_identify_every_landmark_within_0_1_px() {
+    // See: issue 18.
+    for sigma in [0.6, 1.0, 1.5] {
+        let mut errs = Vec::new();
+        for (name, cell) in acceptance_cells() {
+            let scene = Scene::new(&cell, &real_screen(&cell, sigma), &[]);
+            let plan = Plan::for_layout(&cell.layout);
+            let pages = coded_pages(&scene, &plan, 3, 1000);
+            let detection = detect_pages(&pages, &cell.layout, &detector_for(sigma))
+                .unwrap_or_else(|e| panic!("{name}, blur {sigma}: {e}"));
+            assert_eq!(detection.method, Method::Coded);
+            assert!(
+                detection.unassigned.is_empty(),
+                "{name}: strays {:?}",
+                detection.unassigned
+            );
+            for (id, centre, depth) in errors(&cell, &detection) {
+                assert!(
+                    centre < 0.3,
+                    "{name}, blur {sigma}: landmark {id} {centre} px off"
+                );
+                // 24 frames' depth averaged: far below one frame's 0.5 mm.
+                assert!(
+                    depth.abs() < 0.3,
+                    "{name}: landmark {id} depth {depth} mm off"
+                );
+                errs.push(centre);
+            }
+        }
+        let rms = rms(errs.iter().copied());
+        println!(
+            "coded, blur {sigma}: centre RMS {rms:.4} px over {} landmarks",
+            errs.len()
+        );
+        assert!(rms <= 0.1, "blur {sigma}: RMS {rms}");
+    }
+}
+
+/// A coded capture of `cell` in which `speck` is on the screen for the pages
+/// in `during` only (something came and went while the arm stood still).
+fn capture_with_transient(
+    cell: &Cell,
+    config: &SimCameraConfig,
+    speck: Speck,
+    during: &[usize],
+) -> Pages {
+    let plan = Plan::for_layout(&cell.layout);
+    let clean = Scene::new(cell, config, &[]);
+    let specked = Scene::new(
+        cell,
+        &SimCameraConfig {
+            specks: vec![speck],
+            ..config.clone()
+        },
+        &[],
+    );
+    let a = coded_pages(&clean, &plan, 3, 50);
+    let b = coded_pages(&specked, &plan, 3, 50);
+    let mut pages = a.clone();
+    for &p in during {
+        pages.pages[p] = b.pages[p].clone();
+    }
+    pages
+}
+
+#[test]
+fn a_speck_that_comes_and_goes_is_a_stray_and_ignored() {
+    let cell = Cell::paper();
+    let config = SimCameraConfig::default();
+    let (u, v) = truth(&cell, 4);
+    // Between landmarks 4 and 5, during "every landmark" and two bit pages.
+    let speck = Speck {
+        u: u - 60.0,
+        v: v + 3.0,
+        radius_px: 0.8,
+        darkness: 0.5,
+    };
+    let pages = capture_with_transient(&cell, &config, speck, &[1, 2, 3]);
+    let analysis = analyse_pages(&pages, &cell.layout, &DetectorConfig::default());
+    let detection = analysis.detection().unwrap();
+    for (id, centre, _) in errors(&cell, &detection) {
+        assert!(centre < 0.3, "landmark {id}: {centre} px");
+    }
+    assert_eq!(analysis.strays.len(), 1, "{:?}", analysis.strays);
+    let stray = &analysis.blobs[analysis.strays[0].blob];
+    assert!(
+        (stray.u - speck.u).hypot(stray.v - speck.v) < 1.0,
+        "{stray:?}"
+    );
+    assert!(
+        matches!(
+            analysis.strays[0].reason,
+            StrayReason::NoCode | StrayReason::Unreadable { .. }
+        ),
+        "{:?}",
+        analysis.strays[0]
+    );
+    // The same speck there all the time cancels: no stray at all.
+    let still = capture_with_transient(&cell, &config, speck, &(0..8).collect::<Vec<_>>());
+    let still = analyse_pages(&still, &cell.layout, &DetectorConfig::default());
+    assert!(still.detection().is_ok() && still.strays.is_empty());
+}
+
+#[test]
+fn a_speck_beside_a_landmark_cancels_in_the_difference() {
+    // The single frame cannot tell it from the landmark (see
+    // `a_speck_beside_a_landmark_makes_it_ambiguous`); the coded capture never
+    // sees it.
+    let cell = Cell::paper();
+    let (u, v) = truth(&cell, 2);
+    let config = SimCameraConfig {
+        specks: vec![Speck {
+            u: u + 4.0,
+            v: v - 1.0,
+            radius_px: 0.7,
+            darkness: 0.5,
+        }],
+        ..SimCameraConfig::default()
+    };
+    let scene = Scene::new(&cell, &config, &[]);
+    let pages = coded_pages(&scene, &Plan::for_layout(&cell.layout), 3, 7);
+    let detection = detect_pages(&pages, &cell.layout, &DetectorConfig::default()).unwrap();
+    let o = detection.get(2).unwrap();
+    assert!((o.u - u).hypot(o.v - v) < 0.3, "{o:?}");
+}
+
+#[test]
+fn a_coded_capture_names_a_covered_and_a_missing_landmark() {
+    let cell = Cell::paper();
+    // The pen lies over landmark 7; the page never draws landmark 3.
+    let mut drawn = cell.clone();
+    drawn.layout.landmarks.retain(|l| l.id != 3);
+    let config = pen_over(&cell, 7);
+    let without = Scene::new(&drawn, &config, &[]);
+    let plan = Plan::for_layout(&cell.layout);
+    // Render every page from the scene without landmark 3 but with the page
+    // plan of the full layout: landmark k of `drawn` is k (< 3) or k + 1.
+    let mut pages = Pages::new(&plan, cell.intrinsics, 0.125);
+    let mut n = 0;
+    for page in 0..plan.pages.len() {
+        let on: Vec<f32> = (0..cell.layout.len())
+            .filter(|&k| k != 3)
+            .map(|k| f32::from(u8::from(plan.drawn(page, k))))
+            .collect();
+        for _ in 0..3 {
+            let f = without.frame(&on, n);
+            n += 1;
+            pages.add(page, &f.colour, &f.depth).unwrap();
+        }
+    }
+    let err = detect_pages(&pages, &cell.layout, &DetectorConfig::default()).unwrap_err();
+    let mut p = problems(err);
+    p.sort_by_key(|p| p.id);
+    assert_eq!(p.len(), 2, "{p:?}");
+    assert_eq!(p[0].id, 3);
+    let Problem::Missing { predicted } = p[0].problem else {
+        panic!("{p:?}");
+    };
+    let t = truth(&cell, 3);
+    assert!((predicted.0 - t.0).hypot(predicted.1 - t.1) < 1.0);
+    assert_eq!(p[1].id, 7);
+    assert!(matches!(p[1].problem, Problem::Covered { .. }), "{p:?}");
+}
+
+#[test]
+fn a_capture_in_which_the_camera_moved_is_refused() {
+    let cell = Cell::paper();
+    let mut moved = cell.clone();
+    moved.capture_pose.x += 0.3;
+    let config = SimCameraConfig::default();
+    let plan = Plan::for_layout(&cell.layout);
+    let mut pages = coded_pages(&Scene::new(&cell, &config, &[]), &plan, 3, 9);
+    let late = coded_pages(&Scene::new(&moved, &config, &[]), &plan, 3, 90);
+    let last = plan.pages.len() - 1;
+    pages.pages[last] = late.pages[last].clone();
+    let err = detect_pages(&pages, &cell.layout, &DetectorConfig::default()).unwrap_err();
+    assert!(matches!(err, VisionError::SceneMoved { .. }), "{err}");
+    assert!(err.to_string().contains("moved"), "{err}");
+}
+
+#[test]
+fn the_emitter_speckle_cancels_in_the_difference() {
+    let cell = Cell::paper();
+    let config = SimCameraConfig {
+        emitter: Some(Emitter::default()),
+        blur_sigma_px: 1.0,
+        ..SimCameraConfig::default()
+    };
+    let scene = Scene::new(&cell, &config, &[]);
+    let pages = coded_pages(&scene, &Plan::for_layout(&cell.layout), 3, 11);
+    let detection = detect_pages(&pages, &cell.layout, &detector_for(1.0)).unwrap();
+    let errs: Vec<f64> = errors(&cell, &detection).iter().map(|e| e.1).collect();
+    let rms = rms(errs.iter().copied());
+    println!("emitter on, coded: centre RMS {rms:.4} px");
+    assert!(rms <= 0.1, "{errs:?}");
+}
+
+#[test]
+fn pages_from_another_layout_are_refused_by_name() {
+    let cell = Cell::paper();
+    let scene = Scene::new(&cell, &SimCameraConfig::default(), &[]);
+    let pages = coded_pages(&scene, &Plan::for_layout(&cell.layout), 1, 1);
+    let err = detect_pages(&pages, &seven_by_five(), &DetectorConfig::default()).unwrap_err();
+    assert!(matches!(err, VisionError::InvalidPages(_)), "{err}");
+    assert!(err.to_string().contains("pages"), "{err}");
+}
+
+#[test]
+fn a_coded_capture_folder_detects_as_it_did_and_the_overlay_shows_the_difference() {
+    let cell = Cell::paper();
+    let scene = Scene::new(&cell, &SimCameraConfig::default(), &[]);
+    let plan = Plan::for_layout(&cell.layout);
+    let pages = coded_pages(&scene, &plan, 3, 21);
+    let dir = scratch_dir("coded");
+    pages_frame(&pages, std::time::SystemTime::UNIX_EPOCH)
+        .save(&dir)
+        .unwrap();
+    save_pages(&dir, &pages).unwrap();
+    let back = load_pages(&dir).unwrap().expect("the folder has pages");
+    assert_eq!(back.pages, pages.pages);
+    let config = DetectorConfig::default();
+    let analysis = analyse_pages(&back, &cell.layout, &config);
+    assert_eq!(
+        analysis.detection().unwrap(),
+        detect_pages(&pages, &cell.layout, &config).unwrap()
+    );
+    // The overlay is drawn on the difference image: white where nothing
+    // changed (the screen's structure and light are gone), a dark spot at
+    // each landmark under its green cross.
+    let frame = Frame::load(&dir).unwrap();
+    let image = vision::overlay::overlay(&frame.colour, &analysis);
+    let (u, v) = truth(&cell, 4);
+    let quiet = image.get_pixel(u as u32 + 30, v as u32 + 30).0;
+    assert!(quiet.iter().all(|&c| c > 230), "{quiet:?}");
+    let centre = image.get_pixel(u.round() as u32, v.round() as u32).0;
+    assert!(centre[0] < 128 && centre[0] == centre[1], "{centre:?}");
+    assert!(
+        (-6..=6).any(|d: i32| image
+            .get_pixel((u.round() as i32 + d) as u32, v.round() as u32)
+            .0
+            == [0, 200, 0]),
+        "a green cross at landmark 4"
+    );
+    // `tabletcal detect` reads the pages.
+    let (code, text) = harness::cli(&["detect", dir.to_str().unwrap(), "--no-overlay"]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{text}");
+    assert!(text.contains("coded capture"), "{text}");
+    // A folder without pages.json is a single frame, as before.
+    std::fs::remove_file(dir.join("pages.json")).unwrap();
+    assert!(load_pages(&dir).unwrap().is_none());
+    // A broken page file is named.
+    save_pages(&dir, &pages).unwrap();
+    std::fs::write(dir.join("page-03-bit-0.png"), b"not a png").unwrap();
+    let err = load_pages(&dir).unwrap_err();
+    assert!(err.to_string().contains("page-03-bit-0.png"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_page_roles_are_the_plan() {
+    let plan = Plan::for_layout(&seven_by_five());
+    // 35 landmarks: ⌈log₂ 35⌉ = 6 bit pages and the parity page.
+    assert_eq!(plan.code_pages(), 7);
+    assert_eq!(plan.pages.first().map(|p| p.role), Some(PageRole::Blank));
+    assert_eq!(plan.pages.last().map(|p| p.role), Some(PageRole::Blank));
+}
+
+/// Relative darkness (local background − grey) / background of a grey
+/// image, the background the median of each 32-px tile (the detector before
+/// issue 18).
+fn relative_darkness(grey: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let tile = 32;
+    let mut out = vec![0.0; w * h];
+    for ty in 0..h.div_ceil(tile) {
+        for tx in 0..w.div_ceil(tile) {
+            let mut values = Vec::new();
+            for y in ty * tile..((ty + 1) * tile).min(h) {
+                for x in tx * tile..((tx + 1) * tile).min(w) {
+                    values.push(grey[y * w + x]);
+                }
+            }
+            values.sort_by(f64::total_cmp);
+            let bg = values[values.len() / 2].max(1.0);
+            for y in ty * tile..((ty + 1) * tile).min(h) {
+                for x in tx * tile..((tx + 1) * tile).min(w) {
+                    out[y * w + x] = (bg - grey[y * w + x]) / bg;
+                }
+            }
+        }
+    }
+    out
+}
+
+fn robust_sigma(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let m = v[v.len() / 2];
+    let mut d: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+    d.sort_by(f64::total_cmp);
+    1.4826 * d[d.len() / 2]
+}
+
+#[test]
+fn issue_18_in_the_luma_the_moire_hides_the_landmarks_the_equal_weight_grey_does_not() {
+    // See: issue 18. What the detector before it did: the luma (77/150/29),
+    // darkness relative to the tile-median background, a threshold of 5
+    // robust sigmas of that. On a real screen at blur 1.2 the moiré left in
+    // the luma lifts that threshold above the landmarks' dip; the same frame's
+    // equal-weight grey (the stripes cancel) keeps it below. The new detector
+    // then finds every landmark in that frame.
+    let cell = Cell::paper();
+    let config = SimCameraConfig {
+        blur_sigma_px: 1.2,
+        ..SimCameraConfig::default()
+    };
+    let frame = render(&cell, &config, 3);
+    // The landmarks' dip, from the same frame without noise and with and
+    // without landmarks.
+    let clean = Scene::new(
+        &cell,
+        &SimCameraConfig {
+            noise_sigma: 0.0,
+            ..config.clone()
+        },
+        &[],
+    );
+    let (with, without) = (clean.picture(&clean.all_drawn()), clean.picture(&[]));
+    let (w, h) = (640usize, 480usize);
+    let weights = |name: &str| match name {
+        "luma" => [77.0 / 256.0, 150.0 / 256.0, 29.0 / 256.0],
+        _ => [1.0 / 3.0; 3],
+    };
+    for (name, hidden) in [("luma", true), ("equal", false)] {
+        let wt = weights(name);
+        let grey: Vec<f64> = frame
+            .colour
+            .as_raw()
+            .chunks_exact(3)
+            .map(|p| (0..3).map(|c| wt[c] * f64::from(p[c])).sum())
+            .collect();
+        let threshold = 5.0 * robust_sigma(&relative_darkness(&grey, w, h));
+        let mut weakest = f64::INFINITY;
+        for l in &cell.layout.landmarks {
+            let (u, v) = truth(&cell, l.id);
+            let (x, y) = (u.round() as usize, v.round() as usize);
+            let mut dip: f64 = 0.0;
+            for yy in y - 1..=y + 1 {
+                for xx in x - 1..=x + 1 {
+                    let i = 3 * (yy * w + xx);
+                    let a: f64 = (0..3).map(|c| wt[c] * f64::from(without[i + c])).sum();
+                    let b: f64 = (0..3).map(|c| wt[c] * f64::from(with[i + c])).sum();
+                    dip = dip.max((a - b) / a);
+                }
+            }
+            weakest = weakest.min(dip);
+        }
+        println!(
+            "{name}: 5σ threshold {:.2} %, weakest landmark dip {:.2} %",
+            100.0 * threshold,
+            100.0 * weakest
+        );
+        assert_eq!(
+            weakest < threshold,
+            hidden,
+            "{name}: threshold {threshold}, dip {weakest}"
+        );
+    }
+    let detection = detect(&frame, &cell.layout, &detector_for(1.2)).unwrap();
+    for (id, centre, _) in errors(&cell, &detection) {
+        assert!(centre < 0.3, "landmark {id}: {centre} px");
     }
 }

@@ -12,7 +12,11 @@
 //! 3. Each pen contact is a [`Contact`] (fractional CSS px, pressure, timestamp);
 //!    the daemon answers an [`Ack`] with the Δ it computed against the landmark
 //!    being recorded.
-//! 4. A message the daemon cannot use gets an [`ErrorReply`] with an
+//! 4. While the camera captures, the daemon changes the show's [`Pattern`]
+//!    page by page (the blank page, every landmark, coded groups of them); the
+//!    page answers each with [`Shown`] once it has painted it, so that the
+//!    daemon knows from when on the camera's frames show it.
+//! 5. A message the daemon cannot use gets an [`ErrorReply`] with an
 //!    [`ErrorCode`]; the connection stays open unless the code says otherwise.
 //!
 //! Every message is an object with a `"type"` tag in snake case. Unknown fields
@@ -31,7 +35,9 @@ use crate::layout::Layout;
 
 /// The protocol version this crate speaks. A `hello` with another version gets
 /// [`ErrorCode::UnsupportedVersion`] and the connection is closed.
-pub const PROTOCOL_VERSION: u32 = 1;
+///
+/// Version 2 added the show's [`Pattern`] and the page's [`Shown`].
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest message either side accepts, in bytes. A page message is a few
 /// hundred bytes; a `show` with a few hundred landmarks stays well below this.
@@ -181,6 +187,41 @@ pub struct Welcome {
     pub tablet_id: u64,
 }
 
+/// Which of the layout's landmarks the page draws.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Draw {
+    /// Every landmark (what the operator sees outside a capture).
+    #[default]
+    All,
+    /// None: the blank page the camera's difference images start from.
+    Blank,
+    /// Only the landmarks with these ids (one coded group of a capture).
+    Only(Vec<u32>),
+}
+
+impl Draw {
+    /// Whether the landmark `id` is drawn.
+    pub fn includes(&self, id: u32) -> bool {
+        match self {
+            Draw::All => true,
+            Draw::Blank => false,
+            Draw::Only(ids) => ids.contains(&id),
+        }
+    }
+}
+
+/// The page pattern being shown, numbered so that the page can say when it is
+/// on screen ([`Shown`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Pattern {
+    /// Goes up by one with every new pattern (0: the daemon's first).
+    pub seq: u64,
+    /// What is drawn.
+    pub draw: Draw,
+}
+
 /// Daemon → page: what to draw.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -195,6 +236,21 @@ pub struct Show {
     pub landmark_size: LandmarkSize,
     /// Which pointer types to report.
     pub input: InputFilter,
+    /// Which landmarks are drawn (all of them, except while the camera
+    /// captures).
+    pub pattern: Pattern,
+}
+
+/// Page → daemon: the pattern `seq` is on screen (sent once the page has
+/// painted it: after the animation frame that drew it and the next one).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Shown {
+    /// The pattern's `seq`.
+    pub seq: u64,
+    /// When it was painted: ms since the Unix epoch, fractional
+    /// (`performance.timeOrigin + performance.now()`).
+    pub painted_at_ms: f64,
 }
 
 /// The offset of a contact from the landmark being recorded: Δ = contact − landmark.
@@ -264,6 +320,8 @@ pub enum PageMessage {
     Hello(Hello),
     /// See [`Contact`].
     Contact(Contact),
+    /// See [`Shown`].
+    Shown(Shown),
 }
 
 /// Every message the daemon sends.
@@ -304,7 +362,7 @@ impl DecodeError {
     }
 }
 
-const PAGE_TYPES: &[&str] = &["hello", "contact"];
+const PAGE_TYPES: &[&str] = &["hello", "contact", "shown"];
 const DAEMON_TYPES: &[&str] = &["welcome", "show", "ack", "error"];
 
 fn decode_tagged<T: serde::de::DeserializeOwned>(
@@ -409,8 +467,20 @@ mod tests {
             active_landmark: Some(3),
             landmark_size: LandmarkSize::DevicePixel,
             input: InputFilter::PEN_ONLY,
+            pattern: Pattern {
+                seq: 12,
+                draw: Draw::Only(vec![1, 3, 5]),
+            },
         });
         assert_eq!(DaemonMessage::decode(&msg.encode()).unwrap(), msg);
+    }
+
+    #[test]
+    fn draw_says_which_landmarks_are_drawn() {
+        assert!(Draw::All.includes(7));
+        assert!(!Draw::Blank.includes(7));
+        assert!(Draw::Only(vec![2, 7]).includes(7));
+        assert!(!Draw::Only(vec![2, 7]).includes(3));
     }
 
     #[test]
@@ -501,6 +571,54 @@ mod golden {
                 active_landmark: Some(4),
                 landmark_size: LandmarkSize::CssPixel,
                 input: InputFilter::PEN_ONLY,
+                pattern: Pattern::default(),
+            }),
+        );
+    }
+
+    #[test]
+    fn show_coded() {
+        daemon(
+            include_str!("../../../fixtures/tablet/show-coded.json"),
+            DaemonMessage::Show(Show {
+                layout: Layout::paper(),
+                phase: Phase::Capture,
+                active_landmark: None,
+                landmark_size: LandmarkSize::CssPixel,
+                input: InputFilter::PEN_ONLY,
+                pattern: Pattern {
+                    seq: 5,
+                    draw: Draw::Only(vec![1, 3, 5, 7]),
+                },
+            }),
+        );
+    }
+
+    #[test]
+    fn show_blank() {
+        daemon(
+            include_str!("../../../fixtures/tablet/show-blank.json"),
+            DaemonMessage::Show(Show {
+                layout: Layout::paper(),
+                phase: Phase::Capture,
+                active_landmark: None,
+                landmark_size: LandmarkSize::CssPixel,
+                input: InputFilter::PEN_ONLY,
+                pattern: Pattern {
+                    seq: 4,
+                    draw: Draw::Blank,
+                },
+            }),
+        );
+    }
+
+    #[test]
+    fn shown() {
+        page(
+            include_str!("../../../fixtures/tablet/shown.json"),
+            PageMessage::Shown(Shown {
+                seq: 5,
+                painted_at_ms: 1_765_638_000_456.5,
             }),
         );
     }

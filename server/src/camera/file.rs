@@ -178,6 +178,10 @@ impl FrameSource for FileSource {
         }
     }
 
+    fn is_live(&self) -> bool {
+        false
+    }
+
     fn capture(&mut self) -> Result<Frame, CameraError> {
         let dir = &self.dirs[self.next % self.dirs.len()];
         self.next = (self.next + 1) % self.dirs.len();

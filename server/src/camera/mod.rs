@@ -4,7 +4,7 @@
 //!
 //! - [`file`](mod@file): a frame saved as three files (colour PNG, 16-bit depth PNG,
 //!   `camera.json`), the same files the daemon saves for every capture, so any
-//!   capture can be re-run offline.
+//!   capture can be re-run offline; [`pages`] adds a coded capture's pages.
 //! - `crate::sim::camera`: renders what the camera sees from the simulated cell.
 //! - `realsense` (cargo feature `realsense`, off by default): an Intel RealSense
 //!   device through librealsense2. Nothing else in tabletcal depends on it.
@@ -20,6 +20,7 @@ use image::{ImageBuffer, Luma, RgbImage};
 use crate::geometry::Intrinsics;
 
 pub mod file;
+pub mod pages;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 
@@ -113,6 +114,13 @@ impl Frame {
 pub trait FrameSource: Send {
     /// A short human description ("files in captures/0003", "simulated SR300").
     fn describe(&self) -> String;
+
+    /// Whether the frames are taken now, of what is in front of the camera
+    /// (a device, a simulator): only then can a capture show the tablet's
+    /// pages one by one and difference them. Replayed files are not.
+    fn is_live(&self) -> bool {
+        true
+    }
 
     /// Captures one frame.
     ///

@@ -1,5 +1,7 @@
 //! `tabletcal detect`: runs landmark detection on a saved capture folder, so
-//! any capture can be re-checked offline; writes the overlay beside it.
+//! any capture can be re-checked offline; writes the overlay beside it. A
+//! folder with a coded capture's pages is detected on its difference images
+//! (as the daemon did), any other from its single frame.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -10,12 +12,14 @@ use protocol::layout::Layout;
 
 use crate::camera::Frame;
 use crate::camera::file::OVERLAY_FILE;
+use crate::camera::pages::load_pages;
 use crate::vision::{self, DetectorConfig, Orientation};
 
 /// Arguments of `tabletcal detect`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The capture folder (colour.png, depth.png, camera.json).
+    /// The capture folder (colour.png, depth.png, camera.json, and a coded
+    /// capture's pages.json with its page images).
     pub capture: PathBuf,
     /// The layout the page drew, as JSON (`{"landmarks": [{"id", "x", "y"}, …]}`,
     /// CSS px); default: the paper's 3×3 snake grid.
@@ -46,6 +50,13 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             return Ok(ExitCode::from(super::EXIT_BAD_INPUT));
         }
     };
+    let pages = match load_pages(&args.capture) {
+        Ok(pages) => pages,
+        Err(e) => {
+            eprintln!("tabletcal: {e}");
+            return Ok(ExitCode::from(super::EXIT_BAD_INPUT));
+        }
+    };
     let layout = match &args.layout {
         None => Layout::paper(),
         Some(path) => {
@@ -70,7 +81,10 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         orientation,
         ..DetectorConfig::default()
     };
-    let analysis = vision::analyse(&frame, &layout, &config);
+    let analysis = match &pages {
+        Some(pages) => vision::analyse_pages(pages, &layout, &config),
+        None => vision::analyse(&frame, &layout, &config),
+    };
     if !args.no_overlay {
         let path = args
             .overlay
@@ -104,9 +118,13 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
                         l.quality.depth_spread_mm
                     )?;
                 }
+                let how = match detection.method {
+                    vision::Method::Coded => "coded capture, on its difference images",
+                    vision::Method::SingleFrame => "single frame",
+                };
                 writeln!(
                     out,
-                    "grid fit residual {:.3} px; {} other dark blob(s)",
+                    "grid fit residual {:.3} px; {} other dark blob(s); {how}",
                     detection.fit_residual_px,
                     detection.unassigned.len()
                 )?;

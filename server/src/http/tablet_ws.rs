@@ -247,6 +247,10 @@ fn handle(hub: &TabletHub, id: TabletId, text: &str) -> Option<DaemonMessage> {
             }
             None
         }
+        Ok(PageMessage::Shown(shown)) => match hub.shown(id, &shown) {
+            Ok(()) => None,
+            Err(err) => error(ErrorCode::Malformed, err.to_string(), None),
+        },
         Ok(PageMessage::Contact(contact)) => match hub.contact(id, &contact) {
             Ok(ack) => Some(DaemonMessage::Ack(ack)),
             Err(err @ HubError::InputIgnored(..)) => {

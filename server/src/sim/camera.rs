@@ -1,25 +1,54 @@
-//! The simulated camera: renders what the hand camera sees at the capture pose
-//! from the cell's ground truth ([`Cell`]), as a [`FrameSource`].
+//! The simulated camera: what the hand camera sees of the cell's tablet. A
+//! [`Scene`] is rendered once per camera pose (the screen, the light, each
+//! landmark's dip apart); a frame of it is the scene with the landmarks the
+//! page shows at that moment and fresh sensor noise. [`SimCamera`] is the
+//! scene as a [`FrameSource`]; the running cell's camera (`sim::world`) takes
+//! what its simulated tablet shows into account.
 //!
-//! The picture: the tablet's white screen (bright, with vignetting and a light
-//! gradient), the bezel outside the page, each landmark as the exact area its
-//! square covers on each sensor pixel (a single CSS px, 0.19 mm, is smaller than
-//! a camera pixel at 17 cm: the polygon of its footprint is clipped against
-//! every pixel), optional dark specks and bars (a reflection, the pen), lens blur
-//! (Gaussian), sensor noise (Gaussian, 8-bit). Depth: the tablet plane along the
-//! optical axis, SR300-like noise, random dropouts and optional holes. All
-//! noise comes from a seeded ChaCha8 stream, so a seed gives the same frame.
+//! # The screen is a real LCD
+//! Every device pixel is three sub-pixel stripes, red, green and blue from left
+//! to right, with a black matrix between them and between the rows, at the
+//! panel's pitch (`cell.screen.ppi`; 0.095 mm on a Surface Pro 7, about a
+//! third of a camera pixel at the capture distance). A landmark turns the
+//! sub-pixels of its device pixels dark (`landmark_reflectance` of the light
+//! stays: reflection and leakage).
+//!
+//! # The optics
+//! A small camera's picture owes most of its softness to what happens after
+//! the sensor (demosaicking, scaling, noise reduction); its lens is sharp
+//! (`optics_sigma_px`, near the diffraction limit) and each sensor pixel
+//! integrates the light over its sensitive area (`pixel_fill`). So the
+//! panel's stripes reach the sensor attenuated but not gone, the sampling folds
+//! them into low-frequency colour moiré, and the rest of the blur (up to
+//! `blur_sigma_px` in all) comes after the sampling, where it cannot remove the
+//! moiré. The rendering follows that order: the screen's emission as a Fourier
+//! series of the sub-pixel pattern, each harmonic attenuated by the lens's and
+//! the pixel's transfer function at its local frequency (perspective
+//! included) and evaluated at the pixel centres — which is the sampling,
+//! aliasing and all; each landmark as the sub-pixel stripes it turns off,
+//! split into parts whose light is integrated over the pixels; then the
+//! post-sensor blur.
+//!
+//! On top: vignetting and a light gradient, a glare spot (a lamp reflected on
+//! the glass, added light), the D4xx emitter's dot pattern (infrared leaking
+//! into the colour sensor, strongest in red, speckled), dark specks and bars
+//! in front of the screen (dust, the pen), sensor noise per channel (8-bit).
+//! Depth: the tablet plane along the optical axis, SR300-like noise, random
+//! dropouts and optional holes. All randomness comes from seeded ChaCha8
+//! streams, so a seed gives the same frame.
 
 use std::time::SystemTime;
 
-use image::{ImageBuffer, Luma, Rgb, RgbImage};
+use image::{ImageBuffer, RgbImage};
 use nalgebra::{Matrix3, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{CameraError, DepthImage, Frame, FrameSource};
+use crate::geometry::Intrinsics;
 use crate::sim::cell::Cell;
+use crate::vision::{Pages, Plan};
 
 /// A round dark speck in the image (dust, a reflection of something dark).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -61,6 +90,73 @@ pub struct DepthHole {
     pub radius_px: f64,
 }
 
+/// A lamp reflected on the screen's glass: light added to every channel, a
+/// Gaussian profile (it may saturate the sensor).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Glare {
+    /// Centre, px.
+    pub u: f64,
+    /// Centre, px.
+    pub v: f64,
+    /// Standard deviation of the profile, px.
+    pub radius_px: f64,
+    /// Light added at the centre, grey levels.
+    pub level: f64,
+}
+
+/// The sub-pixel structure of the LCD: three stripes per device pixel (red,
+/// green, blue from left to right, each centred in its third), the black
+/// matrix around them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Panel {
+    /// Width of a sub-pixel's opening, fraction of the device pixel pitch (a
+    /// third at most).
+    pub stripe_width: f64,
+    /// Height of a sub-pixel's opening, fraction of the pitch.
+    pub row_height: f64,
+}
+
+impl Default for Panel {
+    /// A high-density IPS panel: openings of 0.25 × 0.84 pitch (the black
+    /// matrix takes a quarter of each third and a sixth of each row).
+    fn default() -> Self {
+        Self {
+            stripe_width: 0.25,
+            row_height: 0.84,
+        }
+    }
+}
+
+/// The RealSense D4xx's infrared projector, seen by the colour sensor: a fixed
+/// pattern of dots (it moves with the camera), each speckled (exponential
+/// brightness, as laser speckle is), added light strongest in red.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Emitter {
+    /// Dots per 1000 image px².
+    pub dots_per_kpx: f64,
+    /// Mean brightness of a dot's peak in the red channel, grey levels.
+    pub level: f64,
+    /// The pattern (the projector's, not the frame's, so it stays between
+    /// frames).
+    pub seed: u64,
+}
+
+impl Default for Emitter {
+    fn default() -> Self {
+        Self {
+            dots_per_kpx: 12.0,
+            level: 6.0,
+            seed: 405,
+        }
+    }
+}
+
+/// How much of the emitter's infrared each colour channel sees.
+const EMITTER_CHANNELS: [f64; 3] = [1.0, 0.4, 0.3];
+
 /// How the simulated camera renders.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -69,7 +165,8 @@ pub struct SimCameraConfig {
     pub seed: u64,
     /// The page's size, CSS px (the Surface Pro 7 at 200 %: 1368 × 912).
     pub page_size_css: [f64; 2],
-    /// Side of each landmark's square, CSS px (the page draws 1 by default).
+    /// Side of each landmark's square, CSS px (the page draws 1 by default);
+    /// drawn as the nearest whole number of device px, as the page does.
     pub landmark_size_css: f64,
     /// Grey level of the white screen at the image centre, 0–255.
     pub white_level: f64,
@@ -81,9 +178,21 @@ pub struct SimCameraConfig {
     pub vignetting: f64,
     /// Fraction by which the light changes from the left to the right edge.
     pub light_gradient: f64,
-    /// Lens blur, Gaussian sigma in px (0: none).
+    /// The camera's blur, Gaussian sigma in px, lens and processing together
+    /// (0: none). The pixel's own area comes on top.
     pub blur_sigma_px: f64,
-    /// Sensor noise, Gaussian sigma in grey levels (0: none).
+    /// The part of that blur in front of the sensor (the lens), px: small, so
+    /// the panel's stripes reach the sensor. The rest comes after sampling.
+    pub optics_sigma_px: f64,
+    /// Width of a sensor pixel's light-sensitive area, fraction of its pitch.
+    pub pixel_fill: f64,
+    /// The LCD's sub-pixel structure; `None`: an even white surface.
+    pub panel: Option<Panel>,
+    /// Lamps reflected on the glass.
+    pub glare: Vec<Glare>,
+    /// The D4xx infrared emitter, when it is on.
+    pub emitter: Option<Emitter>,
+    /// Sensor noise, Gaussian sigma in grey levels per channel (0: none).
     pub noise_sigma: f64,
     /// Millimetres per depth unit.
     pub depth_scale_mm: f64,
@@ -97,6 +206,12 @@ pub struct SimCameraConfig {
     pub bars: Vec<DarkBar>,
     /// Discs with no depth.
     pub depth_holes: Vec<DepthHole>,
+    /// Frames per second of the running cell's camera (0: a frame whenever
+    /// asked).
+    pub frame_rate_hz: f64,
+    /// Exposure time of a frame, ms: a page that changes during it shows
+    /// blended.
+    pub exposure_ms: f64,
 }
 
 impl Default for SimCameraConfig {
@@ -111,6 +226,11 @@ impl Default for SimCameraConfig {
             vignetting: 0.3,
             light_gradient: 0.15,
             blur_sigma_px: 0.6,
+            optics_sigma_px: 0.1,
+            pixel_fill: 0.9,
+            panel: Some(Panel::default()),
+            glare: Vec::new(),
+            emitter: None,
             noise_sigma: 1.5,
             depth_scale_mm: 0.125,
             depth_noise_mm: 0.5,
@@ -118,12 +238,15 @@ impl Default for SimCameraConfig {
             specks: Vec::new(),
             bars: Vec::new(),
             depth_holes: Vec::new(),
+            frame_rate_hz: 30.0,
+            exposure_ms: 20.0,
         }
     }
 }
 
 impl SimCameraConfig {
-    /// The default rendering without any noise (blur and 8-bit quantisation stay).
+    /// The default rendering without any noise (the screen's structure, blur
+    /// and 8-bit quantisation stay).
     pub fn noiseless() -> Self {
         Self {
             noise_sigma: 0.0,
@@ -131,6 +254,12 @@ impl SimCameraConfig {
             depth_dropout: 0.0,
             ..Self::default()
         }
+    }
+
+    /// The blur after the sensor: what `blur_sigma_px` leaves beyond the lens.
+    fn processing_sigma_px(&self) -> f64 {
+        let (total, optics) = (self.blur_sigma_px.max(0.0), self.optics_sigma_px.max(0.0));
+        (total * total - optics * optics).max(0.0).sqrt()
     }
 }
 
@@ -152,52 +281,610 @@ fn project(h: &Matrix3<f64>, x: f64, y: f64) -> (f64, f64) {
     (q.x / q.z, q.y / q.z)
 }
 
-/// Renders the frame the camera takes at the capture pose, with noise from `seed`.
+/// Renders the frame the camera takes at the capture pose with every landmark
+/// drawn, with noise from `seed`.
 pub fn render(cell: &Cell, config: &SimCameraConfig, seed: u64) -> Frame {
-    let intr = cell.intrinsics;
-    let (w, h) = (intr.width, intr.height);
-    let (wu, hu) = (w as usize, h as usize);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let hom = page_to_image(cell);
-    let inv = hom.try_inverse().unwrap_or_else(Matrix3::identity);
+    let scene = Scene::new(cell, config, &[]);
+    scene.frame(&scene.all_drawn(), seed)
+}
 
-    // Darkness field: the fraction of light each pixel loses. Landmarks are
-    // blurred before pixel integration (optics come before the sensor): without
-    // that order a dot smaller than a pixel would lock to pixel centres.
-    let mut dark = vec![0f32; wu * hu];
-    let mut landmarks = vec![0f32; wu * hu];
-    let loss = (1.0 - config.landmark_reflectance).clamp(0.0, 1.0);
-    for l in &cell.layout.landmarks {
-        render_landmark(&mut landmarks, (w, h), &hom, (l.x, l.y), config, loss);
+/// A coded capture of `scene` as the daemon takes it, without the timing:
+/// `frames_per_page` frames of each page of `plan` (the scene's layout's),
+/// noise seeded from `seed` on.
+pub fn coded_pages(scene: &Scene, plan: &Plan, frames_per_page: u32, seed: u64) -> Pages {
+    let mut pages = Pages::new(plan, scene.intrinsics, scene.depth_scale_mm);
+    let mut n = seed;
+    for page in 0..plan.pages.len() {
+        let drawn: Vec<f32> = (0..scene.landmarks())
+            .map(|k| f32::from(u8::from(plan.drawn(page, k))))
+            .collect();
+        for _ in 0..frames_per_page {
+            let frame = scene.frame(&drawn, n);
+            n = n.wrapping_add(1);
+            pages
+                .add(page, &frame.colour, &frame.depth)
+                .expect("the scene's frames fit its pages");
+        }
     }
-    let supersample = |dark: &mut Vec<f32>,
-                       bbox: (f64, f64, f64, f64),
-                       inside: &dyn Fn(f64, f64) -> bool,
-                       d: f64| {
-        let x0 = (bbox.0.floor() as i64).max(0);
-        let x1 = (bbox.1.ceil() as i64).min(w as i64 - 1);
-        let y0 = (bbox.2.floor() as i64).max(0);
-        let y1 = (bbox.3.ceil() as i64).min(h as i64 - 1);
-        for y in y0..=y1 {
-            for x in x0..=x1 {
-                let mut hits = 0;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let su = x as f64 - 0.375 + 0.25 * f64::from(sx);
-                        let sv = y as f64 - 0.375 + 0.25 * f64::from(sy);
-                        if inside(su, sv) {
-                            hits += 1;
+    pages
+}
+
+/// One landmark's dip: the light it takes away from each channel when drawn,
+/// on a patch of the image, grey levels, RGB interleaved.
+#[derive(Debug, Clone, PartialEq)]
+struct Sprite {
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+    rgb: Vec<f32>,
+}
+
+/// What the camera sees from one pose, before the page chooses its landmarks
+/// and before the sensor's noise: the blank page and each landmark's dip.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    intrinsics: Intrinsics,
+    /// The picture with no landmark drawn, grey levels, RGB interleaved.
+    blank: Vec<f32>,
+    /// Each landmark's dip, in the layout's order.
+    dips: Vec<Sprite>,
+    /// Noise-free depth along the optical axis, mm (0: no depth).
+    depth_mm: Vec<f32>,
+    noise_sigma: f64,
+    depth_scale_mm: f64,
+    depth_noise_mm: f64,
+    depth_dropout: f64,
+    depth_holes: Vec<DepthHole>,
+}
+
+impl Scene {
+    /// Renders the scene the camera sees at the cell's capture pose. `jitter`
+    /// moves each landmark's image by (du, dv) px (layout order; shorter: the
+    /// rest stay).
+    pub fn new(cell: &Cell, config: &SimCameraConfig, jitter: &[(f64, f64)]) -> Self {
+        let intr = cell.intrinsics;
+        let (w, h) = (intr.width as usize, intr.height as usize);
+        let hom = page_to_image(cell);
+        let inv = hom.try_inverse().unwrap_or_else(Matrix3::identity);
+        let dpr = cell.screen.device_pixel_ratio.max(1e-6);
+        // Device px → image px, and back.
+        let dev = hom * Matrix3::new(1.0 / dpr, 0.0, 0.0, 0.0, 1.0 / dpr, 0.0, 0.0, 0.0, 1.0);
+        let dev_inv = dev.try_inverse().unwrap_or_else(Matrix3::identity);
+        let optics = Optics {
+            sigma: config.optics_sigma_px.max(0.0),
+            fill: config.pixel_fill.clamp(0.05, 1.0),
+        };
+        let [page_w, page_h] = config.page_size_css;
+        let half_diag = (w as f64 / 2.0).hypot(h as f64 / 2.0);
+        let light = |u: f64, v: f64| -> f64 {
+            let rho = (u - w as f64 / 2.0).hypot(v - h as f64 / 2.0) / half_diag;
+            config.white_level
+                * (1.0 - config.vignetting * rho * rho)
+                * (1.0 + config.light_gradient * (u / w as f64 - 0.5))
+        };
+
+        // The blank page, before the post-sensor blur.
+        let emission = config
+            .panel
+            .map(|p| panel_emission(&dev_inv, (w, h), &p, optics));
+        let mut blank = vec![0f32; 3 * w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (x as f64, y as f64);
+                let (px, py) = project(&inv, u, v);
+                let on_page = (0.0..=page_w).contains(&px) && (0.0..=page_h).contains(&py);
+                let i = y * w + x;
+                for c in 0..3 {
+                    blank[3 * i + c] = if on_page {
+                        let e = emission.as_ref().map_or(1.0, |e| e[3 * i + c]);
+                        (light(u, v) * f64::from(e)) as f32
+                    } else {
+                        config.bezel_level as f32
+                    };
+                }
+            }
+        }
+
+        // Each landmark's dip, before the post-sensor blur.
+        let loss = (1.0 - config.landmark_reflectance).clamp(0.0, 1.0);
+        let processing = config.processing_sigma_px();
+        let n_dev = (config.landmark_size_css * dpr).round().max(1.0);
+        let mut dips: Vec<Sprite> = cell
+            .layout
+            .landmarks
+            .iter()
+            .enumerate()
+            .map(|(k, l)| {
+                let shift = jitter.get(k).copied().unwrap_or((0.0, 0.0));
+                landmark_dip(
+                    &dev,
+                    (l.x * dpr, l.y * dpr),
+                    n_dev,
+                    shift,
+                    (w, h),
+                    config.panel.as_ref(),
+                    optics,
+                    processing,
+                    &|u, v| light(u, v) * loss,
+                )
+            })
+            .collect();
+
+        // After the sensor: the rest of the blur.
+        if processing > 0.0 {
+            for c in 0..3 {
+                let plane: Vec<f32> = blank.iter().skip(c).step_by(3).copied().collect();
+                let blurred = blur(&plane, w, h, processing);
+                for (i, b) in blurred.into_iter().enumerate() {
+                    blank[3 * i + c] = b;
+                }
+            }
+            for s in &mut dips {
+                for c in 0..3 {
+                    let plane: Vec<f32> = s.rgb.iter().skip(c).step_by(3).copied().collect();
+                    let blurred = blur(&plane, s.w, s.h, processing);
+                    for (i, b) in blurred.into_iter().enumerate() {
+                        s.rgb[3 * i + c] = b;
+                    }
+                }
+            }
+        }
+
+        // Added light: the glare and the emitter's dots.
+        for g in &config.glare {
+            add_glare(&mut blank, (w, h), g);
+        }
+        if let Some(e) = &config.emitter {
+            add_emitter(&mut blank, (w, h), e, config.blur_sigma_px.max(0.3));
+        }
+
+        // Things in front of the screen take light away from everything.
+        let occlusion = occlusion(config, (w, h));
+        if let Some(occ) = &occlusion {
+            for (i, o) in occ.iter().enumerate() {
+                for c in 0..3 {
+                    blank[3 * i + c] *= o;
+                }
+            }
+            for s in &mut dips {
+                for sy in 0..s.h {
+                    for sx in 0..s.w {
+                        let o = occ[(s.y0 + sy) * w + s.x0 + sx];
+                        for c in 0..3 {
+                            s.rgb[3 * (sy * s.w + sx) + c] *= o;
                         }
                     }
                 }
-                dark[y as usize * wu + x as usize] += (f64::from(hits) / 16.0 * d) as f32;
             }
         }
+
+        Self {
+            intrinsics: intr,
+            blank,
+            dips,
+            depth_mm: plane_depth(cell, (w, h)),
+            noise_sigma: config.noise_sigma,
+            depth_scale_mm: config.depth_scale_mm,
+            depth_noise_mm: config.depth_noise_mm,
+            depth_dropout: config.depth_dropout,
+            depth_holes: config.depth_holes.clone(),
+        }
+    }
+
+    /// How many landmarks the scene knows (the cell's layout).
+    pub fn landmarks(&self) -> usize {
+        self.dips.len()
+    }
+
+    /// Every landmark drawn fully.
+    pub fn all_drawn(&self) -> Vec<f32> {
+        vec![1.0; self.dips.len()]
+    }
+
+    /// The noise-free picture with landmark k drawn at strength `drawn[k]`
+    /// (1: drawn for the whole exposure, 0: not drawn; missing entries: 0),
+    /// grey levels, RGB interleaved.
+    pub fn picture(&self, drawn: &[f32]) -> Vec<f32> {
+        let mut out = self.blank.clone();
+        let w = self.intrinsics.width as usize;
+        for (s, &a) in self.dips.iter().zip(drawn) {
+            if a == 0.0 {
+                continue;
+            }
+            for sy in 0..s.h {
+                let row = 3 * ((s.y0 + sy) * w + s.x0);
+                let src = &s.rgb[3 * sy * s.w..3 * (sy + 1) * s.w];
+                for (o, d) in out[row..row + 3 * s.w].iter_mut().zip(src) {
+                    *o -= a * d;
+                }
+            }
+        }
+        out
+    }
+
+    /// A frame: [`Scene::picture`] with the sensor's noise from `seed`,
+    /// quantised to 8 bits, and a noisy depth image.
+    pub fn frame(&self, drawn: &[f32], seed: u64) -> Frame {
+        let intr = self.intrinsics;
+        let (w, h) = (intr.width, intr.height);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut picture = self.picture(drawn);
+        add_gaussian(&mut rng, &mut picture, self.noise_sigma as f32);
+        let colour = RgbImage::from_raw(
+            w,
+            h,
+            picture
+                .iter()
+                .map(|v| v.round().clamp(0.0, 255.0) as u8)
+                .collect(),
+        )
+        .expect("one RGB triple per pixel");
+
+        let mut depth_noise = vec![0f32; self.depth_mm.len()];
+        add_gaussian(&mut rng, &mut depth_noise, self.depth_noise_mm as f32);
+        let mut depth: DepthImage = ImageBuffer::new(w, h);
+        for (i, p) in depth.pixels_mut().enumerate() {
+            let (u, v) = ((i % w as usize) as f64, (i / w as usize) as f64);
+            let z = f64::from(self.depth_mm[i]);
+            let dropped = z <= 0.0
+                || rng.random::<f64>() < self.depth_dropout
+                || self
+                    .depth_holes
+                    .iter()
+                    .any(|hole| (u - hole.u).hypot(v - hole.v) <= hole.radius_px);
+            let z = z + f64::from(depth_noise[i]);
+            p.0[0] = if dropped || z <= 0.0 {
+                0
+            } else {
+                (z / self.depth_scale_mm).round().clamp(1.0, 65535.0) as u16
+            };
+        }
+        Frame {
+            colour,
+            depth,
+            depth_scale_mm: self.depth_scale_mm,
+            intrinsics: intr,
+            captured_at: SystemTime::UNIX_EPOCH,
+        }
+    }
+}
+
+/// The lens in front of the sensor and the pixel's sensitive area.
+#[derive(Debug, Clone, Copy)]
+struct Optics {
+    /// Gaussian sigma of the lens, px.
+    sigma: f64,
+    /// Width of a pixel's sensitive area, px.
+    fill: f64,
+}
+
+impl Optics {
+    /// The lens and the pixel's area together, as a transfer function of an
+    /// image frequency (cycles per px along u and v).
+    fn mtf(&self, fu: f64, fv: f64) -> f64 {
+        let pi2 = std::f64::consts::PI * std::f64::consts::PI;
+        (-2.0 * pi2 * self.sigma * self.sigma * (fu * fu + fv * fv)).exp()
+            * sinc(self.fill * fu)
+            * sinc(self.fill * fv)
+    }
+
+    /// The light a pixel at offset `d` (px, one axis) collects from a point:
+    /// the lens's Gaussian integrated over the sensitive width, per px of it.
+    fn spread(&self, d: f64) -> f64 {
+        let half = self.fill / 2.0;
+        if self.sigma <= 1e-6 {
+            return if d.abs() < half { 1.0 / self.fill } else { 0.0 };
+        }
+        let s = self.sigma * std::f64::consts::SQRT_2;
+        0.5 * (erf((d + half) / s) - erf((d - half) / s)) / self.fill
+    }
+}
+
+/// sin(πx)/(πx).
+fn sinc(x: f64) -> f64 {
+    if x.abs() < 1e-9 {
+        1.0
+    } else {
+        let px = std::f64::consts::PI * x;
+        px.sin() / px
+    }
+}
+
+/// Where each sub-pixel's opening lies in its device pixel: (centre x,
+/// centre y, width, height), device px, for red, green, blue. Without a panel
+/// every channel is the whole pixel.
+fn openings(panel: Option<&Panel>) -> [(f64, f64, f64, f64); 3] {
+    match panel {
+        Some(p) => {
+            let sw = p.stripe_width.clamp(0.01, 1.0 / 3.0);
+            let rh = p.row_height.clamp(0.01, 1.0);
+            [0.0, 1.0, 2.0].map(|c| ((2.0 * c + 1.0) / 6.0, 0.5, sw, rh))
+        }
+        None => [(0.5, 0.5, 1.0, 1.0); 3],
+    }
+}
+
+/// Harmonics of the sub-pixel pattern past which nothing reaches the sensor.
+const MAX_HARMONIC: i32 = 3;
+/// A harmonic whose amplitude stays below this fraction of the mean is left out.
+const NEGLIGIBLE_HARMONIC: f64 = 1e-4;
+
+/// The panel's emission as the sensor samples it, relative to its mean (1),
+/// RGB interleaved. Each channel's emission is a product of two pulse trains
+/// (across the stripes, across the rows), so a Fourier series whose term
+/// (k, l) has amplitude sinc(k·width)·sinc(l·height); the image of that term
+/// near a pixel has the local frequency k∇X + l∇Y (X, Y: device coordinates
+/// of the pixel centre), at which the optics pass `mtf` of it.
+fn panel_emission(
+    dev_inv: &Matrix3<f64>,
+    (w, h): (usize, usize),
+    panel: &Panel,
+    optics: Optics,
+) -> Vec<f32> {
+    let open = openings(Some(panel));
+    let (sw, rh) = (open[0].2, open[0].3);
+    let g = dev_inv;
+    // Device coordinates of a pixel centre and their derivatives along u, v.
+    let at = |u: f64, v: f64| {
+        let den = g[(2, 0)] * u + g[(2, 1)] * v + g[(2, 2)];
+        let x = (g[(0, 0)] * u + g[(0, 1)] * v + g[(0, 2)]) / den;
+        let y = (g[(1, 0)] * u + g[(1, 1)] * v + g[(1, 2)]) / den;
+        let (xu, xv) = (
+            (g[(0, 0)] - x * g[(2, 0)]) / den,
+            (g[(0, 1)] - x * g[(2, 1)]) / den,
+        );
+        let (yu, yv) = (
+            (g[(1, 0)] - y * g[(2, 0)]) / den,
+            (g[(1, 1)] - y * g[(2, 1)]) / den,
+        );
+        (x, y, xu, xv, yu, yv)
     };
+    // The terms that matter somewhere in the image (checked on a coarse grid).
+    let mut terms: Vec<(f64, f64, f64)> = Vec::new();
+    for k in 0..=MAX_HARMONIC {
+        for l in -MAX_HARMONIC..=MAX_HARMONIC {
+            if k == 0 && l <= 0 {
+                continue;
+            }
+            let (kf, lf) = (f64::from(k), f64::from(l));
+            let amplitude = 2.0 * sinc(kf * sw) * sinc(lf * rh);
+            let mut largest: f64 = 0.0;
+            for gy in 0..=4 {
+                for gx in 0..=4 {
+                    let (u, v) = (gx as f64 * w as f64 / 4.0, gy as f64 * h as f64 / 4.0);
+                    let (_, _, xu, xv, yu, yv) = at(u, v);
+                    let m = optics.mtf(kf * xu + lf * yu, kf * xv + lf * yv);
+                    largest = largest.max((amplitude * m).abs());
+                }
+            }
+            if largest >= NEGLIGIBLE_HARMONIC {
+                terms.push((kf, lf, amplitude));
+            }
+        }
+    }
+    let tau = std::f64::consts::TAU;
+    let mut out = vec![1f32; 3 * w * h];
+    if terms.is_empty() {
+        return out;
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let (dx, dy, xu, xv, yu, yv) = at(x as f64, y as f64);
+            let mut e = [1.0f64; 3];
+            for &(k, l, amplitude) in &terms {
+                let a = amplitude * optics.mtf(k * xu + l * yu, k * xv + l * yv);
+                let theta = tau * (k * dx + l * dy);
+                for (c, ec) in e.iter_mut().enumerate() {
+                    let (cx, cy, _, _) = open[c];
+                    *ec += a * (theta - tau * (k * cx + l * cy)).cos();
+                }
+            }
+            let i = 3 * (y * w + x);
+            for c in 0..3 {
+                out[i + c] = e[c] as f32;
+            }
+        }
+    }
+    out
+}
+
+/// Parts each sub-pixel opening is split into, across and along the stripe.
+const PARTS_ACROSS: usize = 3;
+const PARTS_ALONG: usize = 6;
+
+/// One landmark's dip before the post-sensor blur: the n×n device pixels the
+/// page turns dark (starting at round(centre − n/2), as the page does), each
+/// sub-pixel opening split into parts whose light the pixels collect through
+/// the optics. `light(u, v)` is the light lost per unit of emission there.
+#[allow(clippy::too_many_arguments)]
+fn landmark_dip(
+    dev: &Matrix3<f64>,
+    (cx, cy): (f64, f64),
+    n: f64,
+    (du, dv): (f64, f64),
+    (w, h): (usize, usize),
+    panel: Option<&Panel>,
+    optics: Optics,
+    processing: f64,
+    light: &dyn Fn(f64, f64) -> f64,
+) -> Sprite {
+    let (x0, y0) = ((cx - n / 2.0).round(), (cy - n / 2.0).round());
+    let corners = [
+        project(dev, x0, y0),
+        project(dev, x0 + n, y0),
+        project(dev, x0 + n, y0 + n),
+        project(dev, x0, y0 + n),
+    ];
+    let empty = Sprite {
+        x0: 0,
+        y0: 0,
+        w: 0,
+        h: 0,
+        rgb: Vec::new(),
+    };
+    if corners
+        .iter()
+        .any(|p| !(p.0.is_finite() && p.1.is_finite()))
+    {
+        return empty;
+    }
+    let reach = optics.fill / 2.0 + 4.0 * optics.sigma + 3.0 * processing + 2.0;
+    let (lo_u, hi_u) = corners
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+            (a.0.min(p.0 + du), a.1.max(p.0 + du))
+        });
+    let (lo_v, hi_v) = corners
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+            (a.0.min(p.1 + dv), a.1.max(p.1 + dv))
+        });
+    let sx0 = ((lo_u - reach).floor().max(0.0)) as usize;
+    let sy0 = ((lo_v - reach).floor().max(0.0)) as usize;
+    let sx1 = ((hi_u + reach).ceil().min(w as f64 - 1.0)).max(0.0) as usize;
+    let sy1 = ((hi_v + reach).ceil().min(h as f64 - 1.0)).max(0.0) as usize;
+    if lo_u - reach > w as f64
+        || lo_v - reach > h as f64
+        || hi_u + reach < 0.0
+        || hi_v + reach < 0.0
+    {
+        return empty;
+    }
+    let (pw, ph) = (sx1 - sx0 + 1, sy1 - sy0 + 1);
+    let mut rgb = vec![0f32; 3 * pw * ph];
+    // Image area of one device px² near the landmark (the map is locally affine).
+    let (a0, a1, a2) = (
+        project(dev, cx, cy),
+        project(dev, cx + 1.0, cy),
+        project(dev, cx, cy + 1.0),
+    );
+    let area = ((a1.0 - a0.0) * (a2.1 - a0.1) - (a2.0 - a0.0) * (a1.1 - a0.1)).abs();
+    let mass = area / (PARTS_ACROSS * PARTS_ALONG) as f64;
+    let open = openings(panel);
+    let mut gx = vec![0f64; pw];
+    for i in 0..n as usize {
+        for j in 0..n as usize {
+            for (c, &(ox, oy, ow, oh)) in open.iter().enumerate() {
+                for a in 0..PARTS_ACROSS {
+                    for b in 0..PARTS_ALONG {
+                        let px = x0
+                            + i as f64
+                            + ox
+                            + ow * ((a as f64 + 0.5) / PARTS_ACROSS as f64 - 0.5);
+                        let py =
+                            y0 + j as f64 + oy + oh * ((b as f64 + 0.5) / PARTS_ALONG as f64 - 0.5);
+                        let (pu, pv) = project(dev, px, py);
+                        let (pu, pv) = (pu + du, pv + dv);
+                        for (k, g) in gx.iter_mut().enumerate() {
+                            *g = optics.spread((sx0 + k) as f64 - pu);
+                        }
+                        for sy in 0..ph {
+                            let gy = optics.spread((sy0 + sy) as f64 - pv);
+                            if gy == 0.0 {
+                                continue;
+                            }
+                            for (sx, g) in gx.iter().enumerate() {
+                                if *g != 0.0 {
+                                    rgb[3 * (sy * pw + sx) + c] += (mass * g * gy) as f32;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for sy in 0..ph {
+        for sx in 0..pw {
+            let l = light((sx0 + sx) as f64, (sy0 + sy) as f64) as f32;
+            for c in 0..3 {
+                rgb[3 * (sy * pw + sx) + c] *= l;
+            }
+        }
+    }
+    Sprite {
+        x0: sx0,
+        y0: sy0,
+        w: pw,
+        h: ph,
+        rgb,
+    }
+}
+
+fn add_glare(rgb: &mut [f32], (w, h): (usize, usize), g: &Glare) {
+    let r = g.radius_px.max(0.1);
+    let reach = 4.0 * r;
+    let x0 = (g.u - reach).floor().max(0.0) as usize;
+    let y0 = (g.v - reach).floor().max(0.0) as usize;
+    let x1 = ((g.u + reach).ceil().max(0.0) as usize).min(w.saturating_sub(1));
+    let y1 = ((g.v + reach).ceil().max(0.0) as usize).min(h.saturating_sub(1));
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let d2 = (x as f64 - g.u).powi(2) + (y as f64 - g.v).powi(2);
+            let add = (g.level * (-d2 / (2.0 * r * r)).exp()) as f32;
+            for c in 0..3 {
+                rgb[3 * (y * w + x) + c] += add;
+            }
+        }
+    }
+}
+
+fn add_emitter(rgb: &mut [f32], (w, h): (usize, usize), e: &Emitter, sigma: f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
+    let count = (e.dots_per_kpx.max(0.0) * (w * h) as f64 / 1000.0).round() as usize;
+    let reach = (3.0 * sigma).ceil() as i64;
+    for _ in 0..count {
+        let u = rng.random::<f64>() * w as f64;
+        let v = rng.random::<f64>() * h as f64;
+        // Laser speckle: exponentially distributed intensity.
+        let peak = -e.level * rng.random::<f64>().max(1e-12).ln();
+        let (cx, cy) = (u.round() as i64, v.round() as i64);
+        for y in (cy - reach).max(0)..=(cy + reach).min(h as i64 - 1) {
+            for x in (cx - reach).max(0)..=(cx + reach).min(w as i64 - 1) {
+                let d2 = (x as f64 - u).powi(2) + (y as f64 - v).powi(2);
+                let a = peak * (-d2 / (2.0 * sigma * sigma)).exp();
+                let i = 3 * (y as usize * w + x as usize);
+                for (c, k) in EMITTER_CHANNELS.iter().enumerate() {
+                    rgb[i + c] += (a * k) as f32;
+                }
+            }
+        }
+    }
+}
+
+/// The fraction of light the specks and bars leave, blurred like the rest;
+/// `None` when there are none.
+fn occlusion(config: &SimCameraConfig, (w, h): (usize, usize)) -> Option<Vec<f32>> {
+    if config.specks.is_empty() && config.bars.is_empty() {
+        return None;
+    }
+    let mut dark = vec![0f32; w * h];
+    let mut supersample =
+        |bbox: (f64, f64, f64, f64), inside: &dyn Fn(f64, f64) -> bool, d: f64| {
+            let x0 = (bbox.0.floor() as i64).max(0);
+            let x1 = (bbox.1.ceil() as i64).min(w as i64 - 1);
+            let y0 = (bbox.2.floor() as i64).max(0);
+            let y1 = (bbox.3.ceil() as i64).min(h as i64 - 1);
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let mut hits = 0;
+                    for sy in 0..4 {
+                        for sx in 0..4 {
+                            let su = x as f64 - 0.375 + 0.25 * f64::from(sx);
+                            let sv = y as f64 - 0.375 + 0.25 * f64::from(sy);
+                            if inside(su, sv) {
+                                hits += 1;
+                            }
+                        }
+                    }
+                    dark[y as usize * w + x as usize] += (f64::from(hits) / 16.0 * d) as f32;
+                }
+            }
+        };
     for s in &config.specks {
         let r = s.radius_px;
         supersample(
-            &mut dark,
             (s.u - r, s.u + r, s.v - r, s.v + r),
             &|u, v| (u - s.u).hypot(v - s.v) <= r,
             s.darkness,
@@ -212,167 +899,61 @@ pub fn render(cell: &Cell, config: &SimCameraConfig, seed: u64) -> Frame {
             b.from[1].max(b.to[1]) + r,
         );
         supersample(
-            &mut dark,
             bbox,
             &|u, v| segment_distance((u, v), b.from, b.to) <= r,
             b.darkness,
         );
     }
     if config.blur_sigma_px > 0.0 {
-        dark = blur(&dark, wu, hu, config.blur_sigma_px);
+        dark = blur(&dark, w, h, config.blur_sigma_px);
     }
-    for (d, l) in dark.iter_mut().zip(&landmarks) {
-        *d = (*d + l).min(1.0);
-    }
+    Some(dark.into_iter().map(|d| 1.0 - d.min(1.0)).collect())
+}
 
-    let mut colour = RgbImage::new(w, h);
-    let mut depth: DepthImage = ImageBuffer::new(w, h);
-    let half_diag = (f64::from(w) / 2.0).hypot(f64::from(h) / 2.0);
-    let [page_w, page_h] = config.page_size_css;
+/// Depth along the optical axis of the tablet plane at each pixel, mm (0
+/// where the ray misses it).
+fn plane_depth(cell: &Cell, (w, h): (usize, usize)) -> Vec<f32> {
+    let intr = cell.intrinsics;
     // The tablet plane in the camera frame: n·X = d.
     let t = cell.base_to_camera(&cell.capture_pose).inverse() * cell.base_to_tablet.to_isometry();
     let n = t.rotation * Vector3::z();
     let d_plane = n.dot(&t.translation.vector);
+    let mut out = vec![0f32; w * h];
     for y in 0..h {
         for x in 0..w {
-            let (u, v) = (f64::from(x), f64::from(y));
-            let (px, py) = project(&inv, u, v);
-            let on_page = (0.0..=page_w).contains(&px) && (0.0..=page_h).contains(&py);
-            let level = if on_page {
-                let rho = (u - f64::from(w) / 2.0).hypot(v - f64::from(h) / 2.0) / half_diag;
-                let light = config.white_level
-                    * (1.0 - config.vignetting * rho * rho)
-                    * (1.0 + config.light_gradient * (u / f64::from(w) - 0.5));
-                light * (1.0 - f64::from(dark[y as usize * wu + x as usize]))
-            } else {
-                config.bezel_level
-            };
-            let g = (level + config.noise_sigma * gaussian(&mut rng))
-                .round()
-                .clamp(0.0, 255.0) as u8;
-            colour.put_pixel(x, y, Rgb([g, g, g]));
-
-            let ray = Vector3::new((u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0);
+            let ray = Vector3::new(
+                (x as f64 - intr.cx) / intr.fx,
+                (y as f64 - intr.cy) / intr.fy,
+                1.0,
+            );
             let denom = n.dot(&ray);
-            let mut z = if denom.abs() > 1e-9 {
+            let z = if denom.abs() > 1e-9 {
                 d_plane / denom
             } else {
                 0.0
             };
-            z += config.depth_noise_mm * gaussian(&mut rng);
-            let dropped = rng.random::<f64>() < config.depth_dropout
-                || config
-                    .depth_holes
-                    .iter()
-                    .any(|hole| (u - hole.u).hypot(v - hole.v) <= hole.radius_px);
-            let raw = if dropped || z <= 0.0 {
-                0
-            } else {
-                (z / config.depth_scale_mm).round().clamp(1.0, 65535.0) as u16
-            };
-            depth.put_pixel(x, y, Luma([raw]));
+            out[y * w + x] = z.max(0.0) as f32;
         }
     }
-    Frame {
-        colour,
-        depth,
-        depth_scale_mm: config.depth_scale_mm,
-        intrinsics: intr,
-        captured_at: SystemTime::UNIX_EPOCH,
-    }
+    out
 }
 
-/// Adds one landmark's darkness: its square (side `landmark_size_css`, centred
-/// on the landmark) projected into the image, blurred by the lens and integrated
-/// over each pixel. Without blur the square's footprint polygon is clipped
-/// against each pixel exactly; with blur the footprint is split into 16×16 equal
-/// parts, each a point spread whose integral over a pixel is a product of
-/// Gaussian CDF differences.
-fn render_landmark(
-    field: &mut [f32],
-    (w, h): (u32, u32),
-    hom: &Matrix3<f64>,
-    (x, y): (f64, f64),
-    config: &SimCameraConfig,
-    loss: f64,
-) {
-    let half = config.landmark_size_css / 2.0;
-    let quad = [
-        project(hom, x - half, y - half),
-        project(hom, x + half, y - half),
-        project(hom, x + half, y + half),
-        project(hom, x - half, y + half),
-    ];
-    if quad.iter().any(|p| !(p.0.is_finite() && p.1.is_finite())) {
-        return;
-    }
-    let sigma = config.blur_sigma_px;
-    let reach = if sigma > 0.0 {
-        (4.0 * sigma).ceil() + 1.0
-    } else {
-        1.0
-    };
-    let (min_u, max_u) = quad
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
-            (a.0.min(p.0), a.1.max(p.0))
-        });
-    let (min_v, max_v) = quad
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
-            (a.0.min(p.1), a.1.max(p.1))
-        });
-    let x0 = ((min_u - reach).round() as i64).max(0);
-    let x1 = ((max_u + reach).round() as i64).min(i64::from(w) - 1);
-    let y0 = ((min_v - reach).round() as i64).max(0);
-    let y1 = ((max_v + reach).round() as i64).min(i64::from(h) - 1);
-    if x0 > x1 || y0 > y1 {
-        return;
-    }
-    let wu = w as usize;
+/// Adds Gaussian noise of `sigma` to every value (Box–Muller, both deviates
+/// of each pair used: a frame needs about a million of them).
+fn add_gaussian(rng: &mut ChaCha8Rng, values: &mut [f32], sigma: f32) {
     if sigma <= 0.0 {
-        for py in y0..=y1 {
-            for px in x0..=x1 {
-                let a = clipped_area(&quad, px as f64, py as f64);
-                field[py as usize * wu + px as usize] += (a * loss) as f32;
-            }
-        }
         return;
     }
-    const PARTS: usize = 16;
-    let area = polygon_area(&quad);
-    let weight = area * loss / (PARTS * PARTS) as f64;
-    let cdf = |t: f64| 0.5 * (1.0 + erf(t / (sigma * std::f64::consts::SQRT_2)));
-    for i in 0..PARTS {
-        for j in 0..PARTS {
-            let s = (i as f64 + 0.5) / PARTS as f64 - 0.5;
-            let t = (j as f64 + 0.5) / PARTS as f64 - 0.5;
-            let (pu, pv) = project(
-                hom,
-                x + s * config.landmark_size_css,
-                y + t * config.landmark_size_css,
-            );
-            let gx: Vec<f64> = (x0..=x1)
-                .map(|px| cdf(px as f64 + 0.5 - pu) - cdf(px as f64 - 0.5 - pu))
-                .collect();
-            for py in y0..=y1 {
-                let gy = cdf(py as f64 + 0.5 - pv) - cdf(py as f64 - 0.5 - pv);
-                let row = py as usize * wu;
-                for (k, px) in (x0..=x1).enumerate() {
-                    field[row + px as usize] += (weight * gx[k] * gy) as f32;
-                }
-            }
+    for pair in values.chunks_mut(2) {
+        let u1 = rng.random::<f32>().max(f32::MIN_POSITIVE);
+        let u2 = rng.random::<f32>();
+        let r = sigma * (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (std::f32::consts::TAU * u2).sin_cos();
+        pair[0] += r * c;
+        if let Some(second) = pair.get_mut(1) {
+            *second += r * s;
         }
     }
-}
-
-fn polygon_area(poly: &[(f64, f64)]) -> f64 {
-    let mut area = 0.0;
-    for i in 0..poly.len() {
-        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
-        area += a.0 * b.1 - b.0 * a.1;
-    }
-    (area / 2.0).abs()
 }
 
 /// The error function (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7).
@@ -386,13 +967,6 @@ fn erf(x: f64) -> f64 {
     if x >= 0.0 { y } else { -y }
 }
 
-/// A standard normal deviate (Box–Muller).
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
 fn segment_distance(p: (f64, f64), a: [f64; 2], b: [f64; 2]) -> f64 {
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
     let len2 = dx * dx + dy * dy;
@@ -404,41 +978,11 @@ fn segment_distance(p: (f64, f64), a: [f64; 2], b: [f64; 2]) -> f64 {
     (p.0 - a[0] - t * dx).hypot(p.1 - a[1] - t * dy)
 }
 
-/// Area of the convex polygon `quad` inside the unit pixel centred at (x, y)
-/// (Sutherland–Hodgman against the pixel's four edges).
-fn clipped_area(quad: &[(f64, f64); 4], x: f64, y: f64) -> f64 {
-    let mut poly: Vec<(f64, f64)> = quad.to_vec();
-    // Each edge: keep points with s·(coordinate) ≤ limit.
-    let edges = [
-        (0usize, -1.0, -(x - 0.5)),
-        (0, 1.0, x + 0.5),
-        (1, -1.0, -(y - 0.5)),
-        (1, 1.0, y + 0.5),
-    ];
-    for (axis, sign, limit) in edges {
-        let coord = |p: &(f64, f64)| sign * if axis == 0 { p.0 } else { p.1 };
-        let mut next = Vec::with_capacity(poly.len() + 2);
-        for i in 0..poly.len() {
-            let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
-            let (ca, cb) = (coord(&a), coord(&b));
-            if ca <= limit {
-                next.push(a);
-            }
-            if (ca <= limit) != (cb <= limit) {
-                let t = (limit - ca) / (cb - ca);
-                next.push((a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1)));
-            }
-        }
-        poly = next;
-        if poly.is_empty() {
-            return 0.0;
-        }
-    }
-    polygon_area(&poly)
-}
-
 /// Separable Gaussian blur of a w×h field (edges clamped).
 fn blur(src: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
+    if w == 0 || h == 0 {
+        return src.to_vec();
+    }
     let r = (3.0 * sigma).ceil() as i64;
     let kernel: Vec<f32> = (-r..=r)
         .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
@@ -470,12 +1014,13 @@ fn blur_pass(src: &[f32], w: usize, h: usize, kernel: &[f32], r: i64, along_x: b
     out
 }
 
-/// The simulated camera as a frame source: each capture renders the cell with
-/// the next seed and stamps the current time.
+/// The simulated camera as a frame source: every landmark drawn, each capture
+/// with the next seed and stamped with the current time.
 #[derive(Debug, Clone)]
 pub struct SimCamera {
     cell: Cell,
     config: SimCameraConfig,
+    scene: Option<Scene>,
     captures: u64,
 }
 
@@ -485,6 +1030,7 @@ impl SimCamera {
         Self {
             cell,
             config,
+            scene: None,
             captures: 0,
         }
     }
@@ -501,7 +1047,10 @@ impl FrameSource for SimCamera {
     fn capture(&mut self) -> Result<Frame, CameraError> {
         let seed = self.config.seed.wrapping_add(self.captures);
         self.captures += 1;
-        let mut frame = render(&self.cell, &self.config, seed);
+        let scene = self
+            .scene
+            .get_or_insert_with(|| Scene::new(&self.cell, &self.config, &[]));
+        let mut frame = scene.frame(&scene.all_drawn(), seed);
         frame.captured_at = SystemTime::now();
         Ok(frame)
     }
@@ -519,45 +1068,6 @@ mod tests {
             let (u, v, _) = cell.image_of_page_point(l.x, l.y).unwrap();
             let (hu, hv) = project(&h, l.x, l.y);
             assert!((u - hu).abs() < 1e-9 && (v - hv).abs() < 1e-9);
-        }
-    }
-
-    #[test]
-    fn clipped_area_is_exact() {
-        let sq = [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)];
-        assert!((clipped_area(&sq, 0.0, 0.0) - 1.0).abs() < 1e-12);
-        assert!((clipped_area(&sq, 0.5, 0.0) - 0.5).abs() < 1e-12);
-        assert!(clipped_area(&sq, 2.0, 0.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn clipped_areas_of_a_small_square_have_its_centroid() {
-        for (cu, cv) in [(133.25, 111.81), (10.5, 7.0), (3.93, 4.41), (7.49, 2.51)] {
-            let s = 0.65 / 2.0;
-            let quad = [
-                (cu - s, cv - s),
-                (cu + s, cv - s),
-                (cu + s, cv + s),
-                (cu - s, cv + s),
-            ];
-            let (mut a, mut ax, mut ay) = (0.0, 0.0, 0.0);
-            for y in (cv as i64 - 2)..=(cv as i64 + 2) {
-                for x in (cu as i64 - 2)..=(cu as i64 + 2) {
-                    let area = clipped_area(&quad, x as f64, y as f64);
-                    a += area;
-                    ax += area * x as f64;
-                    ay += area * y as f64;
-                }
-            }
-            assert!((a - 0.65 * 0.65).abs() < 1e-9, "area {a}");
-            // The area-weighted pixel centres are not the square's centre (pixel
-            // sampling), but within a quarter pixel of it.
-            assert!(
-                (ax / a - cu).abs() < 0.25 && (ay / a - cv).abs() < 0.25,
-                "({}, {})",
-                ax / a,
-                ay / a
-            );
         }
     }
 
@@ -583,5 +1093,102 @@ mod tests {
             render(&cell, &config, 7).colour,
             render(&cell, &config, 8).colour
         );
+    }
+
+    /// With pixels that collect all the light (fill 1) a point's spread over a
+    /// row of pixels sums to one, wherever it falls; with gaps between the
+    /// sensitive areas it does on average over where it falls (a sharp point
+    /// in a gap is lost, one inside counts 1/fill: the sampling that makes
+    /// the moiré).
+    #[test]
+    fn the_point_spread_keeps_the_light() {
+        for sigma in [0.0, 0.1, 0.7] {
+            let full = Optics { sigma, fill: 1.0 };
+            for offset in [0.0, 0.31, -0.45] {
+                let sum: f64 = (-8..=8).map(|d| full.spread(f64::from(d) - offset)).sum();
+                assert!((sum - 1.0).abs() < 1e-6, "σ {sigma}: {sum}");
+            }
+            let gaps = Optics { sigma, fill: 0.9 };
+            let mean: f64 = (0..1000)
+                .map(|i| {
+                    let offset = (f64::from(i) + 0.5) / 1000.0 - 0.5;
+                    (-8..=8)
+                        .map(|d| gaps.spread(f64::from(d) - offset))
+                        .sum::<f64>()
+                })
+                .sum::<f64>()
+                / 1000.0;
+            assert!((mean - 1.0).abs() < 1e-3, "σ {sigma}: mean {mean}");
+        }
+    }
+
+    /// A landmark's dip holds exactly the light of the device pixels it turns
+    /// off: n² device px of the mean emission, less what a black pixel keeps.
+    #[test]
+    fn a_landmark_takes_away_the_light_of_its_device_pixels() {
+        let cell = Cell::paper();
+        let config = SimCameraConfig {
+            vignetting: 0.0,
+            light_gradient: 0.0,
+            // Pixels without gaps keep every part's light (see above).
+            pixel_fill: 1.0,
+            ..SimCameraConfig::noiseless()
+        };
+        let scene = Scene::new(&cell, &config, &[]);
+        let hom = page_to_image(&cell);
+        let l = cell.layout.landmarks[4];
+        let (u0, v0) = project(&hom, l.x, l.y);
+        let (u1, _) = project(&hom, l.x + 1.0, l.y);
+        let (_, v1) = project(&hom, l.x, l.y + 1.0);
+        // 1 CSS px² in image px² (the grid is nearly axis-aligned here).
+        let css_area = (u1 - u0).abs() * (v1 - v0).abs();
+        let s = &scene.dips[4];
+        for c in 0..3 {
+            let total: f64 = s.rgb.iter().skip(c).step_by(3).map(|&d| f64::from(d)).sum();
+            let expected = config.white_level * (1.0 - config.landmark_reflectance) * css_area;
+            assert!(
+                (total - expected).abs() < 0.03 * expected,
+                "channel {c}: {total} vs {expected}"
+            );
+        }
+    }
+
+    /// The sub-pixel stripes alias into moiré: visible in each channel and in
+    /// the luma of the detector this project had, and cancelled (all but the
+    /// black matrix's rows) when the three channels are weighted equally.
+    #[test]
+    fn the_panel_shows_as_colour_moire() {
+        let cell = Cell::paper();
+        let config = SimCameraConfig {
+            vignetting: 0.0,
+            light_gradient: 0.0,
+            ..SimCameraConfig::noiseless()
+        };
+        let scene = Scene::new(&cell, &config, &[]);
+        let blank = scene.picture(&[]);
+        // The spread of each combination over the image's centre (on the page).
+        let spread = |weights: [f64; 3]| {
+            let mut values = Vec::new();
+            for y in 140..340 {
+                for x in 160..480 {
+                    let i = 3 * (y * 640 + x);
+                    values.push(
+                        (0..3)
+                            .map(|c| weights[c] * f64::from(blank[i + c]))
+                            .sum::<f64>(),
+                    );
+                }
+            }
+            let n = values.len() as f64;
+            let mean = values.iter().sum::<f64>() / n;
+            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()
+        };
+        let red = spread([1.0, 0.0, 0.0]);
+        let luma = spread([77.0 / 256.0, 150.0 / 256.0, 29.0 / 256.0]);
+        let equal = spread([1.0 / 3.0; 3]);
+        println!("moiré RMS: red {red:.2}, luma {luma:.2}, equal weights {equal:.2} grey levels");
+        assert!(red > 3.0, "red {red}");
+        assert!((1.5..=4.0).contains(&luma), "luma {luma}");
+        assert!(equal < 0.6 * luma, "equal {equal} vs luma {luma}");
     }
 }

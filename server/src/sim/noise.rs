@@ -311,22 +311,25 @@ fn radial_remap(frame: &mut Frame, k1: f64, k2: f64) {
     for y in 0..h {
         for x in 0..w {
             let (su, sv) = undistort_point(&i, (f64::from(x), f64::from(y)), k1, k2);
-            // Colour: bilinear; outside the ideal image: the bezel's dark grey.
+            // Colour: bilinear per channel; outside the ideal image: the
+            // bezel's dark grey.
             let (x0, y0) = (su.floor(), sv.floor());
             let (fx, fy) = (su - x0, sv - y0);
-            let grey = |xx: f64, yy: f64| -> f64 {
+            let level = |xx: f64, yy: f64, c: usize| -> f64 {
                 if xx < 0.0 || yy < 0.0 || xx >= f64::from(w) || yy >= f64::from(h) {
                     20.0
                 } else {
-                    f64::from(src_c.get_pixel(xx as u32, yy as u32).0[0])
+                    f64::from(src_c.get_pixel(xx as u32, yy as u32).0[c])
                 }
             };
-            let g = grey(x0, y0) * (1.0 - fx) * (1.0 - fy)
-                + grey(x0 + 1.0, y0) * fx * (1.0 - fy)
-                + grey(x0, y0 + 1.0) * (1.0 - fx) * fy
-                + grey(x0 + 1.0, y0 + 1.0) * fx * fy;
-            let g = g.round().clamp(0.0, 255.0) as u8;
-            frame.colour.put_pixel(x, y, image::Rgb([g, g, g]));
+            let rgb = [0, 1, 2].map(|c| {
+                let g = level(x0, y0, c) * (1.0 - fx) * (1.0 - fy)
+                    + level(x0 + 1.0, y0, c) * fx * (1.0 - fy)
+                    + level(x0, y0 + 1.0, c) * (1.0 - fx) * fy
+                    + level(x0 + 1.0, y0 + 1.0, c) * fx * fy;
+                g.round().clamp(0.0, 255.0) as u8
+            });
+            frame.colour.put_pixel(x, y, image::Rgb(rgb));
             // Depth: nearest (averaging across a dropout would invent depths).
             let (nx, ny) = (su.round(), sv.round());
             let d = if nx < 0.0 || ny < 0.0 || nx >= f64::from(w) || ny >= f64::from(h) {

@@ -11,7 +11,8 @@
 //!   WebSocket); it re-arms when the tip lifts;
 //! - the camera ([`WorldCamera`]): renders what the hand camera sees from the
 //!   arm's *current* pose, so a capture away from the capture pose looks wrong,
-//!   as it would on a real cell;
+//!   as it would on a real cell, with the landmarks the simulated tablet's
+//!   screen draws during each frame's exposure, at the camera's frame rate;
 //! - the operator ([`crate::sim::operator::SimJogger`]), built on the above;
 //! - the cell as it is *now* ([`Truth`]): the configured cell until a test
 //!   changes it on purpose ([`SimWorld::change_pen`] after a tool change,
@@ -22,9 +23,8 @@
 //! ([`crate::sim::cell`], [`crate::sim::noise`]).
 
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
-use std::time::SystemTime;
+use std::time::{Duration, Instant, SystemTime};
 
-use nalgebra::{Matrix2, Vector2};
 use protocol::bcap::message::fid;
 use protocol::tablet::{Ack, Hello, Size};
 use rand::SeedableRng;
@@ -34,12 +34,12 @@ use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use super::camera::{SimCameraConfig, render};
+use super::camera::{Scene, SimCameraConfig};
 use super::cell::Cell;
 use super::controller::{SimConfig, SimRobot};
 use super::noise::{self, NoiseConfig, PositioningError, gaussian, settling_offset};
 use super::operator::SimJogger;
-use super::tablet::{SimTablet, SimTabletError};
+use super::tablet::{SimScreen, SimTablet, SimTabletError};
 use crate::camera::{CameraError, Frame, FrameSource};
 use crate::devices::{Devices, SharedCamera};
 use crate::geometry::DensoPose;
@@ -233,6 +233,7 @@ pub struct SimWorld {
     arm: Arc<PhysicalArm>,
     contacts_tx: Arc<watch::Sender<PenContact>>,
     contacts: watch::Receiver<PenContact>,
+    screen: SimScreen,
     shutdown: CancellationToken,
     tablet_stop: CancellationToken,
     tracker: TaskTracker,
@@ -283,6 +284,7 @@ impl SimWorld {
             arm,
             contacts_tx: Arc::new(contacts_tx),
             contacts,
+            screen: SimScreen::new(),
             tablet_stop: shutdown.child_token(),
             shutdown,
             tracker: TaskTracker::new(),
@@ -362,15 +364,25 @@ impl SimWorld {
         }
     }
 
-    /// The simulated camera: renders from the arm's current real pose.
+    /// The simulated camera: renders from the arm's current real pose what
+    /// the simulated tablet's screen shows.
     pub fn camera(&self) -> WorldCamera {
         WorldCamera {
             arm: self.arm.clone(),
             truth: self.truth.clone(),
+            screen: self.screen.clone(),
             render: self.config.render_config(),
             noise: self.config.noise.clone(),
             captures: 0,
+            scenes: 0,
+            scene: None,
+            next_frame: None,
         }
+    }
+
+    /// The simulated tablet's screen (what the camera sees it draw).
+    pub fn screen(&self) -> SimScreen {
+        self.screen.clone()
     }
 
     /// The simulated operator, jogging `robot` (the daemon's robot handle,
@@ -427,7 +439,8 @@ impl SimWorld {
     /// # Errors
     /// [`WorldError::Tablet`] when the daemon does not welcome it.
     pub async fn attach_tablet(&self, ws_url: &str) -> Result<(), WorldError> {
-        let tablet = SimTablet::connect(ws_url, self.tablet_hello()).await?;
+        let tablet =
+            SimTablet::connect_to_screen(ws_url, self.tablet_hello(), self.screen.clone()).await?;
         let watcher = PenWatcher {
             truth: self.truth.clone(),
             page: self.config.page_size_css,
@@ -565,56 +578,112 @@ impl PenWatcher {
     }
 }
 
-/// The simulated hand camera of a [`SimWorld`]: each capture renders the cell
-/// from the flange's real pose now, with the next seed of the camera stream,
-/// then applies the blob jitter and the lens's systematic errors.
+/// The simulated hand camera of a [`SimWorld`]: each capture waits for the
+/// camera's next frame (its frame rate), renders the cell from the flange's
+/// real pose with the landmarks the tablet's screen drew during the frame's
+/// exposure, with the next seed of the camera stream, and applies the lens's
+/// systematic errors. The scene is rendered once per pose: while the arm
+/// stands still only the page and the noise change, as on a real cell; the
+/// blob jitter is drawn with each new scene.
 #[derive(Debug)]
 pub struct WorldCamera {
     arm: Arc<PhysicalArm>,
     truth: Truth,
+    screen: SimScreen,
     render: SimCameraConfig,
     noise: NoiseConfig,
     captures: u64,
+    scenes: u64,
+    scene: Option<CachedScene>,
+    next_frame: Option<Instant>,
+}
+
+/// A scene and what it was rendered from.
+#[derive(Debug)]
+struct CachedScene {
+    hand: DensoPose,
+    cell: Cell,
+    ids: Vec<u32>,
+    scene: Scene,
 }
 
 impl WorldCamera {
-    /// Renders one frame with the hand at `hand` and capture number `n`.
-    pub fn render_at(&self, hand: &DensoPose, n: u64) -> Frame {
-        let mut cell = self.truth.get();
-        cell.capture_pose = *hand;
+    /// Renders one frame with the hand at `hand` and capture number `n`, the
+    /// landmarks drawn for `drawn` of the exposure (layout order; `None`: all
+    /// of them), stamped now.
+    pub fn render_at(&mut self, hand: &DensoPose, n: u64, drawn: Option<&[f32]>) -> Frame {
         let seed = self.render.seed.wrapping_add(n);
-        if self.noise.blob_jitter_px > 0.0 {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xB10B);
-            let view = cell.clone();
-            for l in &mut cell.layout.landmarks {
-                let du = self.noise.blob_jitter_px * gaussian(&mut rng);
-                let dv = self.noise.blob_jitter_px * gaussian(&mut rng);
-                if let Some((dx, dy)) = page_shift_for_image_shift(&view, (l.x, l.y), (du, dv)) {
-                    l.x += dx;
-                    l.y += dy;
-                }
+        let cached = self.scene_at(hand);
+        let all;
+        let drawn = match drawn {
+            Some(d) => d,
+            None => {
+                all = cached.scene.all_drawn();
+                &all
             }
-        }
-        let mut frame = render(&cell, &self.render, seed);
+        };
+        let mut frame = cached.scene.frame(drawn, seed);
         noise::distort_frame(&mut frame, &self.noise);
         frame.captured_at = SystemTime::now();
         frame
     }
-}
 
-/// The page shift (CSS px) that moves a landmark's image by (du, dv) px, from
-/// the local Jacobian of page → image at the camera's pose.
-fn page_shift_for_image_shift(
-    cell: &Cell,
-    (x, y): (f64, f64),
-    (du, dv): (f64, f64),
-) -> Option<(f64, f64)> {
-    let (u0, v0, _) = cell.image_of_page_point(x, y)?;
-    let (ux, vx, _) = cell.image_of_page_point(x + 1.0, y)?;
-    let (uy, vy, _) = cell.image_of_page_point(x, y + 1.0)?;
-    let j = Matrix2::new(ux - u0, uy - u0, vx - v0, vy - v0);
-    let d = j.try_inverse()? * Vector2::new(du, dv);
-    Some((d.x, d.y))
+    /// The scene at `hand` with the cell as it is now, rendered if the arm or
+    /// the cell changed since the last one.
+    fn scene_at(&mut self, hand: &DensoPose) -> &CachedScene {
+        let cell = self.truth.get();
+        let fresh = self
+            .scene
+            .as_ref()
+            .is_none_or(|c| c.hand != *hand || c.cell != cell);
+        if fresh {
+            let mut view = cell.clone();
+            view.capture_pose = *hand;
+            let mut rng = ChaCha8Rng::seed_from_u64(self.render.seed ^ 0xB10B ^ self.scenes);
+            self.scenes += 1;
+            let jitter: Vec<(f64, f64)> = view
+                .layout
+                .landmarks
+                .iter()
+                .map(|_| {
+                    let du = self.noise.blob_jitter_px * gaussian(&mut rng);
+                    let dv = self.noise.blob_jitter_px * gaussian(&mut rng);
+                    (du, dv)
+                })
+                .collect();
+            let scene = Scene::new(&view, &self.render, &jitter);
+            self.scene = Some(CachedScene {
+                hand: *hand,
+                ids: view.layout.landmarks.iter().map(|l| l.id).collect(),
+                cell,
+                scene,
+            });
+        }
+        self.scene.as_ref().expect("a scene was just rendered")
+    }
+
+    /// Waits for the end of the camera's next frame; returns its exposure
+    /// (start, end). Frames come at the frame rate whether or not anyone
+    /// asks: a request between two frames gets the next one.
+    fn next_exposure(&mut self) -> (Instant, Instant) {
+        let now = Instant::now();
+        let exposure = Duration::from_secs_f64(self.render.exposure_ms.max(0.0) / 1000.0);
+        if !(self.render.frame_rate_hz.is_finite() && self.render.frame_rate_hz > 0.0) {
+            return (now.checked_sub(exposure).unwrap_or(now), now);
+        }
+        let period = Duration::from_secs_f64(1.0 / self.render.frame_rate_hz);
+        let mut due = self.next_frame.unwrap_or(now);
+        if due < now {
+            let behind = now.duration_since(due).as_secs_f64();
+            let frames = (behind / period.as_secs_f64()).ceil() as u32;
+            due += period * frames;
+        }
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        self.next_frame = Some(due + period);
+        (due.checked_sub(exposure).unwrap_or(due), due)
+    }
 }
 
 impl FrameSource for WorldCamera {
@@ -627,10 +696,18 @@ impl FrameSource for WorldCamera {
     }
 
     fn capture(&mut self) -> Result<Frame, CameraError> {
+        let (start, end) = self.next_exposure();
         let hand = self.arm.pose();
         let n = self.captures;
         self.captures += 1;
-        Ok(self.render_at(&hand, n))
+        let ids = self.scene_at(&hand).ids.clone();
+        let drawn = self.screen.drawn_during(&ids, start, end);
+        let mut frame = self.render_at(&hand, n, Some(&drawn));
+        // Stamped with the end of its exposure, as a camera stamps its frames.
+        frame.captured_at = SystemTime::now()
+            .checked_sub(Instant::now().saturating_duration_since(end))
+            .unwrap_or(frame.captured_at);
+        Ok(frame)
     }
 }
 
@@ -662,15 +739,5 @@ mod tests {
         assert_eq!(d.step((-5.0, 100.0, 1.0), PAGE), None);
         assert_eq!(d.step((-5.0, 100.0, -1.0), PAGE), None);
         assert_eq!(d.step((1400.0, 100.0, -1.0), PAGE), None);
-    }
-
-    #[test]
-    fn blob_jitter_moves_the_image_by_the_asked_amount() {
-        let cell = Cell::paper();
-        let (x, y) = (720.0, 350.0);
-        let (dx, dy) = page_shift_for_image_shift(&cell, (x, y), (0.5, -0.25)).unwrap();
-        let (u0, v0, _) = cell.image_of_page_point(x, y).unwrap();
-        let (u1, v1, _) = cell.image_of_page_point(x + dx, y + dy).unwrap();
-        assert!((u1 - u0 - 0.5).abs() < 1e-3 && (v1 - v0 + 0.25).abs() < 1e-3);
     }
 }

@@ -2,20 +2,24 @@
 //! the layout and phase they show and the landmark being recorded, turns each pen
 //! contact into a [`Touch`] (Δ in CSS px and mm, computed here, never by the
 //! page) and fans touches out to whoever listens (the console, the record step,
-//! the check).
+//! the check). While the camera captures, it switches the page's [`Pattern`]
+//! and waits until every tablet has painted it ([`TabletHub::show_pattern`]).
 //!
 //! No sockets here: the WebSocket session in [`crate::http`] feeds the hub; tests
 //! and the simulated cell can drive it directly. The lock is a std `Mutex` held
 //! only for short sections with no `.await` in them.
 
+pub mod capture;
 mod delta;
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use protocol::layout::{Layout, Screen};
 use protocol::tablet::{
-    Ack, Contact, ContactPoint, Delta, Hello, InputFilter, LandmarkSize, Phase, PointerType, Show,
+    Ack, Contact, ContactPoint, Delta, Draw, Hello, InputFilter, LandmarkSize, Pattern, Phase,
+    PointerType, Show, Shown,
 };
 use serde::Serialize;
 use tokio::sync::{broadcast, watch};
@@ -52,6 +56,8 @@ pub struct TabletInfo {
     pub hello: Hello,
     /// Contacts received on this connection.
     pub contacts: u64,
+    /// The latest pattern the page said it painted (its `seq`), if any.
+    pub shown: Option<u64>,
 }
 
 /// A snapshot for the console: who is connected and what they show.
@@ -80,6 +86,35 @@ pub enum HubError {
     /// The tablet sent a pointer type the hub does not accept now.
     #[error("{0:?} input is ignored (only {1:?} is accepted)")]
     InputIgnored(PointerType, InputFilter),
+    /// The page says it painted a pattern the daemon never sent.
+    #[error("the page reports pattern {shown} as painted, but the latest sent is {latest}")]
+    UnknownPattern {
+        /// What the page reported.
+        shown: u64,
+        /// The latest pattern sent.
+        latest: u64,
+    },
+    /// No tablet is connected to show the pattern.
+    #[error("no tablet is connected: open the tablet page")]
+    NoTablet,
+    /// Some tablets did not paint the pattern in time.
+    #[error(
+        "tablet {} did not show the capture page within {} ms (is the page in the foreground, the screen on?)",
+        ids_text(.tablets), .waited.as_millis()
+    )]
+    NotShown {
+        /// The pattern's seq.
+        seq: u64,
+        /// The tablets that had not painted it.
+        tablets: Vec<TabletId>,
+        /// How long the hub waited.
+        waited: Duration,
+    },
+}
+
+fn ids_text(ids: &[TabletId]) -> String {
+    let ids: Vec<String> = ids.iter().map(u64::to_string).collect();
+    ids.join(", ")
 }
 
 #[derive(Debug)]
@@ -95,6 +130,9 @@ struct Inner {
     show: watch::Sender<Show>,
     touches: broadcast::Sender<Touch>,
     connected: watch::Sender<usize>,
+    /// Counts `shown` reports (and connects and disconnects), so that a waiter
+    /// re-checks the tablets on every change.
+    shown: watch::Sender<u64>,
 }
 
 /// The tablet hub: cheap to clone, every clone is the same hub.
@@ -123,6 +161,7 @@ impl TabletHub {
             active_landmark: None,
             landmark_size,
             input,
+            pattern: Pattern::default(),
         };
         Ok(Self {
             inner: Arc::new(Inner {
@@ -134,6 +173,7 @@ impl TabletHub {
                 show: watch::Sender::new(show),
                 touches: broadcast::Sender::new(TOUCH_BACKLOG),
                 connected: watch::Sender::new(0),
+                shown: watch::Sender::new(0),
             }),
         })
     }
@@ -208,6 +248,96 @@ impl TabletHub {
         });
     }
 
+    /// Shows `draw` on every tablet as a new pattern and waits, at most
+    /// `limit`, until each connected tablet has painted it; returns the
+    /// pattern's seq. The camera's frames from then on show it (give the
+    /// camera its own latency on top).
+    ///
+    /// # Errors
+    /// [`HubError::NoTablet`] when none is connected, [`HubError::NotShown`]
+    /// naming the tablets that had not painted it in time.
+    pub async fn show_pattern(&self, draw: Draw, limit: Duration) -> Result<u64, HubError> {
+        let mut changes = self.inner.shown.subscribe();
+        let seq = self.set_pattern(draw);
+        let deadline = tokio::time::Instant::now() + limit;
+        loop {
+            changes.mark_unchanged();
+            let waiting = self.not_shown(seq);
+            match waiting {
+                None => return Err(HubError::NoTablet),
+                Some(w) if w.is_empty() => return Ok(seq),
+                Some(tablets) => {
+                    if tokio::time::timeout_at(deadline, changes.changed())
+                        .await
+                        .is_err()
+                    {
+                        return Err(HubError::NotShown {
+                            seq,
+                            tablets,
+                            waited: limit,
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// Shows `draw` on every tablet as a new pattern, without waiting; returns
+    /// its seq.
+    pub fn set_pattern(&self, draw: Draw) -> u64 {
+        let mut seq = 0;
+        self.inner.show.send_modify(|s| {
+            s.pattern = Pattern {
+                seq: s.pattern.seq + 1,
+                draw,
+            };
+            seq = s.pattern.seq;
+        });
+        seq
+    }
+
+    /// The connected tablets that have not painted pattern `seq` yet (`None`:
+    /// no tablet is connected).
+    fn not_shown(&self, seq: u64) -> Option<Vec<TabletId>> {
+        let tablets = self.lock();
+        if tablets.connected.is_empty() {
+            return None;
+        }
+        Some(
+            tablets
+                .connected
+                .values()
+                .filter(|t| t.shown.is_none_or(|s| s < seq))
+                .map(|t| t.id)
+                .collect(),
+        )
+    }
+
+    /// A tablet painted a pattern.
+    ///
+    /// # Errors
+    /// [`HubError::UnknownTablet`] when `id` is not connected,
+    /// [`HubError::UnknownPattern`] for a pattern never sent.
+    pub fn shown(&self, id: TabletId, shown: &Shown) -> Result<(), HubError> {
+        let latest = self.inner.show.borrow().pattern.seq;
+        if shown.seq > latest {
+            return Err(HubError::UnknownPattern {
+                shown: shown.seq,
+                latest,
+            });
+        }
+        {
+            let mut tablets = self.lock();
+            let info = tablets
+                .connected
+                .get_mut(&id)
+                .ok_or(HubError::UnknownTablet(id))?;
+            info.shown = Some(info.shown.map_or(shown.seq, |s| s.max(shown.seq)));
+        }
+        self.inner.shown.send_modify(|n| *n += 1);
+        Ok(())
+    }
+
     /// Every touch from now on. A subscriber more than a few dozen touches
     /// behind gets `RecvError::Lagged`.
     pub fn subscribe(&self) -> broadcast::Receiver<Touch> {
@@ -241,9 +371,12 @@ impl TabletHub {
                 id,
                 hello,
                 contacts: 0,
+                shown: None,
             },
         );
         self.inner.connected.send_replace(tablets.connected.len());
+        drop(tablets);
+        self.inner.shown.send_modify(|n| *n += 1);
         id
     }
 
@@ -266,6 +399,9 @@ impl TabletHub {
         let mut tablets = self.lock();
         tablets.connected.remove(&id);
         self.inner.connected.send_replace(tablets.connected.len());
+        drop(tablets);
+        // A waiter may have been waiting for this one only.
+        self.inner.shown.send_modify(|n| *n += 1);
     }
 
     /// Measures a contact against the active landmark, publishes the [`Touch`]
@@ -438,6 +574,108 @@ mod tests {
         .unwrap();
         assert_eq!(hub.show().active_landmark, None);
         assert_eq!(hub.show().phase, Phase::Touch);
+    }
+
+    #[tokio::test]
+    async fn a_pattern_is_shown_once_every_tablet_has_painted_it() {
+        let hub = hub();
+        let limit = Duration::from_secs(5);
+        assert_eq!(
+            hub.show_pattern(Draw::Blank, limit).await,
+            Err(HubError::NoTablet)
+        );
+        let a = hub.connect(hello());
+        let b = hub.connect(hello());
+        let waiter = {
+            let hub = hub.clone();
+            tokio::spawn(async move { hub.show_pattern(Draw::Only(vec![1, 2]), limit).await })
+        };
+        let mut show = hub.watch_show();
+        let seq = show
+            .wait_for(|s| s.pattern.draw == Draw::Only(vec![1, 2]))
+            .await
+            .unwrap()
+            .pattern
+            .seq;
+        let painted = |seq| Shown {
+            seq,
+            painted_at_ms: 0.0,
+        };
+        hub.shown(a, &painted(seq)).unwrap();
+        assert!(!waiter.is_finished());
+        // A page cannot have painted what was never sent.
+        assert_eq!(
+            hub.shown(b, &painted(seq + 1)),
+            Err(HubError::UnknownPattern {
+                shown: seq + 1,
+                latest: seq
+            })
+        );
+        hub.shown(b, &painted(seq)).unwrap();
+        assert_eq!(waiter.await.unwrap(), Ok(seq));
+        assert_eq!(hub.status().tablets[0].shown, Some(seq));
+    }
+
+    #[tokio::test]
+    async fn a_tablet_that_does_not_paint_is_named() {
+        let hub = hub();
+        let a = hub.connect(hello());
+        let b = hub.connect(hello());
+        let limit = Duration::from_millis(100);
+        let waiter = {
+            let hub = hub.clone();
+            tokio::spawn(async move { hub.show_pattern(Draw::Blank, limit).await })
+        };
+        let seq = hub
+            .watch_show()
+            .wait_for(|s| s.pattern.draw == Draw::Blank)
+            .await
+            .unwrap()
+            .pattern
+            .seq;
+        hub.shown(
+            a,
+            &Shown {
+                seq,
+                painted_at_ms: 0.0,
+            },
+        )
+        .unwrap();
+        let err = waiter.await.unwrap().unwrap_err();
+        assert_eq!(
+            err,
+            HubError::NotShown {
+                seq,
+                tablets: vec![b],
+                waited: limit
+            }
+        );
+        assert!(
+            err.to_string().starts_with("tablet 2 did not show"),
+            "{err}"
+        );
+        // The one that never paints leaves: the next pattern needs only `a`.
+        hub.disconnect(b);
+        let waiter = {
+            let hub = hub.clone();
+            tokio::spawn(async move { hub.show_pattern(Draw::All, limit).await })
+        };
+        let seq = hub
+            .watch_show()
+            .wait_for(|s| s.pattern.draw == Draw::All)
+            .await
+            .unwrap()
+            .pattern
+            .seq;
+        hub.shown(
+            a,
+            &Shown {
+                seq,
+                painted_at_ms: 0.0,
+            },
+        )
+        .unwrap();
+        assert_eq!(waiter.await.unwrap(), Ok(seq));
     }
 
     #[test]

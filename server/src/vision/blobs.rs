@@ -1,18 +1,23 @@
-//! Dark blobs on a bright screen: local background, threshold from the measured
-//! noise, connected components (imageproc), rejection by area and shape,
-//! intensity-weighted sub-pixel centroids, and depth around a centre.
+//! Dark spots in one image: the detection image (a matched filter at the
+//! camera's blur, less a wider one, so smooth light and glare cancel), a
+//! threshold from its measured noise, tile by tile, connected components
+//! (imageproc), rejection by area and shape, and the sub-pixel centre of each
+//! from a fitted spot model ([`super::spot`]); depth around a centre.
 //!
-//! Darkness is relative, d = (background − grey) / background, with the
-//! background the bilinear interpolation of tile medians: a landmark covers a
-//! tiny part of a tile, so the median ignores it, while vignetting and uneven
-//! light (smooth over a tile) divide out. Pure: images in, blobs out.
+//! The same machinery serves a single colour frame (its equal-weight grey,
+//! darkness against the tile-median background) and a coded capture's
+//! difference image (blank − landmarks, in which the screen's structure, the
+//! moiré, the light and anything static have cancelled). Pure: images in,
+//! blobs out.
 
 use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use serde::{Deserialize, Serialize};
 
+use super::plane::{NoiseMap, Plane};
+use super::spot::{self, FitLimits};
 use super::{DetectorConfig, VisionError};
-use crate::camera::Frame;
+use crate::camera::DepthImage;
 
 /// Why a dark component is not taken as a landmark.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -41,6 +46,15 @@ pub enum Rejection {
     },
     /// Touches the image border, so its centre would be biased.
     AtBorder,
+    /// No spot of a landmark's size fits it (a smudge, a texture).
+    NotASpot,
+    /// Fainter than a landmark can be.
+    Faint {
+        /// Its peak darkness relative to the screen.
+        contrast: f64,
+        /// The minimum.
+        min: f64,
+    },
 }
 
 impl std::fmt::Display for Rejection {
@@ -57,6 +71,13 @@ impl std::fmt::Display for Rejection {
                 "elongated ({ratio:.1}:1, at most {max:.1}:1; two blobs merged?)"
             ),
             Rejection::AtBorder => write!(f, "touches the image border"),
+            Rejection::NotASpot => write!(f, "no landmark-sized spot fits it"),
+            Rejection::Faint { contrast, min } => write!(
+                f,
+                "too faint ({:.1} % of the screen, need {:.1} %)",
+                100.0 * contrast,
+                100.0 * min
+            ),
         }
     }
 }
@@ -64,72 +85,94 @@ impl std::fmt::Display for Rejection {
 /// One dark connected component.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Blob {
-    /// Sub-pixel centre, px (intensity-weighted; the plain mean when rejected).
+    /// Sub-pixel centre, px (the fitted spot's; the plain mean when rejected).
     pub u: f64,
     /// Sub-pixel centre, px.
     pub v: f64,
     /// Pixels above the threshold.
     pub area_px: u32,
-    /// Peak darkness relative to the local background, 0..1.
+    /// Peak darkness relative to the screen's level there, 0..1.
     pub contrast: f64,
     /// Bounding box, inclusive: [x0, y0, x1, y1], px.
     pub bbox: [u32; 4],
     /// Ratio of the long to the short axis of its pixels (1 for a round dot).
     pub elongation: f64,
+    /// The fitted spot's Gaussian sigma, px (0 when rejected before the fit).
+    pub width_px: f64,
+    /// The fitted spot's volume, grey levels × px² (0 when not fitted).
+    pub volume: f64,
     /// Why it was rejected, if it was.
     pub rejected: Option<Rejection>,
 }
 
-/// The blobs of a frame and the figures the threshold came from.
+/// The blobs of an image and the figures the threshold came from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Found {
     /// Every component, accepted or rejected.
     pub blobs: Vec<Blob>,
-    /// Robust noise of the darkness image (relative units).
+    /// Typical noise of the detection image, grey levels.
     pub noise_sigma: f64,
-    /// The darkness threshold used (relative units).
-    pub threshold: f64,
     /// Median background grey level, 0–255.
     pub screen_level: f64,
 }
 
 /// Components with fewer pixels than this are too small for a meaningful shape.
 const MIN_AREA_FOR_SHAPE: u32 = 6;
+/// The detection image's wide filter, in multiples of the matched one.
+const BACKGROUND_SCALE: f64 = 4.0;
+/// No tile's noise counts below this fraction of the typical tile's.
+const NOISE_FLOOR: f64 = 0.5;
 
-/// Finds the dark blobs of a colour image.
+/// Finds the dark spots of a single colour frame.
 ///
 /// # Errors
 /// [`VisionError::NoScreen`] when the background is too dark to be a lit
 /// screen, [`VisionError::TooManyBlobs`] when the image is full of components.
 pub fn find(colour: &RgbImage, config: &DetectorConfig) -> Result<Found, VisionError> {
-    let (w, h) = colour.dimensions();
-    let grey: Vec<u8> = colour
-        .as_raw()
-        .chunks_exact(3)
-        .map(|p| ((77 * u32::from(p[0]) + 150 * u32::from(p[1]) + 29 * u32::from(p[2])) >> 8) as u8)
-        .collect();
-    let tile = config.tile_px.max(4);
-    let (dark, screen_level) = darkness(&grey, w, h, tile);
+    let grey = Plane::grey(colour);
+    let tile = (config.tile_px.max(4)) as usize;
+    let (background, screen_level) = background(&grey, tile);
     if screen_level < config.min_screen_level {
         return Err(VisionError::NoScreen {
             level: screen_level,
             needed: config.min_screen_level,
         });
     }
-    let noise_sigma = robust_sigma(&dark);
-    let threshold = (config.threshold_sigmas * noise_sigma).max(config.min_contrast) as f32;
+    let darkness = background.minus(&grey);
+    find_in(&darkness, &background, screen_level, config, true)
+}
 
-    let mut mask = GrayImage::new(w, h);
+/// Finds the dark spots of a darkness image (the spot positive, grey levels):
+/// a single frame's (`slope`: the background may slope under a spot) or a
+/// difference image's. `level` is the screen's grey level at each pixel (for
+/// the contrast); `screen_level` the typical one.
+///
+/// # Errors
+/// [`VisionError::TooManyBlobs`] when the image is full of components.
+pub fn find_in(
+    darkness: &Plane,
+    level: &Plane,
+    screen_level: f64,
+    config: &DetectorConfig,
+    slope: bool,
+) -> Result<Found, VisionError> {
+    let (w, h) = (darkness.width, darkness.height);
+    let response = detection_image(darkness, config.spot_sigma_px);
+    let noise = NoiseMap::measure(&response, NOISE_FLOOR);
+    let k = config.threshold_sigmas as f32;
+    let mut mask = GrayImage::new(w as u32, h as u32);
     let mut any = false;
-    for (m, &d) in mask.iter_mut().zip(&dark) {
-        if d > threshold {
-            *m = 255;
-            any = true;
+    for y in 0..h {
+        for x in 0..w {
+            if response.at(x, y) > k * noise.at(x, y) {
+                mask.put_pixel(x as u32, y as u32, Luma([255]));
+                any = true;
+            }
         }
     }
     let mut blobs = Vec::new();
     if any {
-        let stats = label(&mask, &dark);
+        let stats = label(&mask, &response.data);
         // A landmark page has a few dozen dots; a frame of noise has thousands of
         // components and is refused before the per-blob work.
         if stats.len() > config.max_blobs.saturating_mul(20).max(5000) {
@@ -138,17 +181,107 @@ pub fn find(colour: &RgbImage, config: &DetectorConfig) -> Result<Found, VisionE
                 limit: config.max_blobs,
             });
         }
-        let floor = (config.centroid_floor_sigmas * noise_sigma) as f32;
+        let limits = fit_limits(config, slope);
         for s in &stats {
-            blobs.push(s.blob(&dark, (w, h), floor, config));
+            blobs.push(s.blob(darkness, level, &limits, config));
         }
     }
     Ok(Found {
         blobs,
-        noise_sigma,
-        threshold: f64::from(threshold),
+        noise_sigma: noise.typical,
         screen_level,
     })
+}
+
+/// How a landmark's spot may be fitted.
+pub(super) fn fit_limits(config: &DetectorConfig, slope: bool) -> FitLimits {
+    FitLimits {
+        radius: (2.5 * config.spot_sigma_px).ceil().clamp(3.0, 7.0) as usize,
+        slope,
+        width: (0.3, 2.5 * config.spot_sigma_px.max(1.0)),
+    }
+}
+
+/// The matched filter for a spot of width `sigma` less a four times wider one:
+/// a landmark's response stays, the smooth light, vignetting and glare go.
+pub(super) fn detection_image(darkness: &Plane, sigma: f64) -> Plane {
+    let narrow = darkness.smoothed(sigma);
+    let wide = darkness.smoothed(BACKGROUND_SCALE * sigma);
+    narrow.minus(&wide)
+}
+
+/// The screen's local level (bilinear between tile medians: a landmark covers
+/// a tiny part of a tile, so the median ignores it) and the median of the tile
+/// medians.
+fn background(grey: &Plane, tile: usize) -> (Plane, f64) {
+    let (w, h) = (grey.width, grey.height);
+    let nx = w.div_ceil(tile);
+    let ny = h.div_ceil(tile);
+    let mut medians = vec![0f32; nx * ny];
+    let mut hist = [0u32; 256];
+    for ty in 0..ny {
+        for tx in 0..nx {
+            hist.fill(0);
+            let (x0, y0) = (tx * tile, ty * tile);
+            let (x1, y1) = ((x0 + tile).min(w), (y0 + tile).min(h));
+            for y in y0..y1 {
+                for &g in &grey.data[y * w + x0..y * w + x1] {
+                    hist[(g.round().clamp(0.0, 255.0)) as usize] += 1;
+                }
+            }
+            let n = ((x1 - x0) * (y1 - y0)) as u32;
+            medians[ty * nx + tx] = median_of_histogram(&hist, n);
+        }
+    }
+    let mut sorted = medians.clone();
+    sorted.sort_by(f32::total_cmp);
+    let level = f64::from(sorted[sorted.len() / 2]);
+
+    // Interpolation weights along each axis: tile centres at (i + ½)·tile.
+    // Beyond the outermost centres the last pair is extrapolated linearly, so
+    // that vignetting, steepest in the corners, is followed to the edge.
+    let axis = |n: usize, tiles: usize| -> Vec<(usize, usize, f32)> {
+        (0..n)
+            .map(|p| {
+                if tiles < 2 {
+                    return (0, 0, 0.0);
+                }
+                let f = (p as f32 + 0.5) / tile as f32 - 0.5;
+                let i0 = (f.floor().max(0.0) as usize).min(tiles - 2);
+                (i0, i0 + 1, f - i0 as f32)
+            })
+            .collect()
+    };
+    let xs = axis(w, nx);
+    let ys = axis(h, ny);
+    let mut out = Vec::with_capacity(w * h);
+    for &(j0, j1, ty) in &ys {
+        for &(i0, i1, tx) in &xs {
+            let top = medians[j0 * nx + i0] * (1.0 - tx) + medians[j0 * nx + i1] * tx;
+            let bottom = medians[j1 * nx + i0] * (1.0 - tx) + medians[j1 * nx + i1] * tx;
+            out.push((top * (1.0 - ty) + bottom * ty).max(1.0));
+        }
+    }
+    (
+        Plane {
+            width: w,
+            height: h,
+            data: out,
+        },
+        level,
+    )
+}
+
+fn median_of_histogram(hist: &[u32; 256], n: u32) -> f32 {
+    let half = n.div_ceil(2);
+    let mut seen = 0;
+    for (value, &count) in hist.iter().enumerate() {
+        seen += count;
+        if seen >= half {
+            return value as f32;
+        }
+    }
+    255.0
 }
 
 /// Side of the blocks that group dark pixels before labelling.
@@ -160,7 +293,7 @@ const BLOCK: u32 = 16;
 /// first (imageproc again, on the block grid; blocks that do not touch hold no
 /// touching pixels) and each group's box is labelled on its own, with pixels of
 /// other groups masked out.
-fn label(mask: &GrayImage, dark: &[f32]) -> Vec<Stats> {
+fn label(mask: &GrayImage, response: &[f32]) -> Vec<Stats> {
     let (w, h) = mask.dimensions();
     let mut occupied = GrayImage::new(w.div_ceil(BLOCK), h.div_ceil(BLOCK));
     for (i, _) in mask.as_raw().iter().enumerate().filter(|(_, m)| **m != 0) {
@@ -203,96 +336,10 @@ fn label(mask: &GrayImage, dark: &[f32]) -> Vec<Stats> {
                 stats.resize(base + l, Stats::default());
             }
             let (x, y) = (x0 + cx, y0 + cy);
-            stats[base + l - 1].add(x, y, dark[(y * w + x) as usize]);
+            stats[base + l - 1].add(x, y, response[(y * w + x) as usize]);
         }
     }
     stats
-}
-
-/// Relative darkness (background − grey) / background per pixel, the
-/// background bilinear between tile medians; and the median of the tile
-/// medians (the screen's level).
-fn darkness(grey: &[u8], w: u32, h: u32, tile: u32) -> (Vec<f32>, f64) {
-    let nx = w.div_ceil(tile) as usize;
-    let ny = h.div_ceil(tile) as usize;
-    let mut medians = vec![0f32; nx * ny];
-    let mut hist = [0u32; 256];
-    for ty in 0..ny {
-        for tx in 0..nx {
-            hist.fill(0);
-            let (x0, y0) = (tx as u32 * tile, ty as u32 * tile);
-            let (x1, y1) = ((x0 + tile).min(w), (y0 + tile).min(h));
-            for y in y0..y1 {
-                let row = &grey[(y * w + x0) as usize..(y * w + x1) as usize];
-                for &g in row {
-                    hist[g as usize] += 1;
-                }
-            }
-            let n = (x1 - x0) * (y1 - y0);
-            medians[ty * nx + tx] = median_of_histogram(&hist, n);
-        }
-    }
-    let mut sorted = medians.clone();
-    sorted.sort_by(f32::total_cmp);
-    let level = f64::from(sorted[sorted.len() / 2]);
-
-    // Interpolation weights along each axis: tile centres at (i + ½)·tile.
-    // Beyond the outermost centres the last pair is extrapolated linearly, so
-    // that vignetting, steepest in the corners, is followed to the edge.
-    let axis = |n: u32, tiles: usize| -> Vec<(usize, usize, f32)> {
-        (0..n)
-            .map(|p| {
-                if tiles < 2 {
-                    return (0, 0, 0.0);
-                }
-                let f = (p as f32 + 0.5) / tile as f32 - 0.5;
-                let i0 = (f.floor().max(0.0) as usize).min(tiles - 2);
-                (i0, i0 + 1, f - i0 as f32)
-            })
-            .collect()
-    };
-    let xs = axis(w, nx);
-    let ys = axis(h, ny);
-    let mut out = Vec::with_capacity((w * h) as usize);
-    let mut g = grey.iter();
-    for &(j0, j1, ty) in &ys {
-        for &(i0, i1, tx) in &xs {
-            let top = medians[j0 * nx + i0] * (1.0 - tx) + medians[j0 * nx + i1] * tx;
-            let bottom = medians[j1 * nx + i0] * (1.0 - tx) + medians[j1 * nx + i1] * tx;
-            let b = (top * (1.0 - ty) + bottom * ty).max(1.0);
-            let v = f32::from(*g.next().expect("one grey value per pixel"));
-            out.push((b - v) / b);
-        }
-    }
-    (out, level)
-}
-
-fn median_of_histogram(hist: &[u32; 256], n: u32) -> f32 {
-    let half = n.div_ceil(2);
-    let mut seen = 0;
-    for (value, &count) in hist.iter().enumerate() {
-        seen += count;
-        if seen >= half {
-            return value as f32;
-        }
-    }
-    255.0
-}
-
-/// 1.4826 × the median absolute deviation of a sample of `values` (every 31st:
-/// ~10 000 pixels of a 640×480 frame, plenty for a robust spread).
-fn robust_sigma(values: &[f32]) -> f64 {
-    let mut sample: Vec<f32> = values.iter().step_by(31).copied().collect();
-    if sample.is_empty() {
-        return 0.0;
-    }
-    let mid = sample.len() / 2;
-    let median = *sample.select_nth_unstable_by(mid, f32::total_cmp).1;
-    for s in &mut sample {
-        *s = (*s - median).abs();
-    }
-    let mad = *sample.select_nth_unstable_by(mid, f32::total_cmp).1;
-    1.4826 * f64::from(mad)
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -308,6 +355,7 @@ struct Stats {
     syy: f64,
     sxy: f64,
     peak: f32,
+    peak_at: (u32, u32),
 }
 
 impl Default for Stats {
@@ -323,13 +371,14 @@ impl Default for Stats {
             sxx: 0.0,
             syy: 0.0,
             sxy: 0.0,
-            peak: 0.0,
+            peak: f32::NEG_INFINITY,
+            peak_at: (0, 0),
         }
     }
 }
 
 impl Stats {
-    fn add(&mut self, x: u32, y: u32, d: f32) {
+    fn add(&mut self, x: u32, y: u32, r: f32) {
         self.n += 1;
         self.x0 = self.x0.min(x);
         self.y0 = self.y0.min(y);
@@ -341,7 +390,10 @@ impl Stats {
         self.sxx += fx * fx;
         self.syy += fy * fy;
         self.sxy += fx * fy;
-        self.peak = self.peak.max(d);
+        if r > self.peak {
+            self.peak = r;
+            self.peak_at = (x, y);
+        }
     }
 
     /// Long-to-short axis ratio of the pixel set; each pixel adds its own
@@ -359,10 +411,17 @@ impl Stats {
         (l1 / l2).sqrt()
     }
 
-    fn blob(&self, dark: &[f32], (w, h): (u32, u32), floor: f32, config: &DetectorConfig) -> Blob {
+    fn blob(
+        &self,
+        darkness: &Plane,
+        level: &Plane,
+        limits: &FitLimits,
+        config: &DetectorConfig,
+    ) -> Blob {
         let n = f64::from(self.n);
+        let (w, h) = (darkness.width as u32, darkness.height as u32);
         let elongation = self.elongation();
-        let rejected = if self.n < config.min_area_px {
+        let mut rejected = if self.n < config.min_area_px {
             Some(Rejection::TooSmall {
                 area_px: self.n,
                 min_px: config.min_area_px,
@@ -383,33 +442,36 @@ impl Stats {
             None
         };
         let (mut u, mut v) = (self.sx / n, self.sy / n);
+        let (mut contrast, mut width_px, mut volume) = (0.0, 0.0, 0.0);
         if rejected.is_none() {
-            let m = config.centroid_margin_px;
-            let (x0, y0) = (self.x0.saturating_sub(m), self.y0.saturating_sub(m));
-            let (x1, y1) = ((self.x1 + m).min(w - 1), (self.y1 + m).min(h - 1));
-            let (mut sw, mut swx, mut swy) = (0f64, 0f64, 0f64);
-            for y in y0..=y1 {
-                for x in x0..=x1 {
-                    let d = dark[(y * w + x) as usize] - floor;
-                    if d > 0.0 {
-                        let d = f64::from(d);
-                        sw += d;
-                        swx += d * f64::from(x);
-                        swy += d * f64::from(y);
+            let start = (f64::from(self.peak_at.0), f64::from(self.peak_at.1));
+            match spot::fit(darkness, start, config.spot_sigma_px, limits) {
+                Ok(s) => {
+                    (u, v) = (s.u, s.v);
+                    let (x, y) = (u.round() as usize, v.round() as usize);
+                    contrast = s.peak() / f64::from(level.at(x, y)).max(1.0);
+                    width_px = s.width;
+                    volume = s.volume;
+                    if contrast < config.min_contrast {
+                        rejected = Some(Rejection::Faint {
+                            contrast,
+                            min: config.min_contrast,
+                        });
                     }
                 }
-            }
-            if sw > 0.0 {
-                (u, v) = (swx / sw, swy / sw);
+                Err(spot::FitFailure::AtBorder) => rejected = Some(Rejection::AtBorder),
+                Err(spot::FitFailure::NoSpot) => rejected = Some(Rejection::NotASpot),
             }
         }
         Blob {
             u,
             v,
             area_px: self.n,
-            contrast: f64::from(self.peak),
+            contrast,
             bbox: [self.x0, self.y0, self.x1, self.y1],
             elongation,
+            width_px,
+            volume,
             rejected,
         }
     }
@@ -426,9 +488,15 @@ pub struct DepthSample {
     pub spread_mm: f64,
 }
 
-/// The valid depth pixels in the (2r+1)² window around (u, v).
-pub fn depth_at(frame: &Frame, (u, v): (f64, f64), radius: u32) -> DepthSample {
-    let (w, h) = frame.depth.dimensions();
+/// The valid depth pixels in the (2r+1)² window around (u, v) of a depth
+/// image with `depth_scale_mm` mm per unit.
+pub fn depth_at(
+    depth: &DepthImage,
+    depth_scale_mm: f64,
+    (u, v): (f64, f64),
+    radius: u32,
+) -> DepthSample {
+    let (w, h) = depth.dimensions();
     let (cx, cy) = (u.round(), v.round());
     let r = f64::from(radius);
     let mut values: Vec<f64> = Vec::new();
@@ -439,9 +507,9 @@ pub fn depth_at(frame: &Frame, (u, v): (f64, f64), radius: u32) -> DepthSample {
         let y1 = ((cy + r) as u32).min(h.saturating_sub(1));
         for y in y0..=y1 {
             for x in x0..=x1 {
-                let raw = frame.depth.get_pixel(x, y).0[0];
+                let raw = depth.get_pixel(x, y).0[0];
                 if raw != 0 {
-                    values.push(f64::from(raw) * frame.depth_scale_mm);
+                    values.push(f64::from(raw) * depth_scale_mm);
                 }
             }
         }

@@ -1,18 +1,27 @@
-//! Landmark detection, pure: a camera [`Frame`] and the [`Layout`] the page drew
-//! in, one (u, v, depth) per landmark id out, or an error that names the
+//! Landmark detection, pure: what the camera saw and the [`Layout`] the page
+//! drew, one (u, v, depth) per landmark id out, or an error that names the
 //! landmark and what was wrong with it.
 //!
-//! The pipeline:
-//! 1. [`blobs`]: grey image → local background (tile medians, so uneven
-//!    illumination and vignetting cancel) → relative darkness → threshold from
-//!    the measured noise → connected components (imageproc) → rejection by area
-//!    and shape → intensity-weighted sub-pixel centroid; the median depth of the
-//!    valid depth pixels around each centre.
-//! 2. [`assign`]: blobs ↔ landmark ids without the camera calibration: a
-//!    similarity hypothesised from neighbouring pairs under an orientation prior,
-//!    grown and refined into a homography from page to image, verified by its
-//!    reprojection residual.
-//! 3. [`overlay`]: the detection drawn on the colour image for a person to check.
+//! Two ways in:
+//! - **A coded capture** ([`analyse_pages`], [`difference`]): the tablet showed
+//!   the blank page, every landmark and coded groups of them ([`coded`]), a
+//!   few frames each, summed ([`pages`]). Detection works on blank − page, in
+//!   which the screen's sub-pixel moiré, vignetting, glare, dust and
+//!   reflections cancel; each spot's id is read from the coded pages, and
+//!   anything that shows no valid code is a stray, ignored.
+//! - **A single frame** ([`analyse`]): captures without a blank page, and old
+//!   capture folders. The equal-weight grey (the panel's stripes cancel),
+//!   darkness against the tile-median background, and ids from the grid's
+//!   geometry ([`assign`]: a similarity hypothesised from neighbouring pairs
+//!   under an orientation prior, grown and refined into a homography, verified
+//!   by its reprojection residual).
+//!
+//! Both find spots the same way ([`blobs`]): a matched filter at the camera's
+//! blur less a wider one ([`plane`]), a threshold from the measured noise tile
+//! by tile, connected components, rejection by area and shape, the sub-pixel
+//! centre from a fitted spot model ([`spot`]); the median depth of the valid
+//! depth pixels around each centre. [`overlay`] draws the result for a person
+//! to check (on the difference image for a coded capture).
 //!
 //! No I/O, no logging, no clocks: inputs in, values out.
 
@@ -23,28 +32,36 @@ use crate::camera::Frame;
 
 pub mod assign;
 pub mod blobs;
+pub mod coded;
+pub mod difference;
 pub mod overlay;
+pub mod pages;
+pub mod plane;
+pub mod spot;
 
 pub use assign::Orientation;
 pub use blobs::{Blob, Rejection};
+pub use coded::{PageRole, Plan};
+pub use difference::{analyse_pages, detect_pages};
+pub use pages::Pages;
 
 /// Tuning of the detector. The defaults suit the paper's set-up (single CSS-px
-/// landmarks on a white screen at ~17 cm, an SR300 at 640×480) and larger
-/// landmarks as well.
+/// landmarks on an LCD at ~17 cm, an SR300 or D4xx at 640×480, blur σ 0.6–1.5
+/// px) and larger landmarks as well.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetectorConfig {
     /// Side of the square tiles whose median grey is the local background, px.
     pub tile_px: u32,
-    /// A pixel is dark when its darkness exceeds this many noise sigmas …
+    /// The width (Gaussian sigma) of a landmark's image, px: the camera's blur
+    /// and a little. The matched filter uses it; the fit finds each spot's own.
+    pub spot_sigma_px: f64,
+    /// A spot is significant when the detection image exceeds this many noise
+    /// sigmas there.
     pub threshold_sigmas: f64,
-    /// … and at least this fraction of the local background (0..1).
+    /// Spots darker than this fraction of the screen only are too faint for a
+    /// landmark (0..1).
     pub min_contrast: f64,
-    /// The darkness floor of the centroid weights, in noise sigmas (removes the
-    /// noise pedestal that would pull the centre towards the window's middle).
-    pub centroid_floor_sigmas: f64,
-    /// Margin around a component's box over which the centroid is taken, px.
-    pub centroid_margin_px: u32,
     /// Components smaller than this many px are rejected.
     pub min_area_px: u32,
     /// Components larger than this many px are rejected (a pen, a shadow).
@@ -77,17 +94,16 @@ impl Default for DetectorConfig {
     fn default() -> Self {
         Self {
             tile_px: 32,
+            spot_sigma_px: 1.0,
             threshold_sigmas: 5.0,
-            min_contrast: 0.04,
-            centroid_floor_sigmas: 1.0,
-            centroid_margin_px: 2,
+            min_contrast: 0.01,
             min_area_px: 1,
             max_area_px: 400,
             max_elongation: 3.0,
             min_screen_level: 30.0,
             max_blobs: 1000,
             orientation: Orientation::Deg0,
-            max_rotation_deg: 30.0,
+            max_rotation_deg: 45.0,
             match_tolerance: 0.3,
             max_residual_px: 1.5,
             ambiguity_radius_px: 6.0,
@@ -125,10 +141,64 @@ pub struct LandmarkObservation {
     pub quality: BlobQuality,
 }
 
+/// How the landmarks were seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// From one frame; ids from the grid's geometry.
+    SingleFrame,
+    /// From a coded capture's difference images; ids read from the codes.
+    Coded,
+}
+
+/// Why a spot of a coded capture's difference image is not taken as a
+/// landmark.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StrayReason {
+    /// On this coded page it was neither clearly there nor clearly gone.
+    Unreadable {
+        /// The page.
+        page: PageRole,
+        /// Its strength there relative to the page with every landmark.
+        ratio: f64,
+    },
+    /// Its pages spell no landmark's code (a reflection, a shadow, a speck
+    /// that came or went during the capture).
+    NoCode,
+    /// It differs between the first and the last blank page: something moved.
+    Changed,
+}
+
+impl std::fmt::Display for StrayReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StrayReason::Unreadable { page, ratio } => write!(
+                f,
+                "unreadable on the {page} page ({:.0} % of its strength)",
+                100.0 * ratio
+            ),
+            StrayReason::NoCode => write!(f, "shows no landmark's code"),
+            StrayReason::Changed => write!(f, "changed between the blank pages"),
+        }
+    }
+}
+
+/// A spot that is not a landmark, and why.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stray {
+    /// Index into [`Analysis::blobs`].
+    pub blob: usize,
+    /// Why.
+    pub reason: StrayReason,
+}
+
 /// The outcome of a successful detection: every landmark of the layout, in
 /// layout order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Detection {
+    /// How the landmarks were seen.
+    pub method: Method,
     /// One observation per landmark, in the layout's order.
     pub landmarks: Vec<LandmarkObservation>,
     /// Accepted dark blobs far from every landmark (harmless, shown in the overlay).
@@ -210,6 +280,14 @@ impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let p = |(u, v): (f64, f64)| format!("({u:.1}, {v:.1})");
         match self {
+            Problem::Missing { predicted }
+                if !(predicted.0.is_finite() && predicted.1.is_finite()) =>
+            {
+                write!(
+                    f,
+                    "missing: not seen, and too few others to say where it should be"
+                )
+            }
             Problem::Missing { predicted } => write!(
                 f,
                 "missing: no dark blob near {} where the other landmarks put it",
@@ -303,6 +381,28 @@ pub enum VisionError {
         /// Every landmark id of the layout.
         ids: Vec<u32>,
     },
+    /// A coded capture's spots carry no landmark's code.
+    #[error(
+        "landmarks {} missing: {spots} dark spots in the difference image, none with a landmark's code (did the tablet show this daemon's capture pages?)",
+        ids_text(.ids)
+    )]
+    NoCode {
+        /// Spots found.
+        spots: usize,
+        /// Every landmark id of the layout.
+        ids: Vec<u32>,
+    },
+    /// The blank pages of a coded capture differ by more than the noise.
+    #[error(
+        "the picture changed during the capture ({ratio:.1} × the noise between the first and the last blank page): the arm, the camera or the tablet moved, or the light changed; capture again with everything still"
+    )]
+    SceneMoved {
+        /// Their difference's spread over what the noise gives.
+        ratio: f64,
+    },
+    /// A coded capture's pages do not fit the layout's plan.
+    #[error("invalid capture: {0}")]
+    InvalidPages(String),
     /// Some landmarks have problems: each is named.
     #[error("{}", problems_text(.0))]
     Landmarks(Vec<LandmarkProblem>),
@@ -335,25 +435,38 @@ pub struct LandmarkReport {
 /// draws and what [`Analysis::detection`] turns into a result.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Analysis {
+    /// How the landmarks were looked for.
+    pub method: Method,
     /// Every dark component, accepted or rejected.
     pub blobs: Vec<Blob>,
     /// One report per landmark, in layout order (empty after a fatal error).
     pub landmarks: Vec<LandmarkReport>,
     /// Indices into `blobs` of accepted blobs no landmark claimed.
     pub unassigned: Vec<usize>,
+    /// For a coded capture, why each unclaimed spot is no landmark.
+    pub strays: Vec<Stray>,
     /// RMS distance between the matched blobs and the fitted grid, px.
     pub fit_residual_px: Option<f64>,
+    /// Typical noise of the detection image, grey levels.
+    pub noise_grey: Option<f64>,
+    /// A coded capture's difference image (blank − every landmark, grey
+    /// levels): what the overlay shows.
+    pub difference: Option<plane::Plane>,
     /// A failure that stopped the analysis before per-landmark results.
     pub fatal: Option<VisionError>,
 }
 
 impl Analysis {
-    fn failed(blobs: Vec<Blob>, error: VisionError) -> Self {
+    fn failed(method: Method, blobs: Vec<Blob>, error: VisionError) -> Self {
         Self {
+            method,
             blobs,
             landmarks: Vec::new(),
             unassigned: Vec::new(),
+            strays: Vec::new(),
             fit_residual_px: None,
+            noise_grey: None,
+            difference: None,
             fatal: Some(error),
         }
     }
@@ -387,6 +500,7 @@ impl Analysis {
             })
             .collect();
         Ok(Detection {
+            method: self.method,
             landmarks,
             unassigned: self.unassigned.iter().map(|&i| self.blobs[i]).collect(),
             fit_residual_px: self.fit_residual_px.unwrap_or(0.0),
@@ -409,30 +523,30 @@ pub fn detect(
 /// Runs the whole pipeline and keeps everything it found, for the overlay and
 /// for [`Analysis::detection`]. Never panics on any frame.
 pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analysis {
+    let single = Method::SingleFrame;
     if let Err(e) = frame.validate() {
-        return Analysis::failed(Vec::new(), VisionError::InvalidFrame(e.to_string()));
+        return Analysis::failed(single, Vec::new(), VisionError::InvalidFrame(e.to_string()));
     }
-    if layout.is_empty() {
-        return Analysis::failed(Vec::new(), VisionError::EmptyLayout);
-    }
-    if let Some(id) = layout.duplicate_id() {
-        return Analysis::failed(Vec::new(), VisionError::DuplicateId(id));
+    if let Err(e) = check_layout(layout) {
+        return Analysis::failed(single, Vec::new(), e);
     }
     let ids: Vec<u32> = layout.landmarks.iter().map(|l| l.id).collect();
     let found = match blobs::find(&frame.colour, config) {
         Ok(found) => found,
-        Err(e) => return Analysis::failed(Vec::new(), e),
+        Err(e) => return Analysis::failed(single, Vec::new(), e),
     };
+    let noise_grey = found.noise_sigma;
     let all = found.blobs;
     let accepted: Vec<usize> = (0..all.len())
         .filter(|&i| all[i].rejected.is_none())
         .collect();
     if accepted.is_empty() {
-        return Analysis::failed(all, VisionError::NoBlobs { ids });
+        return Analysis::failed(single, all, VisionError::NoBlobs { ids });
     }
     if accepted.len() > config.max_blobs {
         let found = accepted.len();
         return Analysis::failed(
+            single,
             all,
             VisionError::TooManyBlobs {
                 found,
@@ -444,6 +558,7 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
     let centres: Vec<(f64, f64)> = accepted.iter().map(|&i| (all[i].u, all[i].v)).collect();
     let Some(fit) = assign::assign(&page, &centres, config) else {
         return Analysis::failed(
+            single,
             all,
             VisionError::NoMatch {
                 blobs: accepted.len(),
@@ -453,7 +568,13 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
         );
     };
 
-    let model = robust_model(&fit, &page, &centres, config.max_residual_px);
+    let model = robust_model(
+        &fit.model,
+        &fit.matches,
+        &page,
+        &centres,
+        config.max_residual_px,
+    );
     let (w, h) = frame.colour.dimensions();
     let mut claimed = vec![false; accepted.len()];
     for m in fit.matches.iter().flatten() {
@@ -488,7 +609,12 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
                     })
                     .map(|(_, &c)| c)
                     .collect();
-                let depth = blobs::depth_at(frame, at, config.depth_radius_px);
+                let depth = blobs::depth_at(
+                    &frame.depth,
+                    frame.depth_scale_mm,
+                    at,
+                    config.depth_radius_px,
+                );
                 if !others.is_empty() {
                     report.problem = Some(Problem::Ambiguous { chosen: at, others });
                 } else if residual > config.max_residual_px {
@@ -529,29 +655,45 @@ pub fn analyse(frame: &Frame, layout: &Layout, config: &DetectorConfig) -> Analy
         .map(|(_, &i)| i)
         .collect();
     Analysis {
+        method: single,
         blobs: all,
         landmarks: reports,
         unassigned,
+        strays: Vec::new(),
         fit_residual_px: Some(fit.residual_rms),
+        noise_grey: Some(noise_grey),
+        difference: None,
         fatal: None,
     }
 }
 
-/// The page → image model that judges each blob: the assignment's fit, refit
-/// without the worst blob while one is off by more than `limit` (and at least 5
-/// others remain), so that one misplaced blob is named alone instead of
-/// dragging its neighbours' residuals over the limit.
+/// A layout the detector can work with: landmarks, each id once.
+fn check_layout(layout: &Layout) -> Result<(), VisionError> {
+    if layout.is_empty() {
+        return Err(VisionError::EmptyLayout);
+    }
+    if let Some(id) = layout.duplicate_id() {
+        return Err(VisionError::DuplicateId(id));
+    }
+    Ok(())
+}
+
+/// The page → image model that judges each blob: `start` (fitted to the
+/// matches: landmark k ↔ centre `matches[k]`), refit without the worst blob
+/// while one is off by more than `limit` (and at least 5 others remain), so
+/// that one misplaced blob is named alone instead of dragging its neighbours'
+/// residuals over the limit.
 fn robust_model(
-    fit: &assign::Assignment,
+    start: &nalgebra::Matrix3<f64>,
+    matches: &[Option<usize>],
     page: &[(f64, f64)],
     centres: &[(f64, f64)],
     limit: f64,
 ) -> nalgebra::Matrix3<f64> {
-    let mut model = fit.model;
+    let mut model = *start;
     let mut excluded: Vec<usize> = Vec::new();
     loop {
-        let worst = fit
-            .matches
+        let worst = matches
             .iter()
             .enumerate()
             .filter(|(k, _)| !excluded.contains(k))
@@ -564,13 +706,12 @@ fn robust_model(
         let Some((k, residual)) = worst else {
             return model;
         };
-        let kept = fit.matches.iter().flatten().count() - excluded.len() - 1;
+        let kept = matches.iter().flatten().count() - excluded.len() - 1;
         if residual <= limit || kept < 5 {
             return model;
         }
         excluded.push(k);
-        let (src, dst): (Vec<_>, Vec<_>) = fit
-            .matches
+        let (src, dst): (Vec<_>, Vec<_>) = matches
             .iter()
             .enumerate()
             .filter(|(k, _)| !excluded.contains(k))

@@ -1,6 +1,9 @@
-//! The detection drawn on the colour image, so a person can check it at a
-//! glance: green crosses and ids at the landmarks found, red boxes around
-//! rejected components, yellow crosses at dark blobs no landmark claimed, and
+//! The detection drawn for a person to check at a glance: on the colour image
+//! of a single frame, on the difference image of a coded capture (white where
+//! nothing changed, dark where a landmark was drawn: the screen's structure is
+//! gone, so what the detector saw is what the eye sees). Green crosses and ids
+//! at the landmarks found, red boxes around rejected components, yellow
+//! crosses at dark spots no landmark claimed (a coded capture's strays), and
 //! magenta circles with ids where a landmark was expected but has a problem.
 //! Pure: an image and an [`Analysis`] in, a new image out.
 
@@ -9,15 +12,20 @@ use imageproc::drawing::{draw_hollow_circle_mut, draw_hollow_rect_mut, draw_line
 use imageproc::rect::Rect;
 
 use super::Analysis;
+use super::plane::Plane;
 
 const GREEN: Rgb<u8> = Rgb([0, 200, 0]);
 const RED: Rgb<u8> = Rgb([230, 0, 0]);
 const YELLOW: Rgb<u8> = Rgb([230, 200, 0]);
 const MAGENTA: Rgb<u8> = Rgb([220, 0, 220]);
 
-/// The colour image with the analysis drawn on it.
+/// The analysis drawn on its difference image (a coded capture) or on the
+/// colour image (a single frame).
 pub fn overlay(colour: &RgbImage, analysis: &Analysis) -> RgbImage {
-    let mut out = colour.clone();
+    let mut out = match &analysis.difference {
+        Some(d) => difference_image(d, analysis),
+        None => colour.clone(),
+    };
     for b in analysis.blobs.iter().filter(|b| b.rejected.is_some()) {
         let [x0, y0, x1, y1] = b.bbox;
         let rect = Rect::at(x0 as i32 - 2, y0 as i32 - 2).of_size(x1 - x0 + 5, y1 - y0 + 5);
@@ -42,6 +50,37 @@ pub fn overlay(colour: &RgbImage, analysis: &Analysis) -> RgbImage {
         }
     }
     out
+}
+
+/// A difference image as a picture: 255 where nothing changed, black at the
+/// strength of the median landmark, linear between (negative differences,
+/// noise, stay near white).
+pub fn difference_image(d: &Plane, analysis: &Analysis) -> RgbImage {
+    let mut peaks: Vec<f64> = analysis
+        .landmarks
+        .iter()
+        .filter_map(|l| l.observation)
+        .map(|o| o.u)
+        .zip(
+            analysis
+                .landmarks
+                .iter()
+                .filter_map(|l| l.observation)
+                .map(|o| o.v),
+        )
+        .map(|(u, v)| f64::from(d.at(u.round() as usize, v.round() as usize)))
+        .collect();
+    peaks.sort_by(f64::total_cmp);
+    let full = peaks
+        .get(peaks.len() / 2)
+        .copied()
+        .filter(|p| *p > 0.0)
+        .unwrap_or_else(|| 10.0 * analysis.noise_grey.unwrap_or(1.0).max(0.1));
+    let scale = 255.0 / full as f32;
+    RgbImage::from_fn(d.width as u32, d.height as u32, |x, y| {
+        let v = (255.0 - d.at(x as usize, y as usize) * scale).clamp(0.0, 255.0) as u8;
+        Rgb([v, v, v])
+    })
 }
 
 fn cross(img: &mut RgbImage, (u, v): (f64, f64), r: f64, colour: Rgb<u8>) {
