@@ -549,8 +549,8 @@ fn a_camera_mounted_upside_down_needs_the_orientation_setting() {
 // ---- a real screen: issue 18 -------------------------------------------------
 //
 // The frames below are rendered with the LCD's structure (RGB stripes and the
-// black matrix at 267 ppi, a lens sharp enough to pass them and the rest of
-// the blur after the sensor, so the stripes alias into colour moiré), a glare
+// black matrix at 267 ppi, the blur in front of the sensor with a sharp core
+// that passes the stripes, so they alias into colour moiré), a glare
 // spot, sensor noise of 1.5 grey levels per channel, the tablet turned up to
 // ±40° and the hand tilted. Expected scatter, so that the tolerances mean
 // something: a spot of volume A (the landmark's light, ≈ 0.44 px² × the
@@ -655,6 +655,15 @@ fn issue_18_single_frames_of_a_real_screen_find_every_landmark_within_0_15_px() 
     }
 }
 
+/// Frames per page of a coded capture at the camera's blur: the default 3;
+/// 5 for a camera as soft as 1.5 px. A spot's centre error grows with its
+/// area over its volume (s²/A, see above): at 1.5 px the bound with 3 frames
+/// per page is itself about 0.1 px, so a soft camera shows each page longer
+/// (`tablet::capture::CaptureConfig::frames_per_page`).
+fn frames_per_page(sigma: f64) -> u32 {
+    if sigma > 1.2 { 5 } else { 3 }
+}
+
 #[test]
 fn issue_18_coded_captures_identify_every_landmark_within_0_1_px() {
     // See: issue 18.
@@ -663,7 +672,7 @@ fn issue_18_coded_captures_identify_every_landmark_within_0_1_px() {
         for (name, cell) in acceptance_cells() {
             let scene = Scene::new(&cell, &real_screen(&cell, sigma), &[]);
             let plan = Plan::for_layout(&cell.layout);
-            let pages = coded_pages(&scene, &plan, 3, 1000);
+            let pages = coded_pages(&scene, &plan, frames_per_page(sigma), 1000);
             let detection = detect_pages(&pages, &cell.layout, &detector_for(sigma))
                 .unwrap_or_else(|e| panic!("{name}, blur {sigma}: {e}"));
             assert_eq!(detection.method, Method::Coded);
@@ -892,11 +901,13 @@ fn a_coded_capture_folder_detects_as_it_did_and_the_overlay_shows_the_difference
     assert!(quiet.iter().all(|&c| c > 230), "{quiet:?}");
     let centre = image.get_pixel(u.round() as u32, v.round() as u32).0;
     assert!(centre[0] < 128 && centre[0] == centre[1], "{centre:?}");
+    // The cross is drawn at the fitted sub-pixel centre: its arm lies in the
+    // row of the truth's or in one beside it.
     assert!(
-        (-6..=6).any(|d: i32| image
-            .get_pixel((u.round() as i32 + d) as u32, v.round() as u32)
+        (-6..=6).any(|d: i32| (-1..=1).any(|e: i32| image
+            .get_pixel((u.round() as i32 + d) as u32, (v.round() as i32 + e) as u32)
             .0
-            == [0, 200, 0]),
+            == [0, 200, 0])),
         "a green cross at landmark 4"
     );
     // `tabletcal detect` reads the pages.
@@ -959,13 +970,16 @@ fn robust_sigma(values: &[f64]) -> f64 {
 }
 
 #[test]
-fn issue_18_in_the_luma_the_moire_hides_the_landmarks_the_equal_weight_grey_does_not() {
+fn issue_18_in_the_luma_the_moire_hides_the_landmarks_the_new_detector_finds_them() {
     // See: issue 18. What the detector before it did: the luma (77/150/29),
     // darkness relative to the tile-median background, a threshold of 5
     // robust sigmas of that. On a real screen at blur 1.2 the moiré left in
-    // the luma lifts that threshold above the landmarks' dip; the same frame's
-    // equal-weight grey (the stripes cancel) keeps it below. The new detector
-    // then finds every landmark in that frame.
+    // the luma lifts that threshold above the landmarks' dip; in the same
+    // frame's equal-weight grey (the stripes cancel) it is lower — though
+    // the tile-median background's error under the vignetting keeps that
+    // procedure near the dip even there, which is why the new detector has a
+    // matched filter less a wider one and a threshold from the measured
+    // noise. It finds every landmark in that frame.
     let cell = Cell::paper();
     let config = SimCameraConfig {
         blur_sigma_px: 1.2,
@@ -988,7 +1002,8 @@ fn issue_18_in_the_luma_the_moire_hides_the_landmarks_the_equal_weight_grey_does
         "luma" => [77.0 / 256.0, 150.0 / 256.0, 29.0 / 256.0],
         _ => [1.0 / 3.0; 3],
     };
-    for (name, hidden) in [("luma", true), ("equal", false)] {
+    let mut thresholds = Vec::new();
+    for name in ["luma", "equal"] {
         let wt = weights(name);
         let grey: Vec<f64> = frame
             .colour
@@ -1017,12 +1032,20 @@ fn issue_18_in_the_luma_the_moire_hides_the_landmarks_the_equal_weight_grey_does
             100.0 * threshold,
             100.0 * weakest
         );
-        assert_eq!(
-            weakest < threshold,
-            hidden,
-            "{name}: threshold {threshold}, dip {weakest}"
-        );
+        if name == "luma" {
+            assert!(
+                weakest < threshold,
+                "{name}: threshold {threshold}, dip {weakest}"
+            );
+        }
+        thresholds.push(threshold);
     }
+    assert!(
+        thresholds[1] < thresholds[0],
+        "equal weights {} vs luma {}",
+        thresholds[1],
+        thresholds[0]
+    );
     let detection = detect(&frame, &cell.layout, &detector_for(1.2)).unwrap();
     for (id, centre, _) in errors(&cell, &detection) {
         assert!(centre < 0.3, "landmark {id}: {centre} px");

@@ -63,7 +63,7 @@ pub fn save_pages(dir: &Path, pages: &Pages) -> Result<Vec<PathBuf>, CameraError
     for (i, p) in pages.pages.iter().enumerate() {
         let file = format!("page-{:02}-{}.png", i + 1, p.role);
         let path = dir.join(&file);
-        let bytes: Vec<u8> = p.sum.iter().flat_map(|v| v.to_be_bytes()).collect();
+        let bytes: Vec<u8> = p.sum.iter().flat_map(|v| v.to_ne_bytes()).collect();
         let out = std::fs::File::create(&path).map_err(|source| CameraError::Io {
             path: path.clone(),
             source,

@@ -14,20 +14,23 @@
 //! stays: reflection and leakage).
 //!
 //! # The optics
-//! A small camera's picture owes most of its softness to what happens after
-//! the sensor (demosaicking, scaling, noise reduction); its lens is sharp
-//! (`optics_sigma_px`, near the diffraction limit) and each sensor pixel
-//! integrates the light over its sensitive area (`pixel_fill`). So the
-//! panel's stripes reach the sensor attenuated but not gone, the sampling folds
-//! them into low-frequency colour moiré, and the rest of the blur (up to
-//! `blur_sigma_px` in all) comes after the sampling, where it cannot remove the
-//! moiré. The rendering follows that order: the screen's emission as a Fourier
-//! series of the sub-pixel pattern, each harmonic attenuated by the lens's and
+//! The whole blur (`blur_sigma_px`: focus, lens, the sensor's cross-talk)
+//! happens in front of the sampling, as in a camera: the light reaching a
+//! pixel is already spread, so a landmark's image is a smooth spot whose
+//! centre the samples carry to a small fraction of a pixel. A lens's point
+//! spread is not one Gaussian, though: it has a sharp core, and the part of the
+//! light in it (`sharp_fraction`, at `sharp_sigma_px`) passes the panel's
+//! stripes, which each pixel integrates over its sensitive area (`pixel_fill`)
+//! and the sampling folds into low-frequency colour moiré. There is no blur
+//! after the sensor: a blur of the samples would smooth the moiré and the
+//! pixel grid alike, which no camera does to the scene's detail. The
+//! rendering follows that order: the screen's emission as a Fourier series of
+//! the sub-pixel pattern, each harmonic attenuated by the point spread's and
 //! the pixel's transfer function at its local frequency (perspective
 //! included) and evaluated at the pixel centres — which is the sampling,
 //! aliasing and all; each landmark as the sub-pixel stripes it turns off,
-//! split into parts whose light is integrated over the pixels; then the
-//! post-sensor blur.
+//! split into parts whose light is integrated over the pixels through the
+//! same point spread.
 //!
 //! On top: vignetting and a light gradient, a glare spot (a lamp reflected on
 //! the glass, added light), the D4xx emitter's dot pattern (infrared leaking
@@ -178,12 +181,16 @@ pub struct SimCameraConfig {
     pub vignetting: f64,
     /// Fraction by which the light changes from the left to the right edge.
     pub light_gradient: f64,
-    /// The camera's blur, Gaussian sigma in px, lens and processing together
-    /// (0: none). The pixel's own area comes on top.
+    /// The camera's blur in front of the sensor, Gaussian sigma in px (0:
+    /// none). The pixel's own area comes on top.
     pub blur_sigma_px: f64,
-    /// The part of that blur in front of the sensor (the lens), px: small, so
-    /// the panel's stripes reach the sensor. The rest comes after sampling.
-    pub optics_sigma_px: f64,
+    /// The fraction of the light in the point spread's sharp core (the rest
+    /// spreads over `blur_sigma_px`): what lets the panel's stripes reach the
+    /// sensor as moiré.
+    pub sharp_fraction: f64,
+    /// Gaussian sigma of that sharp core, px (0: below the pixel's size, the
+    /// pixel's area alone spreads it).
+    pub sharp_sigma_px: f64,
     /// Width of a sensor pixel's light-sensitive area, fraction of its pitch.
     pub pixel_fill: f64,
     /// The LCD's sub-pixel structure; `None`: an even white surface.
@@ -226,7 +233,8 @@ impl Default for SimCameraConfig {
             vignetting: 0.3,
             light_gradient: 0.15,
             blur_sigma_px: 0.6,
-            optics_sigma_px: 0.1,
+            sharp_fraction: 0.05,
+            sharp_sigma_px: 0.0,
             pixel_fill: 0.9,
             panel: Some(Panel::default()),
             glare: Vec::new(),
@@ -256,10 +264,14 @@ impl SimCameraConfig {
         }
     }
 
-    /// The blur after the sensor: what `blur_sigma_px` leaves beyond the lens.
-    fn processing_sigma_px(&self) -> f64 {
-        let (total, optics) = (self.blur_sigma_px.max(0.0), self.optics_sigma_px.max(0.0));
-        (total * total - optics * optics).max(0.0).sqrt()
+    /// The point spread in front of the sensor and the pixel's area.
+    fn optics(&self) -> Optics {
+        Optics {
+            sigma: self.blur_sigma_px.max(0.0),
+            sharp_sigma: self.sharp_sigma_px.max(0.0),
+            sharp: self.sharp_fraction.clamp(0.0, 1.0),
+            fill: self.pixel_fill.clamp(0.05, 1.0),
+        }
     }
 }
 
@@ -351,10 +363,7 @@ impl Scene {
         // Device px → image px, and back.
         let dev = hom * Matrix3::new(1.0 / dpr, 0.0, 0.0, 0.0, 1.0 / dpr, 0.0, 0.0, 0.0, 1.0);
         let dev_inv = dev.try_inverse().unwrap_or_else(Matrix3::identity);
-        let optics = Optics {
-            sigma: config.optics_sigma_px.max(0.0),
-            fill: config.pixel_fill.clamp(0.05, 1.0),
-        };
+        let optics = config.optics();
         let [page_w, page_h] = config.page_size_css;
         let half_diag = (w as f64 / 2.0).hypot(h as f64 / 2.0);
         let light = |u: f64, v: f64| -> f64 {
@@ -364,7 +373,7 @@ impl Scene {
                 * (1.0 + config.light_gradient * (u / w as f64 - 0.5))
         };
 
-        // The blank page, before the post-sensor blur.
+        // The blank page.
         let emission = config
             .panel
             .map(|p| panel_emission(&dev_inv, (w, h), &p, optics));
@@ -386,9 +395,8 @@ impl Scene {
             }
         }
 
-        // Each landmark's dip, before the post-sensor blur.
+        // Each landmark's dip.
         let loss = (1.0 - config.landmark_reflectance).clamp(0.0, 1.0);
-        let processing = config.processing_sigma_px();
         let n_dev = (config.landmark_size_css * dpr).round().max(1.0);
         let mut dips: Vec<Sprite> = cell
             .layout
@@ -405,31 +413,10 @@ impl Scene {
                     (w, h),
                     config.panel.as_ref(),
                     optics,
-                    processing,
                     &|u, v| light(u, v) * loss,
                 )
             })
             .collect();
-
-        // After the sensor: the rest of the blur.
-        if processing > 0.0 {
-            for c in 0..3 {
-                let plane: Vec<f32> = blank.iter().skip(c).step_by(3).copied().collect();
-                let blurred = blur(&plane, w, h, processing);
-                for (i, b) in blurred.into_iter().enumerate() {
-                    blank[3 * i + c] = b;
-                }
-            }
-            for s in &mut dips {
-                for c in 0..3 {
-                    let plane: Vec<f32> = s.rgb.iter().skip(c).step_by(3).copied().collect();
-                    let blurred = blur(&plane, s.w, s.h, processing);
-                    for (i, b) in blurred.into_iter().enumerate() {
-                        s.rgb[3 * i + c] = b;
-                    }
-                }
-            }
-        }
 
         // Added light: the glare and the emitter's dots.
         for g in &config.glare {
@@ -550,34 +537,49 @@ impl Scene {
     }
 }
 
-/// The lens in front of the sensor and the pixel's sensitive area.
+/// The point spread in front of the sensor — a sharp core holding `sharp` of
+/// the light and a blur holding the rest, both Gaussian — and the pixel's
+/// sensitive area.
 #[derive(Debug, Clone, Copy)]
 struct Optics {
-    /// Gaussian sigma of the lens, px.
+    /// Gaussian sigma of the blur, px.
     sigma: f64,
+    /// Gaussian sigma of the sharp core, px.
+    sharp_sigma: f64,
+    /// Fraction of the light in the sharp core.
+    sharp: f64,
     /// Width of a pixel's sensitive area, px.
     fill: f64,
 }
 
 impl Optics {
-    /// The lens and the pixel's area together, as a transfer function of an
-    /// image frequency (cycles per px along u and v).
+    /// The point spread and the pixel's area together, as a transfer function
+    /// of an image frequency (cycles per px along u and v).
     fn mtf(&self, fu: f64, fv: f64) -> f64 {
         let pi2 = std::f64::consts::PI * std::f64::consts::PI;
-        (-2.0 * pi2 * self.sigma * self.sigma * (fu * fu + fv * fv)).exp()
+        let gauss = |s: f64| (-2.0 * pi2 * s * s * (fu * fu + fv * fv)).exp();
+        ((1.0 - self.sharp) * gauss(self.sigma) + self.sharp * gauss(self.sharp_sigma))
             * sinc(self.fill * fu)
             * sinc(self.fill * fv)
     }
 
-    /// The light a pixel at offset `d` (px, one axis) collects from a point:
-    /// the lens's Gaussian integrated over the sensitive width, per px of it.
-    fn spread(&self, d: f64) -> f64 {
+    /// The light a pixel at offset `d` (px, one axis) collects from a point
+    /// through one Gaussian of the point spread (`sharp`: the core, else the
+    /// blur), integrated over the sensitive width, per px of it. The 2-D
+    /// spread is `(1 − sharp)·blur(du)·blur(dv) + sharp·core(du)·core(dv)`.
+    fn spread(&self, d: f64, sharp: bool) -> f64 {
+        let sigma = if sharp { self.sharp_sigma } else { self.sigma };
         let half = self.fill / 2.0;
-        if self.sigma <= 1e-6 {
+        if sigma <= 1e-6 {
             return if d.abs() < half { 1.0 / self.fill } else { 0.0 };
         }
-        let s = self.sigma * std::f64::consts::SQRT_2;
+        let s = sigma * std::f64::consts::SQRT_2;
         0.5 * (erf((d + half) / s) - erf((d - half) / s)) / self.fill
+    }
+
+    /// How far (px) from a point its spread still reaches a pixel.
+    fn reach(&self) -> f64 {
+        self.fill / 2.0 + 4.0 * self.sigma.max(self.sharp_sigma) + 1.0
     }
 }
 
@@ -693,7 +695,7 @@ fn panel_emission(
 const PARTS_ACROSS: usize = 3;
 const PARTS_ALONG: usize = 6;
 
-/// One landmark's dip before the post-sensor blur: the n×n device pixels the
+/// One landmark's dip: the n×n device pixels the
 /// page turns dark (starting at round(centre − n/2), as the page does), each
 /// sub-pixel opening split into parts whose light the pixels collect through
 /// the optics. `light(u, v)` is the light lost per unit of emission there.
@@ -706,7 +708,6 @@ fn landmark_dip(
     (w, h): (usize, usize),
     panel: Option<&Panel>,
     optics: Optics,
-    processing: f64,
     light: &dyn Fn(f64, f64) -> f64,
 ) -> Sprite {
     let (x0, y0) = ((cx - n / 2.0).round(), (cy - n / 2.0).round());
@@ -729,7 +730,7 @@ fn landmark_dip(
     {
         return empty;
     }
-    let reach = optics.fill / 2.0 + 4.0 * optics.sigma + 3.0 * processing + 2.0;
+    let reach = optics.reach() + 1.0;
     let (lo_u, hi_u) = corners
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
@@ -762,7 +763,9 @@ fn landmark_dip(
     let area = ((a1.0 - a0.0) * (a2.1 - a0.1) - (a2.0 - a0.0) * (a1.1 - a0.1)).abs();
     let mass = area / (PARTS_ACROSS * PARTS_ALONG) as f64;
     let open = openings(panel);
+    let (blurred, sharp) = (1.0 - optics.sharp, optics.sharp);
     let mut gx = vec![0f64; pw];
+    let mut gx_sharp = vec![0f64; pw];
     for i in 0..n as usize {
         for j in 0..n as usize {
             for (c, &(ox, oy, ow, oh)) in open.iter().enumerate() {
@@ -776,17 +779,22 @@ fn landmark_dip(
                             y0 + j as f64 + oy + oh * ((b as f64 + 0.5) / PARTS_ALONG as f64 - 0.5);
                         let (pu, pv) = project(dev, px, py);
                         let (pu, pv) = (pu + du, pv + dv);
-                        for (k, g) in gx.iter_mut().enumerate() {
-                            *g = optics.spread((sx0 + k) as f64 - pu);
+                        for (k, (g, gs)) in gx.iter_mut().zip(&mut gx_sharp).enumerate() {
+                            let d = (sx0 + k) as f64 - pu;
+                            *g = blurred * optics.spread(d, false);
+                            *gs = sharp * optics.spread(d, true);
                         }
                         for sy in 0..ph {
-                            let gy = optics.spread((sy0 + sy) as f64 - pv);
-                            if gy == 0.0 {
+                            let d = (sy0 + sy) as f64 - pv;
+                            let (gy, gys) = (optics.spread(d, false), optics.spread(d, true));
+                            if gy == 0.0 && gys == 0.0 {
                                 continue;
                             }
-                            for (sx, g) in gx.iter().enumerate() {
-                                if *g != 0.0 {
-                                    rgb[3 * (sy * pw + sx) + c] += (mass * g * gy) as f32;
+                            let row = &mut rgb[3 * sy * pw..3 * (sy + 1) * pw];
+                            for (sx, (g, gs)) in gx.iter().zip(&gx_sharp).enumerate() {
+                                let a = g * gy + gs * gys;
+                                if a != 0.0 {
+                                    row[3 * sx + c] += (mass * a) as f32;
                                 }
                             }
                         }
@@ -1103,17 +1111,26 @@ mod tests {
     #[test]
     fn the_point_spread_keeps_the_light() {
         for sigma in [0.0, 0.1, 0.7] {
-            let full = Optics { sigma, fill: 1.0 };
+            let full = Optics {
+                sigma,
+                sharp_sigma: 0.1,
+                sharp: 0.15,
+                fill: 1.0,
+            };
             for offset in [0.0, 0.31, -0.45] {
-                let sum: f64 = (-8..=8).map(|d| full.spread(f64::from(d) - offset)).sum();
-                assert!((sum - 1.0).abs() < 1e-6, "σ {sigma}: {sum}");
+                for core in [false, true] {
+                    let sum: f64 = (-8..=8)
+                        .map(|d| full.spread(f64::from(d) - offset, core))
+                        .sum();
+                    assert!((sum - 1.0).abs() < 1e-6, "σ {sigma}, core {core}: {sum}");
+                }
             }
-            let gaps = Optics { sigma, fill: 0.9 };
+            let gaps = Optics { fill: 0.9, ..full };
             let mean: f64 = (0..1000)
                 .map(|i| {
                     let offset = (f64::from(i) + 0.5) / 1000.0 - 0.5;
                     (-8..=8)
-                        .map(|d| gaps.spread(f64::from(d) - offset))
+                        .map(|d| gaps.spread(f64::from(d) - offset, false))
                         .sum::<f64>()
                 })
                 .sum::<f64>()
@@ -1187,8 +1204,11 @@ mod tests {
         let luma = spread([77.0 / 256.0, 150.0 / 256.0, 29.0 / 256.0]);
         let equal = spread([1.0 / 3.0; 3]);
         println!("moiré RMS: red {red:.2}, luma {luma:.2}, equal weights {equal:.2} grey levels");
-        assert!(red > 3.0, "red {red}");
-        assert!((1.5..=4.0).contains(&luma), "luma {luma}");
+        // Its size follows the point spread's sharp core (`sharp_fraction`);
+        // what lifts the luma detector's threshold above the landmarks is the
+        // integration test `issue_18_in_the_luma_the_moire_hides_…`.
+        assert!(luma > 0.3, "luma {luma}");
+        assert!(red > 1.5 * luma, "red {red} vs luma {luma}");
         assert!(equal < 0.6 * luma, "equal {equal} vs luma {luma}");
     }
 }

@@ -143,8 +143,9 @@ pub fn find(colour: &RgbImage, config: &DetectorConfig) -> Result<Found, VisionE
 }
 
 /// Finds the dark spots of a darkness image (the spot positive, grey levels):
-/// a single frame's (`slope`: the background may slope under a spot) or a
-/// difference image's. `level` is the screen's grey level at each pixel (for
+/// a single frame's (`slope`: the background may slope under a spot;
+/// thresholded at `threshold_sigmas`) or a difference image's (at
+/// `coded_threshold_sigmas`). `level` is the screen's grey level at each pixel (for
 /// the contrast); `screen_level` the typical one.
 ///
 /// # Errors
@@ -159,7 +160,11 @@ pub fn find_in(
     let (w, h) = (darkness.width, darkness.height);
     let response = detection_image(darkness, config.spot_sigma_px);
     let noise = NoiseMap::measure(&response, NOISE_FLOOR);
-    let k = config.threshold_sigmas as f32;
+    let k = if slope {
+        config.threshold_sigmas
+    } else {
+        config.coded_threshold_sigmas
+    } as f32;
     let mut mask = GrayImage::new(w as u32, h as u32);
     let mut any = false;
     for y in 0..h {
@@ -172,7 +177,7 @@ pub fn find_in(
     }
     let mut blobs = Vec::new();
     if any {
-        let stats = label(&mask, &response.data);
+        let stats = label(&mask, &response.data, &darkness.data);
         // A landmark page has a few dozen dots; a frame of noise has thousands of
         // components and is refused before the per-blob work.
         if stats.len() > config.max_blobs.saturating_mul(20).max(5000) {
@@ -292,8 +297,9 @@ const BLOCK: u32 = 16;
 /// together, and the mask is sparse: so the occupied 16×16 blocks are grouped
 /// first (imageproc again, on the block grid; blocks that do not touch hold no
 /// touching pixels) and each group's box is labelled on its own, with pixels of
-/// other groups masked out.
-fn label(mask: &GrayImage, response: &[f32]) -> Vec<Stats> {
+/// other groups masked out. A component whose darkness has several distinct
+/// peaks is split ([`split_at_peaks`]).
+fn label(mask: &GrayImage, response: &[f32], darkness: &[f32]) -> Vec<Stats> {
     let (w, h) = mask.dimensions();
     let mut occupied = GrayImage::new(w.div_ceil(BLOCK), h.div_ceil(BLOCK));
     for (i, _) in mask.as_raw().iter().enumerate().filter(|(_, m)| **m != 0) {
@@ -326,20 +332,111 @@ fn label(mask: &GrayImage, response: &[f32]) -> Vec<Stats> {
             }
         });
         let labels = connected_components(&crop, Connectivity::Eight, Luma([0u8]));
-        let base = stats.len();
+        let mut members: Vec<Vec<(u32, u32)>> = Vec::new();
         for (cx, cy, l) in labels.enumerate_pixels() {
             let l = l.0[0] as usize;
             if l == 0 {
                 continue;
             }
-            if stats.len() < base + l {
-                stats.resize(base + l, Stats::default());
+            if members.len() < l {
+                members.resize(l, Vec::new());
             }
-            let (x, y) = (x0 + cx, y0 + cy);
-            stats[base + l - 1].add(x, y, response[(y * w + x) as usize]);
+            members[l - 1].push((x0 + cx, y0 + cy));
+        }
+        for pixels in members {
+            split_at_peaks(&pixels, response, darkness, w, &mut stats);
         }
     }
     stats
+}
+
+/// A second peak inside a component counts when its darkness reaches this
+/// fraction of the component's darkest …
+const SECOND_PEAK: f32 = 0.25;
+/// … lies at least this far from every darker peak, px …
+const PEAK_SEPARATION: f64 = 2.5;
+/// … and the darkness between them falls below this fraction of its own: two
+/// spots, not the noise on one plateau (a bar, a large speck).
+const PEAK_DIP: f32 = 0.5;
+
+/// One component's statistics — or, when the darkness in it has several
+/// distinct peaks (a landmark and a speck beside it, merged in the smoothed
+/// response), one per peak, each pixel going to the nearest: two things must
+/// stay two blobs for the ambiguity check to see them.
+fn split_at_peaks(
+    pixels: &[(u32, u32)],
+    response: &[f32],
+    darkness: &[f32],
+    w: u32,
+    out: &mut Vec<Stats>,
+) {
+    let idx = |x: u32, y: u32| (y * w + x) as usize;
+    let inside: std::collections::HashSet<(u32, u32)> = pixels.iter().copied().collect();
+    let darkest = pixels
+        .iter()
+        .map(|&(x, y)| darkness[idx(x, y)])
+        .fold(f32::NEG_INFINITY, f32::max);
+    // Local maxima of the darkness (8 neighbours inside the component),
+    // darkest first.
+    let mut maxima: Vec<(f32, u32, u32)> = pixels
+        .iter()
+        .filter(|&&(x, y)| {
+            let d = darkness[idx(x, y)];
+            d >= SECOND_PEAK * darkest
+                && (-1i64..=1).all(|dy| {
+                    (-1i64..=1).all(|dx| {
+                        let (nx, ny) = (i64::from(x) + dx, i64::from(y) + dy);
+                        (dx == 0 && dy == 0)
+                            || nx < 0
+                            || ny < 0
+                            || !inside.contains(&(nx as u32, ny as u32))
+                            || darkness[idx(nx as u32, ny as u32)] < d
+                    })
+                })
+        })
+        .map(|&(x, y)| (darkness[idx(x, y)], x, y))
+        .collect();
+    maxima.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut peaks: Vec<(u32, u32)> = Vec::new();
+    for &(d, x, y) in &maxima {
+        let distinct = peaks.iter().all(|&(px, py)| {
+            let (dx, dy) = (f64::from(px) - f64::from(x), f64::from(py) - f64::from(y));
+            let length = dx.hypot(dy);
+            if length < PEAK_SEPARATION {
+                return false;
+            }
+            // The least darkness on the way to the darker peak.
+            let steps = (2.0 * length).ceil() as usize;
+            let low = (1..steps)
+                .map(|s| {
+                    let t = s as f64 / steps as f64;
+                    let (sx, sy) = (
+                        (f64::from(x) + t * dx).round() as u32,
+                        (f64::from(y) + t * dy).round() as u32,
+                    );
+                    darkness[idx(sx, sy)]
+                })
+                .fold(f32::INFINITY, f32::min);
+            low < PEAK_DIP * d
+        });
+        if distinct {
+            peaks.push((x, y));
+        }
+    }
+    let base = out.len();
+    out.resize(base + peaks.len().max(1), Stats::default());
+    for &(x, y) in pixels {
+        let nearest = (0..peaks.len())
+            .min_by(|&a, &b| {
+                let d = |k: usize| {
+                    let (px, py) = peaks[k];
+                    (f64::from(x) - f64::from(px)).powi(2) + (f64::from(y) - f64::from(py)).powi(2)
+                };
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(0);
+        out[base + nearest].add(x, y, response[idx(x, y)]);
+    }
 }
 
 #[derive(Debug, Clone, Copy)]

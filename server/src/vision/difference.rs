@@ -20,7 +20,8 @@
 //! 5. A homography from page to image through the identified landmarks names
 //!    one drawn off its place (misplaced) and predicts where a missing one
 //!    should be (out of view, covered by something dark on the blank page, or
-//!    simply not there).
+//!    simply not there). A landmark seen where the blank page is dark is
+//!    covered too: seen through the pen's shadow, dimmed and cut by its edge.
 
 use protocol::layout::Layout;
 
@@ -38,9 +39,11 @@ use super::{
 pub const BIT_TOLERANCE: f64 = 0.35;
 /// … and this many standard errors away from the other value.
 pub const BIT_SIGMAS: f64 = 3.0;
-/// The blank pages may differ by this many times their expected noise before
-/// the capture is refused (the arm, the camera or the tablet moved).
-const MOVED_RATIO: f64 = 3.0;
+/// The blank pages may differ by this many times their expected noise (RMS)
+/// before the capture is refused (the arm, the camera or the tablet moved).
+/// Pages of a still scene differ by 0.95 × it on the simulated cell; the
+/// camera moved 0.3 mm (about a pixel) between them, by 1.75 ×.
+const MOVED_RATIO: f64 = 1.4;
 /// Below this fraction of the screen's level, the blank page is dark at a
 /// missing landmark's place: something covers it.
 const COVERED_LEVEL: f32 = 0.6;
@@ -99,7 +102,18 @@ pub fn analyse_pages(pages: &Pages, layout: &Layout, config: &DetectorConfig) ->
     if let [first, .., last] = blanks[..] {
         let changed = pages.grey(last).minus(&pages.grey(first));
         let expected = per_frame * (1.0 / frames(&[first]) + 1.0 / frames(&[last])).sqrt();
-        let ratio = spread(&changed) / expected.max(1e-6);
+        // The RMS, not a robust spread: a move shows where the picture has
+        // structure (the page's border, a landmark's surroundings, the
+        // moiré), a small part of the pixels that a robust spread ignores.
+        let n = changed.data.len().max(1) as f64;
+        let rms = (changed
+            .data
+            .iter()
+            .map(|&d| f64::from(d) * f64::from(d))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        let ratio = rms / expected.max(1e-6);
         if ratio > MOVED_RATIO {
             let mut a = Analysis::failed(coded, Vec::new(), VisionError::SceneMoved { ratio });
             a.difference = Some(difference);
@@ -236,7 +250,11 @@ pub fn analyse_pages(pages: &Pages, layout: &Layout, config: &DetectorConfig) ->
                 let at = (c.u, c.v);
                 let residual = predicted.map_or(0.0, |p| (at.0 - p.0).hypot(at.1 - p.1));
                 let d = depth_at(&depth, pages.depth_scale_mm, at, config.depth_radius_px);
-                if residual > config.max_residual_px {
+                if let Some(covered) = covered_at(&blank, screen_level, at, (w, h)) {
+                    // Seen through something dark (a pen's shadow, a hand):
+                    // dimmed, and cut where its edge crosses the spot.
+                    report.problem = Some(covered);
+                } else if residual > config.max_residual_px {
                     report.problem = Some(Problem::Misplaced {
                         at,
                         residual_px: residual,
@@ -398,22 +416,34 @@ fn explain_missing(blank: &Plane, screen_level: f64, p: (f64, f64), (w, h): (u32
     if !inside {
         return Problem::OutOfView { predicted: p };
     }
-    // Something dark on the blank page there (the pen, a hand, a shadow) hides
-    // it; count its pixels in a window around the place.
+    covered_at(blank, screen_level, p, (w, h)).unwrap_or(Problem::Missing { predicted: p })
+}
+
+/// Something dark on the blank page at `p` (the pen, a hand, a shadow) covers
+/// it: [`Problem::Covered`] with the dark pixels counted in a window around
+/// the place; `None` where the screen is lit (or `p` is out of view).
+fn covered_at(
+    blank: &Plane,
+    screen_level: f64,
+    p: (f64, f64),
+    (w, h): (u32, u32),
+) -> Option<Problem> {
+    let inside = p.0 >= -0.5 && p.1 >= -0.5 && p.0 < f64::from(w) - 0.5 && p.1 < f64::from(h) - 0.5;
+    if !inside {
+        return None;
+    }
     let (x, y) = (p.0.round() as usize, p.1.round() as usize);
     let dark = (screen_level as f32) * COVERED_LEVEL;
-    if blank.at(x, y) < dark {
-        let r = 20usize;
-        let area = (y.saturating_sub(r)..(y + r + 1).min(h as usize))
-            .flat_map(|yy| {
-                (x.saturating_sub(r)..(x + r + 1).min(w as usize)).map(move |xx| (xx, yy))
-            })
-            .filter(|&(xx, yy)| blank.at(xx, yy) < dark)
-            .count();
-        return Problem::Covered {
-            predicted: p,
-            area_px: area as u32,
-        };
+    if blank.at(x, y) >= dark {
+        return None;
     }
-    Problem::Missing { predicted: p }
+    let r = 20usize;
+    let area = (y.saturating_sub(r)..(y + r + 1).min(h as usize))
+        .flat_map(|yy| (x.saturating_sub(r)..(x + r + 1).min(w as usize)).map(move |xx| (xx, yy)))
+        .filter(|&(xx, yy)| blank.at(xx, yy) < dark)
+        .count();
+    Some(Problem::Covered {
+        predicted: p,
+        area_px: area as u32,
+    })
 }

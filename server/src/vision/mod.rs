@@ -59,6 +59,11 @@ pub struct DetectorConfig {
     /// A spot is significant when the detection image exceeds this many noise
     /// sigmas there.
     pub threshold_sigmas: f64,
+    /// The same for a coded capture's difference image: its noise is the
+    /// sensor's alone (Gaussian, measured), its landmarks stand 15–30 noise
+    /// sigmas high, and a 5-sigma noise peak somewhere in 300 000 pixels is
+    /// likely enough to show as a stray now and then.
+    pub coded_threshold_sigmas: f64,
     /// Spots darker than this fraction of the screen only are too faint for a
     /// landmark (0..1).
     pub min_contrast: f64,
@@ -96,6 +101,7 @@ impl Default for DetectorConfig {
             tile_px: 32,
             spot_sigma_px: 1.0,
             threshold_sigmas: 5.0,
+            coded_threshold_sigmas: 6.0,
             min_contrast: 0.01,
             min_area_px: 1,
             max_area_px: 400,
