@@ -10,8 +10,10 @@
 use std::io::Read;
 use std::path::Path;
 
-use super::{DatasetError, JsonError, LandmarkRecord, v2::DatasetV2};
+use super::{BoundsSection, DatasetError, JsonError, LandmarkRecord, v2::DatasetV2};
 use crate::geometry::DensoPose;
+use crate::geometry::Intrinsics;
+use protocol::layout::Screen;
 
 /// The dataset versions this build reads.
 pub const SUPPORTED_VERSIONS: &[u32] = &[super::VERSION, super::v2::VERSION_2];
@@ -197,9 +199,19 @@ fn pose(path: &str, p: &DensoPose) -> Result<(), DatasetError> {
 /// # Errors
 /// The first implausible field, by JSON path.
 pub fn check_ranges(ds: &super::Dataset) -> Result<(), DatasetError> {
-    PPI.check("screen.ppi", ds.screen.ppi)?;
-    DPR.check("screen.device_pixel_ratio", ds.screen.device_pixel_ratio)?;
-    let k = &ds.intrinsics;
+    screen_and_intrinsics(&ds.screen, &ds.intrinsics)?;
+    pose("capture_pose", &ds.capture_pose)?;
+    at_most("landmarks", "landmarks", ds.landmarks.len(), MAX_LANDMARKS)?;
+    for (i, l) in ds.landmarks.iter().enumerate() {
+        landmark(&format!("landmarks[{i}]"), l)?;
+    }
+    bounds(ds.bounds.as_ref())
+}
+
+/// The screen's and the camera's numbers, shared by both versions.
+fn screen_and_intrinsics(screen: &Screen, k: &Intrinsics) -> Result<(), DatasetError> {
+    PPI.check("screen.ppi", screen.ppi)?;
+    DPR.check("screen.device_pixel_ratio", screen.device_pixel_ratio)?;
     FOCAL.check("intrinsics.fx", k.fx)?;
     FOCAL.check("intrinsics.fy", k.fy)?;
     let (w, h) = (f64::from(k.width), f64::from(k.height));
@@ -209,28 +221,29 @@ pub fn check_ranges(ds: &super::Dataset) -> Result<(), DatasetError> {
         );
     }
     Range::new(-w, 2.0 * w, "px").check("intrinsics.cx", k.cx)?;
-    Range::new(-h, 2.0 * h, "px").check("intrinsics.cy", k.cy)?;
-    pose("capture_pose", &ds.capture_pose)?;
-    if ds.landmarks.len() > MAX_LANDMARKS {
+    Range::new(-h, 2.0 * h, "px").check("intrinsics.cy", k.cy)
+}
+
+/// At most `max` items at `at`.
+fn at_most(at: &str, what: &str, n: usize, max: usize) -> Result<(), DatasetError> {
+    if n > max {
         return Err(JsonError::invalid(
-            "landmarks",
-            format!(
-                "{} landmarks are more than a dataset may hold ({MAX_LANDMARKS})",
-                ds.landmarks.len()
-            ),
+            at,
+            format!("{n} {what} are more than a dataset may hold ({max})"),
         )
         .into());
     }
-    for (i, l) in ds.landmarks.iter().enumerate() {
-        landmark(&format!("landmarks[{i}]"), l)?;
-    }
-    if let Some(b) = &ds.bounds {
-        for (section, map) in [("htm", &b.htm), ("dh", &b.dh), ("stage2", &b.stage2)] {
-            for (name, [lo, hi]) in map {
-                let at = format!("bounds.{section}.{name}");
-                BOUND.check(&format!("{at}[0]"), *lo)?;
-                BOUND.check(&format!("{at}[1]"), *hi)?;
-            }
+    Ok(())
+}
+
+/// Every bound of a `bounds` section, shared by both versions.
+fn bounds(b: Option<&BoundsSection>) -> Result<(), DatasetError> {
+    let Some(b) = b else { return Ok(()) };
+    for (section, map) in [("htm", &b.htm), ("dh", &b.dh), ("stage2", &b.stage2)] {
+        for (name, [lo, hi]) in map {
+            let at = format!("bounds.{section}.{name}");
+            BOUND.check(&format!("{at}[0]"), *lo)?;
+            BOUND.check(&format!("{at}[1]"), *hi)?;
         }
     }
     Ok(())
@@ -262,42 +275,20 @@ pub const MAX_CAPTURES: usize = 64;
 /// # Errors
 /// The first implausible field, by JSON path.
 pub fn check_ranges_v2(ds: &DatasetV2) -> Result<(), DatasetError> {
-    PPI.check("screen.ppi", ds.screen.ppi)?;
-    DPR.check("screen.device_pixel_ratio", ds.screen.device_pixel_ratio)?;
+    screen_and_intrinsics(&ds.screen, &ds.intrinsics)?;
     if let Some(p) = &ds.page {
         PAGE.check("page.width", p.width)?;
         PAGE.check("page.height", p.height)?;
     }
-    let k = &ds.intrinsics;
-    FOCAL.check("intrinsics.fx", k.fx)?;
-    FOCAL.check("intrinsics.fy", k.fy)?;
-    let (w, h) = (f64::from(k.width), f64::from(k.height));
-    if k.width > 100_000 || k.height > 100_000 {
-        return Err(
-            JsonError::invalid("intrinsics", "width and height must be at most 100000 px").into(),
-        );
-    }
-    Range::new(-w, 2.0 * w, "px").check("intrinsics.cx", k.cx)?;
-    Range::new(-h, 2.0 * h, "px").check("intrinsics.cy", k.cy)?;
-    let too_many = |at: &str, what: &str, n: usize, max: usize| -> Result<(), DatasetError> {
-        if n > max {
-            return Err(JsonError::invalid(
-                at,
-                format!("{n} {what} are more than a dataset may hold ({max})"),
-            )
-            .into());
-        }
-        Ok(())
-    };
-    too_many("captures", "captures", ds.captures.len(), MAX_CAPTURES)?;
+    at_most("captures", "captures", ds.captures.len(), MAX_CAPTURES)?;
     let seen: usize = ds.captures.iter().map(|c| c.landmarks.len()).sum();
-    too_many(
+    at_most(
         "captures",
         "landmarks over all captures",
         seen,
         MAX_LANDMARKS,
     )?;
-    too_many("touches", "touches", ds.touches.len(), MAX_LANDMARKS)?;
+    at_most("touches", "touches", ds.touches.len(), MAX_LANDMARKS)?;
     for (c, capture) in ds.captures.iter().enumerate() {
         let at = format!("captures[{c}]");
         pose(&format!("{at}.hand"), &capture.hand)?;
@@ -319,14 +310,5 @@ pub fn check_ranges_v2(ds: &DatasetV2) -> Result<(), DatasetError> {
         PAGE.check(&format!("{at}.contact.x"), t.contact.x)?;
         PAGE.check(&format!("{at}.contact.y"), t.contact.y)?;
     }
-    if let Some(b) = &ds.bounds {
-        for (section, map) in [("htm", &b.htm), ("dh", &b.dh), ("stage2", &b.stage2)] {
-            for (name, [lo, hi]) in map {
-                let at = format!("bounds.{section}.{name}");
-                BOUND.check(&format!("{at}[0]"), *lo)?;
-                BOUND.check(&format!("{at}[1]"), *hi)?;
-            }
-        }
-    }
-    Ok(())
+    bounds(ds.bounds.as_ref())
 }
