@@ -100,7 +100,7 @@ fn dh_reproduces_tables_8_and_11_with_the_compatibility_switch() {
         assert!((s1.total - 7.103).abs() <= 0.01, "seed {}: {s1:?}", c.seed);
         let s2 = c.stage2.as_ref().unwrap().score;
         assert!(s2.total <= 4.28, "seed {}: {s2:?}", c.seed);
-        // Only the sums are identifiable (model.md): they agree across seeds.
+        // Only the sums are identifiable (docs/model.md): they agree across seeds.
         let sum_c = value(c, "t1c") + value(c, "gc");
         let sum_t = value(c, "t1t") + value(c, "gt");
         assert!((sum_c + 1.284).abs() <= 0.02, "t1c + gc = {sum_c}");

@@ -52,7 +52,7 @@ pub const PAPER_DH: [[f64; 2]; 12] = [
     [-40.0, -10.0],
 ];
 
-/// Stage 2's bounds (not printed in the paper; `model.md`): X, Y ±5 mm, θ ±10°,
+/// Stage 2's bounds (not printed in the paper; `docs/model.md`): X, Y ±5 mm, θ ±10°,
 /// scales 0.8–1.2, for A1 then A2.
 pub const STAGE2: [[f64; 2]; 10] = [
     [-5.0, 5.0],

@@ -1,4 +1,4 @@
-//! The calibration engine (Sato 2023, `model.md`): the six-DoF and DH models,
+//! The calibration engine (Sato 2023, `docs/model.md`): the six-DoF and DH models,
 //! the stage-1 and stage-2 fitness, differential evolution with a local polish,
 //! search bounds and the two-stage fit with its result type. Pure: no tokio, no
 //! logging, no I/O; a seed in, bit-identical results out whatever the thread count.

@@ -1,7 +1,7 @@
 //! The paper's two stage-1 models (six-DoF HTM and DH) as pure functions: the
 //! prepared observations ([`Problem`]), the named parameters of each model, the
 //! planar kinematics a parameter vector implies ([`Kinematics`]) and the stage-1
-//! fitness F¹ = f1 + f2 with touch compensation (`model.md`, Eqs. 3–20).
+//! fitness F¹ = f1 + f2 with touch compensation (`docs/model.md`, Eqs. 3–20).
 //!
 //! Only the x and y components of base-frame points are compared, so a model
 //! reduces to a handful of 2×3 and 2×2 matrices ([`Kinematics`]); every caller

@@ -1,5 +1,5 @@
 //! Stage 2: two planar affine corrections on top of a fixed stage-1 fit
-//! (`model.md`, Eqs. 21–25). A1 moves the camera's points onto the tablet's, A2
+//! (`docs/model.md`, Eqs. 21–25). A1 moves the camera's points onto the tablet's, A2
 //! moves the corrected hand targets onto the compensated touches; the hand target
 //! after both stages is A2(A1(x^bi) − x'). Pure functions.
 

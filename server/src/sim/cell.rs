@@ -3,7 +3,7 @@
 //! are. Pure geometry; the noise models live with the simulators that use it.
 //!
 //! The default, [`Cell::paper`], is the paper's fitted six-DoF cell (the
-//! reproduced optimum of `model.md`), completed with the out-of-plane numbers the
+//! reproduced optimum of `docs/model.md`), completed with the out-of-plane numbers the
 //! paper's planar model cannot see (camera height on the hand, pen length, tablet
 //! height), chosen so that the centre landmark is seen at the paper's depth.
 
@@ -44,7 +44,7 @@ pub struct SixDof {
 }
 
 impl SixDof {
-    /// The reproduced six-DoF stage-1 optimum on the paper's data (`model.md`).
+    /// The reproduced six-DoF stage-1 optimum on the paper's data (`docs/model.md`).
     pub const PAPER_OPTIMUM: SixDof = SixDof {
         xc: -2.045,
         yc: 34.092,

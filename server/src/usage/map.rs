@@ -602,7 +602,7 @@ impl TargetMap {
     }
 
     /// The map of a fitted calibration: its parameters turned into transforms
-    /// (`model.md`: hT_c, bT_t of the six-DoF or DH model; unobservable z's 0).
+    /// (`docs/model.md`: hT_c, bT_t of the six-DoF or DH model; unobservable z's 0).
     pub fn from_calibration(c: &Calibration) -> Result<Self, MapError> {
         let model = c.settings.model;
         let p = &c.stage1.vector;
