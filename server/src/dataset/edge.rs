@@ -10,7 +10,9 @@
 use std::io::Read;
 use std::path::Path;
 
-use super::{BoundsSection, DatasetError, JsonError, LandmarkRecord, v2::DatasetV2};
+use super::{
+    BlobQuality, BoundsSection, DatasetError, JsonError, LandmarkRecord, PagePoint, v2::DatasetV2,
+};
 use crate::geometry::DensoPose;
 use crate::geometry::Intrinsics;
 use protocol::layout::Screen;
@@ -250,14 +252,7 @@ fn bounds(b: Option<&BoundsSection>) -> Result<(), DatasetError> {
 }
 
 fn landmark(at: &str, l: &LandmarkRecord) -> Result<(), DatasetError> {
-    PAGE.check(&format!("{at}.page.x"), l.page.x)?;
-    PAGE.check(&format!("{at}.page.y"), l.page.y)?;
-    DEPTH.check(&format!("{at}.depth_mm"), l.depth_mm)?;
-    if let Some(b) = &l.blob {
-        BLOB.check(&format!("{at}.blob.area_px"), b.area_px)?;
-        BLOB.check(&format!("{at}.blob.contrast"), b.contrast)?;
-        BLOB.check(&format!("{at}.blob.depth_spread_mm"), b.depth_spread_mm)?;
-    }
+    seen(at, &l.page, l.depth_mm, l.blob.as_ref())?;
     pose(&format!("{at}.touch.hand"), &l.touch.hand)?;
     DELTA.check(&format!("{at}.touch.delta.dx"), l.touch.delta.dx)?;
     DELTA.check(&format!("{at}.touch.delta.dy"), l.touch.delta.dy)?;
@@ -281,11 +276,11 @@ pub fn check_ranges_v2(ds: &DatasetV2) -> Result<(), DatasetError> {
         PAGE.check("page.height", p.height)?;
     }
     at_most("captures", "captures", ds.captures.len(), MAX_CAPTURES)?;
-    let seen: usize = ds.captures.iter().map(|c| c.landmarks.len()).sum();
+    let seen_total: usize = ds.captures.iter().map(|c| c.landmarks.len()).sum();
     at_most(
         "captures",
         "landmarks over all captures",
-        seen,
+        seen_total,
         MAX_LANDMARKS,
     )?;
     at_most("touches", "touches", ds.touches.len(), MAX_LANDMARKS)?;
@@ -293,15 +288,12 @@ pub fn check_ranges_v2(ds: &DatasetV2) -> Result<(), DatasetError> {
         let at = format!("captures[{c}]");
         pose(&format!("{at}.hand"), &capture.hand)?;
         for (j, l) in capture.landmarks.iter().enumerate() {
-            let at = format!("{at}.landmarks[{j}]");
-            PAGE.check(&format!("{at}.page.x"), l.page.x)?;
-            PAGE.check(&format!("{at}.page.y"), l.page.y)?;
-            DEPTH.check(&format!("{at}.depth_mm"), l.depth_mm)?;
-            if let Some(b) = &l.blob {
-                BLOB.check(&format!("{at}.blob.area_px"), b.area_px)?;
-                BLOB.check(&format!("{at}.blob.contrast"), b.contrast)?;
-                BLOB.check(&format!("{at}.blob.depth_spread_mm"), b.depth_spread_mm)?;
-            }
+            seen(
+                &format!("{at}.landmarks[{j}]"),
+                &l.page,
+                l.depth_mm,
+                l.blob.as_ref(),
+            )?;
         }
     }
     for (i, t) in ds.touches.iter().enumerate() {
@@ -311,4 +303,22 @@ pub fn check_ranges_v2(ds: &DatasetV2) -> Result<(), DatasetError> {
         PAGE.check(&format!("{at}.contact.y"), t.contact.y)?;
     }
     bounds(ds.bounds.as_ref())
+}
+
+/// A landmark as the camera saw it (page point, depth, blob), either version.
+fn seen(
+    at: &str,
+    page: &PagePoint,
+    depth_mm: f64,
+    blob: Option<&BlobQuality>,
+) -> Result<(), DatasetError> {
+    PAGE.check(&format!("{at}.page.x"), page.x)?;
+    PAGE.check(&format!("{at}.page.y"), page.y)?;
+    DEPTH.check(&format!("{at}.depth_mm"), depth_mm)?;
+    if let Some(b) = blob {
+        BLOB.check(&format!("{at}.blob.area_px"), b.area_px)?;
+        BLOB.check(&format!("{at}.blob.contrast"), b.contrast)?;
+        BLOB.check(&format!("{at}.blob.depth_spread_mm"), b.depth_spread_mm)?;
+    }
+    Ok(())
 }
