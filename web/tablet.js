@@ -3,13 +3,16 @@
 // and reports every pen contact in fractional CSS px. The daemon, not this page,
 // computes the Δ against the landmark; the page only shows it. While the camera
 // captures, the daemon switches the show's pattern (the blank page, every
-// landmark, coded groups); the page says "shown" once each is on screen.
+// landmark, coded groups); the page says "shown" once each is on screen. An
+// active pen hovering in range (no button, pressure 0) is reported as "hover",
+// at most once per animation frame, and once more without a point when it
+// leaves the range: the robot's automatic touches slow down on it.
 //
 // Protocol: protocol::tablet in the Rust workspace; golden examples of every
 // message in fixtures/tablet/. Plain script, no build step.
 "use strict";
 (() => {
-  const PROTOCOL = 2;
+  const PROTOCOL = 3;
   const PAGE_VERSION = document.documentElement.dataset.version || "dev";
   const LIGHT = "#c8c8c8"; // marks and text: never dark, never a landmark to the camera
   const DARK = "#000";
@@ -200,11 +203,46 @@
   canvas.addEventListener("pointerdown", (e) => {
     e.preventDefault();
     if (!accepted(e.pointerType)) return; // palms and stray clicks never count
+    hovering = false;
+    hoverPoint = null;
     const coalesced = typeof e.getCoalescedEvents === "function" ? e.getCoalescedEvents().map(point) : [];
     seq += 1;
     send({ type: "contact", seq, pointer_type: e.pointerType, point: point(e), coalesced });
     document.documentElement.dataset.sent = String(seq);
   });
+
+  // Hover: the latest position waits for the next animation frame, so a
+  // 240 Hz pen sends no more than the screen's frame rate.
+  let hoverPoint = null;
+  let hoverType = null;
+  let hoverQueued = false;
+  let hovering = false;
+  function flushHover() {
+    hoverQueued = false;
+    if (hoverPoint === null) return;
+    send({ type: "hover", pointer_type: hoverType, point: hoverPoint });
+    hoverPoint = null;
+  }
+  function hovered(e) {
+    if (!accepted(e.pointerType) || e.buttons !== 0 || e.pressure > 0) return;
+    hoverType = e.pointerType;
+    hoverPoint = { x: e.clientX, y: e.clientY, pressure: 0, timestamp_ms: performance.timeOrigin + e.timeStamp };
+    hovering = true;
+    if (!hoverQueued) {
+      hoverQueued = true;
+      requestAnimationFrame(flushHover);
+    }
+  }
+  function leftRange(e) {
+    if (!hovering || !accepted(e.pointerType)) return;
+    hovering = false;
+    hoverPoint = null;
+    send({ type: "hover", pointer_type: e.pointerType, point: null });
+  }
+  canvas.addEventListener("pointermove", hovered);
+  canvas.addEventListener("pointerover", hovered);
+  for (const type of ["pointerleave", "pointercancel"]) canvas.addEventListener(type, leftRange);
+
   for (const type of ["contextmenu", "selectstart", "dragstart", "gesturestart", "dblclick"]) {
     document.addEventListener(type, (e) => e.preventDefault());
   }

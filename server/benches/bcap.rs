@@ -2,7 +2,7 @@
 //! through the full `BcapRobot` handle (channel → actor → socket → simulator →
 //! back) and through a bare `Client`, for comparison. Prints p50, p99 and max.
 //! Target: p99 ≤ 1 ms. Then the halt latency while the main link is stuck in
-//! a CurPos the controller keeps alive (issue 20): from `Robot::halt` to the
+//! a CurPos the controller keeps alive: from `Robot::halt` to the
 //! Robot_Halt arriving at the controller (its own log). Target: ≤ 100 ms.
 //! Run with `cargo bench -p tabletcal --bench bcap`.
 

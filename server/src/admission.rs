@@ -7,7 +7,7 @@
 //! pass a cap, the longest-idle connection (no request in flight, not
 //! pinned) of that peer, or for the total of any peer, is told to close
 //! ([`Slot::evicted`]) to make room. Sockets held open and silent therefore
-//! cannot lock anyone out (issue 20): each new connection takes the place of
+//! cannot lock anyone out: each new connection takes the place of
 //! the stalest idle one. Only when every candidate is busy or pinned (a
 //! WebSocket; a b-CAP session holding the arm) is the newcomer refused.
 //!

@@ -5,11 +5,13 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::Duration;
 
 use protocol::layout::{Layout, Screen};
 use protocol::tablet::{InputFilter, LandmarkSize};
 use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
 
 use crate::console::Console;
 use crate::devices::Devices;
@@ -74,11 +76,17 @@ pub enum DaemonError {
     Io(#[from] std::io::Error),
 }
 
+/// How long [`Daemon::serve`] waits, after the server stopped, for the tasks
+/// the daemon spawned (a check halting the arm, the console's background
+/// tasks) to end.
+pub const TASK_GRACE: Duration = Duration::from_secs(10);
+
 /// A configured daemon, before it serves: tests and the simulated cell take its
 /// [`TabletHub`] first.
 #[derive(Debug)]
 pub struct Daemon {
     state: AppState,
+    tasks: TaskTracker,
 }
 
 impl Daemon {
@@ -112,14 +120,15 @@ impl Daemon {
             .as_deref()
             .map(SessionStore::open)
             .transpose()?;
-        let console = Console::new(hub.clone(), devices.clone(), store, shutdown.clone());
+        let tasks = TaskTracker::new();
+        let console = Console::start(hub.clone(), devices, store, shutdown.clone(), tasks.clone());
         Ok(Self {
-            state: AppState::new(hub, config.access, config.limits, shutdown)
-                .with_hosts(http::origin::HostNames {
+            state: AppState::new(hub, console, config.access, config.limits, shutdown).with_hosts(
+                http::origin::HostNames {
                     public_host: config.public_host,
-                })
-                .with_devices(devices)
-                .with_console(console),
+                },
+            ),
+            tasks,
         })
     }
 
@@ -134,7 +143,9 @@ impl Daemon {
     }
 
     /// Serves on `listener` until the shutdown token is cancelled; tablet
-    /// sessions get a Close frame, in-flight requests finish.
+    /// sessions get a Close frame, in-flight requests finish, then the tasks
+    /// the daemon spawned get [`TASK_GRACE`] to end (a running check halts
+    /// the arm first).
     ///
     /// # Errors
     /// [`DaemonError::OpenOnNetwork`] for an open daemon on a non-loopback
@@ -149,6 +160,17 @@ impl Daemon {
         let app = http::router(self.state);
         tracing::info!(%addr, "serving");
         http::listener::serve(listener, app, limits, shutdown).await?;
+        // The shutdown token fired: every tracked task is ending.
+        self.tasks.close();
+        if tokio::time::timeout(TASK_GRACE, self.tasks.wait())
+            .await
+            .is_err()
+        {
+            tracing::warn!(
+                left = self.tasks.len(),
+                "tasks still running {TASK_GRACE:?} after shutdown"
+            );
+        }
         Ok(())
     }
 }

@@ -24,7 +24,7 @@ pub struct Devices {
     /// The hand camera; `None` → the console says "camera not connected".
     pub camera: Option<SharedCamera>,
     /// Only in the simulated cell: someone who jogs the arm to a landmark.
-    pub operator: Option<Arc<dyn SimOperator>>,
+    pub operator: Option<Arc<dyn Jogger>>,
     /// The box (robot base frame, mm) every autonomous target must lie in:
     /// the space above the tablet. Autonomous moves go through a
     /// [`crate::robot::MotionGuard`] with this box.
@@ -76,8 +76,9 @@ impl fmt::Debug for Devices {
     }
 }
 
-/// The simulated person with a teach pendant (simulated cell only).
-pub trait SimOperator: Send + Sync + fmt::Debug {
+/// Who jogs the pen onto a landmark for the console's Jog: a person with a
+/// teach pendant (in the simulated cell, [`crate::sim::operator::SimJogger`]).
+pub trait Jogger: Send + Sync + fmt::Debug {
     /// Jogs the simulated arm so the pen rests on landmark `landmark_id` with
     /// a human-like error, at hand yaw `phi_deg` (the paper's φ; DENSO
     /// RZ = 180 − φ), as a person with a teach pendant would. Returns when the

@@ -12,7 +12,7 @@ use tabletcal::robot::connection::Connection;
 use tabletcal::robot::{
     BcapConfig, BcapRobot, GuardError, MotionGuard, Robot, RobotError, Speed, Workspace,
 };
-use tabletcal::sim::controller::{Fault, SimConfig, SimRobot};
+use tabletcal::sim::controller::{Fault, SimConfig, SimEventKind, SimRobot};
 use tokio::io::AsyncWriteExt;
 use tokio::net::TcpStream;
 use tokio_util::sync::CancellationToken;
@@ -448,19 +448,22 @@ async fn a_halt_stops_a_move_in_progress_where_the_arm_is() {
     )
     .await
     .unwrap();
-    let t = Instant::now();
+    let at_halt = sim.current_pose();
     r.halt().await.unwrap();
-    let halt_latency = t.elapsed();
     within(LIMIT, "idle after halt", r.wait_idle())
         .await
         .unwrap();
+    // Where it was when the halt went out, not where the move was going: at
+    // 10 mm/s the arm covers 10 mm in a second, however slow the machine is
+    // it stops far short of the target 300 mm down. The controller's log,
+    // not a clock, says the halt arrived while the move ran.
     let stopped = sim.current_pose();
     assert!(
-        stopped.z < HOME.z - 5.0 && stopped.z > HOME.z - 50.0,
-        "{stopped:?}"
+        stopped.z < at_halt.z + 0.01 && stopped.z > target.z + 250.0,
+        "halt at {at_halt:?}, stopped at {stopped:?}"
     );
-    assert!(halt_latency < Duration::from_secs(1), "{halt_latency:?}");
     assert!(!sim.is_moving());
+    assert_eq!(sim.requests_received(fid::ROBOT_HALT), 1);
 }
 
 #[tokio::test]
@@ -536,8 +539,8 @@ async fn a_halt_jumps_the_queue_of_waiting_requests() {
     r.start_move(DensoPose { z: 100.0, ..HOME }, slow())
         .await
         .unwrap();
-    // Ten queries queued behind one another, 50 ms each.
-    sim.set_reply_delay(Duration::from_millis(50));
+    // Ten queries queued behind one another, 200 ms each.
+    sim.set_reply_delay(Duration::from_millis(200));
     let before = sim.requests_received(fid::ROBOT_EXECUTE);
     let queued: Vec<_> = (0..10)
         .map(|_| {
@@ -551,16 +554,27 @@ async fn a_halt_jumps_the_queue_of_waiting_requests() {
         }
     })
     .await;
-    let t = Instant::now();
     r.halt().await.unwrap();
-    let latency = t.elapsed();
     assert!(!sim.is_moving());
-    // Behind the queue it would take 10 × 50 ms; ahead of it, two replies.
+    // The halt goes out on a connection of its own (the halt session): behind
+    // the queue it would reach the controller after all ten queries; ahead of
+    // it, while some are still waiting (each reply takes 200 ms: 2 s for the
+    // queue, against the few round trips of opening the halt session). The
+    // controller's log, not a clock, says which.
+    let log = sim.events();
+    let halt_at = log
+        .iter()
+        .position(|e| e.function == fid::ROBOT_HALT && e.kind == SimEventKind::Received)
+        .expect("the halt reached the controller");
+    let queries_before_halt = log[..halt_at]
+        .iter()
+        .filter(|e| e.function == fid::ROBOT_EXECUTE && e.kind == SimEventKind::Received)
+        .count() as u64
+        - before;
     assert!(
-        latency < Duration::from_millis(400),
-        "halt took {latency:?}"
+        queries_before_halt < 10,
+        "all {queries_before_halt} queued queries reached the controller before the halt"
     );
-    assert!(sim.requests_received(fid::ROBOT_EXECUTE) - before < 10);
     for q in queued {
         q.await.unwrap().unwrap();
     }
@@ -597,8 +611,8 @@ async fn a_move_while_another_request_is_pending_fails_fast_as_busy() {
         .start_move(DensoPose { z: 300.0, ..HOME }, slow())
         .await
         .unwrap_err();
-    // Refused while the 300 ms reply ahead of it is still outstanding.
-    assert!(!query.is_finished(), "the move waited for the query");
+    // Refused because the query's reply was still outstanding (`ahead: 1`
+    // is the link's own count of it), not after waiting for it.
     assert!(matches!(err, RobotError::Busy { ahead: 1, .. }), "{err:?}");
     assert!(err.to_string().starts_with("robot busy"), "{err}");
     within(LIMIT, "the query", query).await.unwrap().unwrap();
@@ -624,8 +638,8 @@ async fn a_move_behind_a_quick_query_waits_for_it() {
     let sim = sim(100.0).await;
     let r = armed(&sim).await;
     sim.set_reply_delay(Duration::from_millis(20));
+    let from = sim.events().len();
     let query = query_in_flight(&sim, &r).await;
-    assert!(!query.is_finished(), "the query is still in flight");
     within(
         LIMIT,
         "the move",
@@ -633,11 +647,18 @@ async fn a_move_behind_a_quick_query_waits_for_it() {
     )
     .await
     .unwrap();
-    assert!(
-        query.is_finished(),
-        "the move went out after the query's reply"
-    );
     within(LIMIT, "the query", query).await.unwrap().unwrap();
+    // The controller's log: the query answered, then the move arrived.
+    let log = &sim.events()[from..];
+    let at = |function: i32, kind: SimEventKind| {
+        log.iter()
+            .position(|e| e.function == function && e.kind == kind)
+            .unwrap_or_else(|| panic!("no {kind:?} of function {function} in {log:?}"))
+    };
+    assert!(
+        at(fid::ROBOT_EXECUTE, SimEventKind::Replied) < at(fid::ROBOT_MOVE, SimEventKind::Received),
+        "the move went out before the query's reply: {log:?}"
+    );
     assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 1);
     sim.set_reply_delay(Duration::ZERO);
     within(LIMIT, "idle", r.wait_idle()).await.unwrap();

@@ -24,7 +24,7 @@ fn is_dark(p: &image::Rgba<u8>) -> bool {
 }
 
 /// Opens the tablet page of `d` at ratio 2 and waits until it shows `phase`.
-async fn open_page(d: &TestDaemon) -> Browser {
+pub(crate) async fn open_page(d: &TestDaemon) -> Browser {
     let mut b = within(LIMIT, "Chromium to start", Browser::launch())
         .await
         .expect("headless Chromium starts (see harness::browser for how to install it)");

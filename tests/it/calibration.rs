@@ -12,9 +12,9 @@ use harness::{cli, fixture};
 use tabletcal::calibration::model::{DH_PARAMS, HTM_PARAMS};
 use tabletcal::calibration::{Calibration, FitSettings, Model, ModelKind, calibrate};
 use tabletcal::cli::EXIT_BAD_INPUT;
-use tabletcal::dataset::{Dataset, SimTouch};
 use tabletcal::devices::default_phi_deg;
 use tabletcal::sim::cell::Cell;
+use tabletcal::sim::synth::{self, SimTouch};
 
 fn value(c: &Calibration, name: &str) -> f64 {
     c.stage1
@@ -184,7 +184,7 @@ fn touches(n: usize) -> Vec<SimTouch> {
 #[test]
 fn a_tablet_turned_35_degrees_and_moved_is_fitted_with_the_default_bounds() {
     let cell = moved_cell(35.0, [60.0, -40.0]);
-    let ds = Dataset::simulated(&cell, &touches(cell.layout.len())).expect("all landmarks in view");
+    let ds = synth::noise_free(&cell, &touches(cell.layout.len())).expect("all landmarks in view");
     let truth = [
         cell.hand_to_camera.x,
         cell.hand_to_camera.y,

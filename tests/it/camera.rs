@@ -10,7 +10,7 @@ use std::time::Duration;
 use harness::within;
 use serde_json::{Value, json};
 use tabletcal::camera::exec::{ExecSettings, ExecSource};
-use tabletcal::camera::{CameraError, Frame, FrameSource};
+use tabletcal::camera::{self, CameraError, Frame, FrameSource};
 use tabletcal::sim::camera::{DepthHole, SimCameraConfig, render};
 use tabletcal::sim::cell::Cell;
 use tabletcal::vision::{self, DetectorConfig};
@@ -21,8 +21,8 @@ use crate::console::{LIMIT, temp_dir};
 fn sim_capture(name: &str, config: &SimCameraConfig) -> (PathBuf, Frame) {
     let dir = temp_dir(name);
     let frame = render(&Cell::paper(), config, 3);
-    frame.save(&dir).unwrap();
-    let loaded = Frame::load(&dir).unwrap();
+    camera::file::save(&frame, &dir).unwrap();
+    let loaded = camera::file::load(&dir).unwrap();
     (dir, loaded)
 }
 
@@ -170,7 +170,7 @@ fn camera_check_passes_a_good_capture_and_saves_it_with_its_overlay() {
     );
     assert!(text.contains("contrast: median"), "{text}");
     assert!(text.contains("verdict: ready"), "{text}");
-    assert_eq!(Frame::load(&out).unwrap().colour, frame.colour);
+    assert_eq!(camera::file::load(&out).unwrap().colour, frame.colour);
     let overlay = image::open(out.join("overlay.png")).unwrap();
     assert_eq!(
         (overlay.width(), overlay.height()),

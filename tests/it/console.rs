@@ -362,6 +362,77 @@ impl ConsoleClient {
     }
 }
 
+/// Capture and "Go to capture pose" take no fields: a body with any is a
+/// client bug, refused in words before the camera or the arm is used; a
+/// calibration's job parameters are bounded; STOP halts whatever it is sent.
+#[tokio::test]
+async fn bodies_out_of_place_or_range_are_refused_and_stop_takes_any() {
+    let rig = Rig::start(None).await;
+    let (s, info) = rig.post("/api/sessions", json!({"label": "it"})).await;
+    assert_eq!(s, 201, "{info}");
+    let id = info["id"].as_str().unwrap().to_owned();
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/capture"),
+            json!({"exposure": 9}),
+        )
+        .await;
+    assert_eq!(s, 400, "{v}");
+    assert!(message(&v).contains("unknown field `exposure`"), "{v}");
+    let (s, view) = rig.get(&format!("/api/sessions/{id}")).await;
+    assert_eq!(s, 200, "{view}");
+    assert_eq!(view["captures"], json!([]), "nothing was captured: {view}");
+    rig.capture(&id).await;
+    let moves = rig.sim.requests_received(fid::ROBOT_MOVE);
+    let (s, v) = rig
+        .post(&format!("/api/sessions/{id}/capture-pose"), json!({"z": 0}))
+        .await;
+    assert_eq!(s, 400, "{v}");
+    assert!(message(&v).contains("unknown field `z`"), "{v}");
+    assert_eq!(
+        rig.sim.requests_received(fid::ROBOT_MOVE),
+        moves,
+        "no motion"
+    );
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/calibrate"),
+            json!({"quality_restarts": 1_000_000}),
+        )
+        .await;
+    assert_eq!(s, 400, "{v}");
+    assert!(message(&v).contains("quality_restarts is 1000000"), "{v}");
+    let (s, v) = rig.post("/api/stop", json!({"anything": [1, 2]})).await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["halted"], true, "{v}");
+}
+
+/// The console's "robot: connected" follows the controller's answers, not
+/// the configuration: the controller gone, the status says so.
+#[tokio::test]
+async fn the_console_status_says_when_the_robot_stops_answering() {
+    let rig = Rig::start(None).await;
+    let (s, v) = rig.get("/api/console/status").await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(
+        (&v["robot_configured"], &v["robot_connected"]),
+        (&json!(true), &json!(true)),
+        "{v}"
+    );
+    rig.sim.shutdown().await;
+    within(LIMIT, "robot_connected to turn false", async {
+        loop {
+            let (_, v) = rig.get("/api/console/status").await;
+            if v["robot_connected"] == json!(false) {
+                assert_eq!(v["robot_configured"], true, "{v}");
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await;
+}
+
 #[tokio::test]
 async fn record_refuses_in_words_then_keeps_the_touch_durably() {
     let rig = Rig::start(None).await;
@@ -497,7 +568,7 @@ async fn the_check_sends_no_motion_for_a_target_outside_the_guard_box() {
     assert!(!rig.sim.is_moving());
 }
 
-async fn ready_for_check(rig: &Rig) -> (String, ConsoleClient) {
+pub(crate) async fn ready_for_check(rig: &Rig) -> (String, ConsoleClient) {
     let mut console = rig.console().await;
     let id = rig.session_with_capture().await;
     rig.record_all(&id, &mut console).await;
@@ -672,7 +743,7 @@ async fn losing_the_tablet_mid_check_halts_the_arm() {
 }
 
 /// Headless Chromium on the rig's console page.
-async fn console_page(rig: &Rig) -> harness::browser::Browser {
+pub(crate) async fn console_page(rig: &Rig) -> harness::browser::Browser {
     let mut b = within(
         LIMIT,
         "Chromium to start",
@@ -789,7 +860,6 @@ fn message(v: &Value) -> &str {
 async fn the_calibrate_step_keeps_a_quality_report_equal_to_assess_fitted_on_the_export() {
     use tabletcal::calibration::Calibration;
     use tabletcal::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
-    use tabletcal::dataset::Dataset;
 
     let rig = Rig::start(None).await;
     let mut console = rig.console().await;
@@ -856,7 +926,7 @@ async fn the_calibrate_step_keeps_a_quality_report_equal_to_assess_fitted_on_the
     // Independently, from the exported dataset and the kept calibration.
     let (s, _) = rig.get(&format!("/api/sessions/{id}/dataset.json")).await;
     assert_eq!(s, 200);
-    let ds = Dataset::load(&dir.join("dataset.json")).unwrap();
+    let ds = tabletcal::dataset::load(&dir.join("dataset.json")).unwrap();
     let cal: Calibration = serde_json::from_value(v["calibration"].clone()).unwrap();
     let expected = tokio::task::spawn_blocking(move || {
         quality::assess_fitted(

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use harness::{cli, fixture};
 use tabletcal::calibration::capture_set::CaptureSetPlan;
 use tabletcal::cli::EXIT_BAD_INPUT;
-use tabletcal::dataset::{AnyDataset, DatasetV2};
+use tabletcal::dataset::DatasetV2;
 use tabletcal::sim::cell::Cell;
 use tabletcal::sim::recording::{
     PlannedTouch, Recorder, RecordingNoise, SURFACE_PRO_7_PAGE, dense_grid, with_layout,
@@ -56,7 +56,7 @@ fn a_recorded_version_2_dataset_fits_with_the_planar_models_on_its_first_capture
     let dir = temp_dir("v2");
     let path = dir.join("v2.json");
     std::fs::write(&path, ds.to_json()).unwrap();
-    let any = AnyDataset::load(&path).unwrap();
+    let any = tabletcal::dataset::load_any(&path).unwrap();
     assert_eq!(any.version(), 2);
     assert_eq!(any.to_v2(), ds);
     let (code, text) = cli(&[
@@ -83,7 +83,7 @@ fn a_recorded_version_2_dataset_fits_with_the_planar_models_on_its_first_capture
 
 #[test]
 fn the_paper_fixture_reads_as_version_1_and_converts_to_one_capture() {
-    let any = AnyDataset::load(&fixture("sato2023.json")).unwrap();
+    let any = tabletcal::dataset::load_any(&fixture("sato2023.json")).unwrap();
     assert_eq!(any.version(), 1);
     let v2 = any.to_v2();
     v2.validate().unwrap();
@@ -136,7 +136,7 @@ fn bad_version_2_datasets_exit_2_with_one_sentence_naming_the_field() {
         let (code, _) = cli(&["calibrate", path.to_str().unwrap(), "--seeds", "1"]);
         assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT), "case {name}");
         // What the CLI prints after the file name: one sentence at the field.
-        let msg = AnyDataset::load(&path).unwrap_err().to_string();
+        let msg = tabletcal::dataset::load_any(&path).unwrap_err().to_string();
         assert!(
             msg.starts_with(&format!("at {field}: ")),
             "case {name}: {msg}"

@@ -2,6 +2,9 @@
 //! Each test talks to real parts (loopback TCP on port 0, the simulators,
 //! headless Chromium) and every wait has a deadline.
 
+// The architecture the docs promise: a pure engine, no import cycles, short files.
+mod architecture;
+
 // The simulated cell's ground truth as the library exposes it.
 mod sim_cell;
 
@@ -19,6 +22,8 @@ mod calibration;
 mod dataset;
 // The 3-D model: exact recovery, the gauge, a bad sample, targets from unseen poses.
 mod rigid;
+// The classical baseline: OpenCV's PnP and AX = XB, the four-point pen, the study.
+mod classical;
 // Camera frames, the simulated camera and landmark detection.
 mod vision;
 // Camera sources without a camera: the exec: grabber, the camera check, an absent RealSense.
@@ -32,6 +37,14 @@ mod usage;
 mod workflow;
 // The operator console over real sockets: record, the touch-error check, stop.
 mod console;
+// The console page as an operator meets it (Chromium, its own buttons, screenshots).
+mod console_flow;
+// The calibration report to keep: the console's report.html and `tabletcal report`.
+mod report;
+// The console's guided flow: the stepper, the status line, the check's progress.
+mod console_steps;
+// The robot collects the touches itself (hover, planner, driver, faults).
+mod autotouch;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
 mod sessions;
 // Issue 20: connection hygiene, same-origin rules, the halt path, hostile input.

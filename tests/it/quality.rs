@@ -1,4 +1,4 @@
-//! Calibration quality (issue 8): held-out error against refits done by hand,
+//! Calibration quality: held-out error against refits done by hand,
 //! the held-out estimate and the standard errors against simulated cells with
 //! known truth, the identifiability warnings on purpose-built bad datasets, and
 //! the `tabletcal quality` command line.
@@ -11,7 +11,6 @@ use harness::{cli, fixture};
 use protocol::layout::{GridOrder, Layout};
 use tabletcal::calibration::quality::compare::Comparison;
 use tabletcal::calibration::quality::holdout::{self, Scheme};
-use tabletcal::calibration::quality::synth::{self, Gaussian, Noise};
 use tabletcal::calibration::quality::warnings::WarningKind;
 use tabletcal::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
 use tabletcal::calibration::{
@@ -19,7 +18,9 @@ use tabletcal::calibration::{
 };
 use tabletcal::cli::{Cli, EXIT_BAD_INPUT};
 use tabletcal::dataset::Dataset;
+use tabletcal::numeric::Gaussian;
 use tabletcal::sim::cell::Cell;
+use tabletcal::sim::synth::{self, Noise};
 
 fn settings(ds: &Dataset, kind: ModelKind) -> FitSettings {
     let model = Model {
@@ -118,8 +119,17 @@ fn paper_loo_matches_refits_by_hand() {
             r.hold_out.seconds
         );
         match kind {
-            ModelKind::Htm => assert!((r.stage1.total - 1.674).abs() < 0.002),
-            // One extra parameter: F¹ 1.674 → ≈ 0.89, with x_c at its bound.
+            // F¹ 1.674 is the paper's Table 7. The held-out 1.392 / 1.251 mm
+            // are README's figures: regression pins of this code's own output
+            // (the fit is deterministic), not independent truths.
+            ModelKind::Htm => {
+                assert!((r.stage1.total - 1.674).abs() < 0.002);
+                assert!((r.hold_out.stage1.mm - 1.392).abs() < 0.001);
+                assert!((r.hold_out.stage2.unwrap().mm - 1.251).abs() < 0.001);
+            }
+            // One extra parameter: F¹ 1.674 → ≈ 0.89, with x_c at its bound
+            // (a regression pin of this code's output; the paper has no
+            // depth-scale model).
             ModelKind::HtmDepth => {
                 assert!((r.stage1.total - 0.889).abs() < 0.003, "{}", r.stage1.total);
                 assert!(r.stage1_uncertainty.get("xc").unwrap().at_bound);
@@ -128,6 +138,8 @@ fn paper_loo_matches_refits_by_hand() {
                         .any(|w| w.kind == WarningKind::AtBound && w.parameters == ["xc"])
                 );
             }
+            // DH without the compatibility switch: a regression pin (the
+            // paper's DH figure needs `--dh-compat`, tested with the tables).
             ModelKind::Dh => assert!((r.stage1.total - 7.47).abs() < 0.01),
         }
     }

@@ -19,7 +19,7 @@ use tabletcal::camera::realsense::RealSense;
 use tabletcal::camera::realsense_settings::{
     Emitter, Exposure, RealSenseDevice, RealSenseSettings,
 };
-use tabletcal::camera::{CameraError, Frame, FrameSource};
+use tabletcal::camera::{self, CameraError, FrameSource};
 use tabletcal::sim::camera::{SimCameraConfig, render};
 use tabletcal::sim::cell::Cell;
 
@@ -131,7 +131,7 @@ fn check_against_scene(dir: &Path) {
         "depth scale {scale} mm, fed {fed_scale}"
     );
 
-    let frame = Frame::load(dir).unwrap();
+    let frame = camera::file::load(dir).unwrap();
     let (plane, b) = (f(&s["plane_mm"]), &s["box"]);
     let near = f(&b["mm"]);
     let depth = |u: f64, v: f64| frame.depth_mm(u.round() as u32, v.round() as u32);
@@ -196,7 +196,7 @@ fn a_recording_played_through_the_sdk_gives_the_fed_intrinsics_and_aligned_depth
     for _ in 0..2 {
         let frame = camera.capture().unwrap();
         let dir = temp_dir("rs-capture");
-        frame.save(&dir).unwrap();
+        camera::file::save(&frame, &dir).unwrap();
         check_against_scene(&dir);
     }
 }
@@ -222,7 +222,7 @@ fn the_shipped_grabber_gives_the_same_frame_through_the_sdk() {
     .unwrap();
     let theirs = grabber.capture().unwrap();
     let dir = temp_dir("rs-grab-out");
-    theirs.save(&dir).unwrap();
+    camera::file::save(&theirs, &dir).unwrap();
     check_against_scene(&dir);
     assert_eq!(theirs.colour, ours.colour);
     assert_eq!(theirs.depth, ours.depth);
@@ -267,7 +267,7 @@ fn camera_check_finds_the_landmarks_of_a_tablet_view_recorded_by_the_sdk() {
         "{text}"
     );
     assert!(text.contains("verdict: ready"), "{text}");
-    assert_eq!(Frame::load(&out).unwrap().colour, view.colour);
+    assert_eq!(camera::file::load(&out).unwrap().colour, view.colour);
 }
 
 #[test]

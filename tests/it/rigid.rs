@@ -1,4 +1,4 @@
-//! The 3-D model (issue 14) on simulated cells of known truth: exact data give
+//! The 3-D model on simulated cells of known truth: exact data give
 //! the truth back (tilted captures) or the truth up to the height gauge
 //! (straight-down captures, which the fit names); one bad sample is set
 //! aside; and over seeded random cells, targets seen from hand poses the fit
@@ -7,17 +7,16 @@
 
 use nalgebra::Point3;
 use tabletcal::calibration::capture_set::{CaptureSetPlan, turned};
-use tabletcal::calibration::quality::synth::Gaussian;
 use tabletcal::calibration::rigid::{self, Problem3d, RigidParams};
 use tabletcal::dataset::DatasetV2;
 use tabletcal::geometry::DensoPose;
-use tabletcal::sim::cell::{Cell, SixDof};
+use tabletcal::sim::cell::Cell;
 use tabletcal::sim::recording::{
     Recorder, RecordingNoise, SURFACE_PRO_7_PAGE, dense_grid, with_layout, yaw_touches,
 };
 
 /// The true parameters of `cell` in the 3-D model's terms.
-fn truth(cell: &Cell) -> RigidParams {
+pub(crate) fn truth(cell: &Cell) -> RigidParams {
     RigidParams {
         hand_to_camera: cell.hand_to_camera,
         pen_tip: cell.pen_tip,
@@ -28,7 +27,7 @@ fn truth(cell: &Cell) -> RigidParams {
 /// A recorder for `cell`: the plan's captures (three: the capture pose and
 /// two more), a 7×5 grid with the cell's layout, one touch per layout
 /// landmark at the default yaws.
-fn recorder(cell: &Cell, four_axis: bool) -> Recorder {
+pub(crate) fn recorder(cell: &Cell, four_axis: bool) -> Recorder {
     let plan = CaptureSetPlan {
         extra: 2,
         ..CaptureSetPlan::DEFAULT
@@ -47,7 +46,7 @@ fn recorder(cell: &Cell, four_axis: bool) -> Recorder {
 /// Two hand poses no fit here uses: higher and turned one way, lower and
 /// turned the other, tilted 6° (none on a four-axis arm), and the dense
 /// grid as they see it (no touches).
-fn held_out(cell: &Cell, four_axis: bool) -> Recorder {
+pub(crate) fn held_out(cell: &Cell, four_axis: bool) -> Recorder {
     let tilt = if four_axis { 0.0 } else { 6.0 };
     let mut r = recorder(cell, four_axis);
     r.captures = vec![
@@ -58,53 +57,10 @@ fn held_out(cell: &Cell, four_axis: bool) -> Recorder {
     r
 }
 
-/// A random cell (seeded): tablet turned up to ±40° and tilted a few
-/// degrees, camera and pen offsets, heights and screen density varied, a 3×3,
-/// 4×4 or 5×4 layout; the capture pose over the layout's centre.
-fn random_cell(seed: u64) -> Cell {
-    let mut g = Gaussian::new(seed);
-    let mut u = |lo: f64, hi: f64| lo + (hi - lo) * g.uniform();
-    let p = SixDof {
-        xc: u(-15.0, 15.0),
-        yc: u(20.0, 50.0),
-        ac: u(-3.0, 3.0),
-        bc: u(-3.0, 3.0),
-        gc: u(-10.0, 10.0),
-        xp: u(-15.0, 15.0),
-        yp: u(-40.0, -10.0),
-        at: u(-4.0, 4.0),
-        bt: u(-12.0, 12.0),
-        gt: u(-40.0, 40.0),
-        xt: 190.0,
-        yt: 30.0,
-    };
-    let (cols, rows) = [(3, 3), (4, 4), (5, 4)][(seed % 3) as usize];
-    let layout = protocol::layout::Layout::even_grid(
-        cols,
-        rows,
-        (480.0, 880.0),
-        (300.0, 620.0),
-        protocol::layout::GridOrder::Snake,
-    );
-    let screen = protocol::layout::Screen {
-        ppi: u(220.0, 267.0),
-        device_pixel_ratio: 2.0,
-    };
-    let out_of_plane = (u(20.0, 60.0), u(120.0, 180.0), u(150.0, 200.0));
-    Cell::centred(
-        &p,
-        DensoPose::new(300.0, -60.0, 300.0, 180.0, 0.0, 180.0),
-        tabletcal::geometry::Intrinsics::PAPER_SR300,
-        screen,
-        layout,
-        out_of_plane,
-    )
-}
-
 /// Mean and worst distance from the true point of the pen tip at targets
 /// aimed with `params` from every landmark the held-out recording saw, and
 /// in the screen plane only, mm: `[mean 3-D, mean in-plane]`.
-fn target_errors(cell: &Cell, held: &DatasetV2, params: &RigidParams) -> [f64; 2] {
+pub(crate) fn target_errors(cell: &Cell, held: &DatasetV2, params: &RigidParams) -> [f64; 2] {
     let (mut sum, mut plane, mut n) = (0.0, 0.0, 0.0);
     for c in &held.captures {
         for (j, l) in c.landmarks.iter().enumerate() {
@@ -225,7 +181,7 @@ fn one_bad_sample_is_set_aside_and_named() {
 #[test]
 fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
     let mut cells: Vec<(String, Cell, bool)> = (0..30)
-        .map(|s| (format!("random {s}"), random_cell(1000 + s), s % 2 == 0))
+        .map(|s| (format!("random {s}"), Cell::random(1000 + s), s % 2 == 0))
         .collect();
     cells.push(("paper".into(), Cell::paper(), false));
     cells.push(("alternative".into(), Cell::alternative(), true));

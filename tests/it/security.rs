@@ -395,18 +395,56 @@ fn malformed_documents_are_refused_in_words() {
     );
 }
 
+/// Data that pass validation but allow no data-derived bounds say why and
+/// which fields to look at, in the fit's error as in `calibrate`'s.
+#[test]
+fn degenerate_data_name_the_fields_to_look_at() {
+    use std::ops::ControlFlow;
+    use tabletcal::calibration::bounds::{Degenerate, data_bounds};
+    use tabletcal::calibration::{FitSettings, Model, ModelKind, calibrate};
+    use tabletcal::dataset::Dataset;
+    // A capture pose turned 90° about x: the hand's x–y plane is edge-on.
+    let ds = Dataset::from_json(&edited("/capture_pose/rx", 90.0)).unwrap();
+    let problem = ds.problem();
+    assert_eq!(
+        data_bounds(&problem, ModelKind::Htm),
+        Err(Degenerate::CapturePose)
+    );
+    let err = calibrate(
+        &problem,
+        &ds.intrinsics,
+        &FitSettings::fast(Model::HTM, 1),
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("`capture_pose` rx, ry, rz"), "{err}");
+    // The paper's dataset itself is not degenerate.
+    let paper = Dataset::from_json(&edited("/capture_pose/rx", 180.0)).unwrap();
+    assert!(data_bounds(&paper.problem(), ModelKind::Htm).is_ok());
+    // Three landmarks: too few, said with the count.
+    let text = std::fs::read_to_string(harness::fixture("sato2023.json")).unwrap();
+    let mut doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    doc["landmarks"].as_array_mut().unwrap().truncate(3);
+    if let Ok(three) = Dataset::from_json(&doc.to_string()) {
+        let e = data_bounds(&three.problem(), ModelKind::Htm).unwrap_err();
+        assert_eq!(e, Degenerate::TooFewLandmarks(3));
+        assert!(e.to_string().contains("3 landmarks"), "{e}");
+    }
+}
+
 #[test]
 fn a_fifo_or_a_device_is_refused_without_blocking() {
-    use tabletcal::dataset::Dataset;
+    use tabletcal::dataset;
     let dir = crate::console::temp_dir("fifo");
     let fifo = dir.join("dataset.json");
     let made = std::process::Command::new("mkfifo").arg(&fifo).status();
     if made.is_ok_and(|s| s.success()) {
         // No writer: opening it would block for ever.
-        let e = Dataset::load(&fifo).unwrap_err();
+        let e = dataset::load(&fifo).unwrap_err();
         assert!(e.to_string().contains("not a regular file"), "{e}");
     }
-    let e = Dataset::load(std::path::Path::new("/dev/zero")).unwrap_err();
+    let e = dataset::load(std::path::Path::new("/dev/zero")).unwrap_err();
     assert!(e.to_string().contains("not a regular file"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -10,7 +10,7 @@ use std::process::Stdio;
 use clap::Parser;
 use harness::within;
 use serde_json::{Value, json};
-use tabletcal::camera::FrameSource;
+use tabletcal::camera::{self, FrameSource};
 use tabletcal::devices::default_phi_deg;
 use tabletcal::robot::{BcapRobot, Robot, Speed};
 use tabletcal::sim::camera::{SimCamera, SimCameraConfig};
@@ -228,7 +228,7 @@ async fn acknowledged_records_survive_sigkill_and_export_identically() {
     let frame = SimCamera::new(cell.clone(), SimCameraConfig::default())
         .capture()
         .unwrap();
-    frame.save(&frames).unwrap();
+    camera::file::save(&frame, &frames).unwrap();
     let http = reqwest::Client::new();
     let n = cell.layout.len();
 
@@ -276,11 +276,10 @@ async fn a_redo_supersedes_and_keeps_the_history() {
     let cell = Cell::paper();
     let (sim, robot) = sim_robot(&cell).await;
     let frames = temp_dir("frames-redo");
-    SimCamera::new(cell.clone(), SimCameraConfig::default())
+    let frame = SimCamera::new(cell.clone(), SimCameraConfig::default())
         .capture()
-        .unwrap()
-        .save(&frames)
         .unwrap();
+    camera::file::save(&frame, &frames).unwrap();
     let http = reqwest::Client::new();
     let data = temp_dir("redo");
     let mut d = Child::spawn(&sim, &frames, &data).await;

@@ -357,6 +357,34 @@ mod serve_flags {
         assert_eq!(a.listen, "127.0.0.1:8080".parse().unwrap());
         let c = a.to_config().unwrap();
         assert_eq!(c, tabletcal::daemon::Config::default());
+        // The paper's set-up, written out (Sato 2023: a 3×3 grid at x ∈ {400,
+        // 720, 1040}, y ∈ {150, 350, 550} CSS px in snake order; s = 2, PPI =
+        // 267, so k = 0.190262 mm per CSS px; one-CSS-px landmarks, the pen).
+        let ids_and_places: Vec<(u32, f64, f64)> = c
+            .layout
+            .landmarks
+            .iter()
+            .map(|l| (l.id, l.x, l.y))
+            .collect();
+        assert_eq!(
+            ids_and_places,
+            [
+                (0, 400.0, 150.0),
+                (1, 720.0, 150.0),
+                (2, 1040.0, 150.0),
+                (3, 1040.0, 350.0),
+                (4, 720.0, 350.0),
+                (5, 400.0, 350.0),
+                (6, 400.0, 550.0),
+                (7, 720.0, 550.0),
+                (8, 1040.0, 550.0),
+            ]
+        );
+        assert_eq!((c.screen.ppi, c.screen.device_pixel_ratio), (267.0, 2.0));
+        assert!((c.screen.mm_per_css_px() - 0.190262).abs() < 5e-7);
+        assert_eq!(c.landmark_size, LandmarkSize::CssPixel);
+        assert_eq!(c.input, InputFilter::PEN_ONLY);
+        assert!(matches!(c.access, tabletcal::http::Access::Open));
     }
 
     #[test]

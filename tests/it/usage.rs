@@ -1,4 +1,4 @@
-//! Using a calibration (issue 9) against simulated cells: the run-time target
+//! Using a calibration against simulated cells: the run-time target
 //! puts the real (simulated) pen where it should, pen re-calibration after a
 //! tool swap, the drift check, export round trips, the CLI and the HTTP
 //! endpoint. Simulated observations come straight from `sim::cell::Cell` with
@@ -10,11 +10,13 @@ use harness::cli;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use tabletcal::calibration::{Calibration, FitSettings, Model, calibrate};
-use tabletcal::dataset::{self, Dataset, Delta, ImagePoint, LandmarkRecord, PagePoint, Touch};
+use tabletcal::dataset::{
+    self, Dataset, ImagePoint, LandmarkRecord, LandmarkTouch, PagePoint, TouchDelta,
+};
 use tabletcal::devices::default_phi_deg;
 use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
-use tabletcal::usage::drift::{self, Sighting, Thresholds};
+use tabletcal::usage::drift::{self, DriftThresholds, Sighting};
 use tabletcal::usage::{PenTouch, TargetMap, TargetRequest, TouchTarget, refit_pen};
 
 /// Noise of the simulated cell: blob centres, depth, where the pen lands
@@ -143,9 +145,9 @@ fn session(cell: &Cell, sim: &mut Sim) -> Dataset {
                 image: ImagePoint { u, v },
                 depth_mm: depth,
                 blob: None,
-                touch: Touch {
+                touch: LandmarkTouch {
                     hand,
-                    delta: Delta {
+                    delta: TouchDelta {
                         dx: delta[0],
                         dy: delta[1],
                     },
@@ -306,7 +308,7 @@ fn drift_check(map: &TargetMap, now: &Cell, sim: &mut Sim) -> drift::DriftReport
             }
         })
         .collect();
-    drift::check(map, &touches, &image, &Thresholds::default()).unwrap()
+    drift::check(map, &touches, &image, &DriftThresholds::default()).unwrap()
 }
 
 fn rotate_camera(cell: &Cell, axis: nalgebra::Unit<nalgebra::Vector3<f64>>, deg: f64) -> Cell {
@@ -394,7 +396,7 @@ fn drift_check_names_what_moved_and_stays_quiet_otherwise() {
         weakest.0,
         weakest.1,
         weakest.2,
-        Thresholds::default()
+        DriftThresholds::default()
     );
 }
 
@@ -862,6 +864,27 @@ async fn the_target_endpoint_answers_operators_and_refuses_outside_the_area() {
     assert_eq!(res.status(), StatusCode::BAD_REQUEST);
     let err: serde_json::Value = res.json().await.unwrap();
     assert!(err["error"].as_str().unwrap().contains("depth"), "{err}");
+    // Finite but absurd numbers are refused, the field named (a yaw of
+    // 1e308° used to come back as a pose with rz = −1e308).
+    for (field, body) in [
+        ("yaw", json!({"uv": [u, v], "depth": z, "yaw": 1e308})),
+        ("depth", json!({"uv": [u, v], "depth": -168.0})),
+        ("uv", json!({"uv": [u, 1e12], "depth": z})),
+        ("hand_z", json!({"uv": [u, v], "depth": z, "hand_z": 1e9})),
+        (
+            "rotation",
+            json!({"uv": [u, v], "depth": z, "rotation": [180.0, 0.0, 1e308]}),
+        ),
+        ("camera_point", json!({"camera_point": [0.0, 0.0, 1e300]})),
+    ] {
+        let res = within(t, "an absurd target", post(body, "op-token"))
+            .await
+            .unwrap();
+        assert_eq!(res.status(), StatusCode::BAD_REQUEST, "{field}");
+        let err: serde_json::Value = res.json().await.unwrap();
+        let text = err["error"].as_str().unwrap();
+        assert!(text.starts_with(&format!("{field} = ")), "{field}: {err}");
+    }
 }
 
 /// Issue 9: the uncertainty returned with a target is the calibration's
@@ -875,7 +898,8 @@ async fn the_target_endpoint_answers_operators_and_refuses_outside_the_area() {
 #[test]
 fn target_uncertainty_covers_the_true_error() {
     use tabletcal::calibration::quality::holdout::fit_best;
-    use tabletcal::calibration::quality::synth::{self, Gaussian};
+    use tabletcal::numeric::Gaussian;
+    use tabletcal::sim::synth;
     use tabletcal::usage::Stages;
     let started = std::time::Instant::now();
     let noise = synth::Noise::DEFAULT;

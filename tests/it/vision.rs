@@ -6,7 +6,7 @@
 
 use protocol::layout::{GridOrder, Landmark, Layout, Screen};
 use tabletcal::camera::pages::{load_pages, pages_frame, save_pages};
-use tabletcal::camera::{CameraError, FileSource, Frame, FrameSource};
+use tabletcal::camera::{self, CameraError, FileSource, Frame, FrameSource};
 use tabletcal::geometry::{DensoPose, Intrinsics};
 use tabletcal::sim::camera::{
     DarkBar, DepthHole, Emitter, Glare, Scene, SimCamera, SimCameraConfig, Speck, coded_pages,
@@ -339,7 +339,7 @@ fn a_saved_capture_replays_and_detects_the_same() {
     let mut camera = SimCamera::new(cell.clone(), SimCameraConfig::default());
     let frame = camera.capture().unwrap();
     let dir = scratch_dir("replay");
-    frame.save(&dir).unwrap();
+    camera::file::save(&frame, &dir).unwrap();
     let mut files = FileSource::new(vec![dir.clone()]).unwrap();
     let replay = files.capture().unwrap();
     assert_eq!(replay.colour, frame.colour);
@@ -359,31 +359,31 @@ fn a_saved_capture_replays_and_detects_the_same() {
 fn broken_capture_files_name_the_file() {
     let frame = render(&Cell::paper(), &SimCameraConfig::noiseless(), 0);
     let dir = scratch_dir("broken");
-    frame.save(&dir).unwrap();
+    camera::file::save(&frame, &dir).unwrap();
     // Truncated colour PNG.
     let colour = dir.join("colour.png");
     let bytes = std::fs::read(&colour).unwrap();
     std::fs::write(&colour, &bytes[..bytes.len() / 2]).unwrap();
-    let err = Frame::load(&dir).unwrap_err();
+    let err = camera::file::load(&dir).unwrap_err();
     assert!(matches!(err, CameraError::Image { .. }), "{err}");
     assert!(err.to_string().contains("colour.png"), "{err}");
     // A colour image where the depth should be.
     std::fs::write(&colour, &bytes).unwrap();
     std::fs::copy(&colour, dir.join("depth.png")).unwrap();
-    let err = Frame::load(&dir).unwrap_err();
+    let err = camera::file::load(&dir).unwrap_err();
     assert!(
         err.to_string().contains("depth.png") && err.to_string().contains("16-bit"),
         "{err}"
     );
     // Missing and malformed camera.json.
     std::fs::write(dir.join("camera.json"), "{\"intrinsics\": 3}").unwrap();
-    let err = Frame::load(&dir).unwrap_err();
+    let err = camera::file::load(&dir).unwrap_err();
     assert!(
         matches!(err, CameraError::Json { .. }) && err.to_string().contains("camera.json"),
         "{err}"
     );
     std::fs::remove_file(dir.join("camera.json")).unwrap();
-    let err = Frame::load(&dir).unwrap_err();
+    let err = camera::file::load(&dir).unwrap_err();
     assert!(
         matches!(err, CameraError::Io { .. }) && err.to_string().contains("camera.json"),
         "{err}"
@@ -433,12 +433,61 @@ fn blob_quality_serialises_as_the_dataset_expects() {
     let json = serde_json::to_value(q).unwrap();
     let keys: Vec<&String> = json.as_object().unwrap().keys().collect();
     assert_eq!(keys, ["area_px", "contrast", "depth_spread_mm"]);
-    assert!(
-        q.area_px >= 1 && q.contrast > 0.04 && q.contrast < 1.0,
-        "{q:?}"
-    );
+    // (The contrast's value is checked against the frame itself in
+    // `a_one_pixel_landmark_is_a_10_to_20_percent_dip…`.)
+    assert!(q.area_px >= 1, "{q:?}");
     // The simulated depth noise is 0.5 mm and the 12° tilt adds a little.
     assert!(q.depth_spread_mm > 0.1 && q.depth_spread_mm < 1.5, "{q:?}");
+}
+
+/// README's "10–20 % dip in brightness", measured from the rendered frame
+/// itself (the darkest pixel at each landmark against the median of a ring of
+/// background around it), not from the detector; and the detector's contrast
+/// agrees with that dip.
+#[test]
+fn a_one_pixel_landmark_is_a_10_to_20_percent_dip_and_the_detector_measures_it() {
+    let cell = Cell::paper();
+    let frame = render(&cell, &SimCameraConfig::noiseless(), 0);
+    let grey = |x: i64, y: i64| {
+        let p = frame.colour.get_pixel(x as u32, y as u32).0;
+        (f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])) / 3.0
+    };
+    let detection = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap();
+    let mut dips = Vec::new();
+    for l in &cell.layout.landmarks {
+        let (u, v, _) = cell.image_of_page_point(l.x, l.y).unwrap();
+        let (cu, cv) = (u.round() as i64, v.round() as i64);
+        let darkest = (-1..=1)
+            .flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)))
+            .map(|(dx, dy)| grey(cu + dx, cv + dy))
+            .fold(f64::INFINITY, f64::min);
+        let mut ring: Vec<f64> = (-8i64..=8)
+            .flat_map(|dy| (-8i64..=8).map(move |dx| (dx, dy)))
+            .filter(|&(dx, dy)| (5 * 5..=8 * 8).contains(&(dx * dx + dy * dy)))
+            .map(|(dx, dy)| grey(cu + dx, cv + dy))
+            .collect();
+        ring.sort_by(f64::total_cmp);
+        let background = ring[ring.len() / 2];
+        let dip = 1.0 - darkest / background;
+        let contrast = detection
+            .get(l.id)
+            .expect("every id observed")
+            .quality
+            .contrast;
+        dips.push((l.id, dip, contrast));
+    }
+    println!("landmark, dip measured in the frame, detector contrast: {dips:?}");
+    for &(id, dip, contrast) in &dips {
+        // 8-bit pixels on a ≈ 200-level background: a level is 0.5 %, so
+        // the measured dip is good to about ±1 % (the bounds' margin).
+        assert!((0.09..=0.21).contains(&dip), "landmark {id}: dip {dip:.3}");
+        // The detector fits a spot; its amplitude is the same dip within
+        // the quantisation and the fit's smoothing.
+        assert!(
+            (contrast - dip).abs() <= 0.35 * dip,
+            "landmark {id}: detector contrast {contrast:.3}, dip {dip:.3}"
+        );
+    }
 }
 
 /// The committed capture `fixtures/camera/paper-sim` (written by
@@ -879,9 +928,11 @@ fn a_coded_capture_folder_detects_as_it_did_and_the_overlay_shows_the_difference
     let plan = Plan::for_layout(&cell.layout);
     let pages = coded_pages(&scene, &plan, 3, 21);
     let dir = scratch_dir("coded");
-    pages_frame(&pages, std::time::SystemTime::UNIX_EPOCH)
-        .save(&dir)
-        .unwrap();
+    camera::file::save(
+        &pages_frame(&pages, std::time::SystemTime::UNIX_EPOCH),
+        &dir,
+    )
+    .unwrap();
     save_pages(&dir, &pages).unwrap();
     let back = load_pages(&dir).unwrap().expect("the folder has pages");
     assert_eq!(back.pages, pages.pages);
@@ -894,7 +945,7 @@ fn a_coded_capture_folder_detects_as_it_did_and_the_overlay_shows_the_difference
     // The overlay is drawn on the difference image: white where nothing
     // changed (the screen's structure and light are gone), a dark spot at
     // each landmark under its green cross.
-    let frame = Frame::load(&dir).unwrap();
+    let frame = camera::file::load(&dir).unwrap();
     let image = vision::overlay::overlay(&frame.colour, &analysis);
     let (u, v) = truth(&cell, 4);
     let quiet = image.get_pixel(u as u32 + 30, v as u32 + 30).0;

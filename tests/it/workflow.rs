@@ -18,7 +18,7 @@ use harness::within;
 use serde_json::{Value, json};
 use tabletcal::calibration::{Calibration, Model};
 use tabletcal::check::{
-    Aim, CheckJob, CheckReport, CheckSettings, StopSignal, Trial, TrialOutcome,
+    CheckJob, CheckLandmark, CheckReport, CheckSettings, StopSignal, Trial, TrialOutcome,
 };
 use tabletcal::daemon::{Config, Daemon};
 use tabletcal::dataset::Dataset;
@@ -86,7 +86,8 @@ impl Rig {
         let world = SimWorld::start(
             WorldConfig {
                 noise,
-                // As `serve --simulate`: a fast arm; motion is still timed and
+                // `serve --simulate --sim-speed 2000` (the default is 250): a
+                // fast arm keeps the test short; motion is still timed and
                 // interpolated, and the descents stay slow in mm/s.
                 max_speed_mm_s: 2000.0,
                 ..WorldConfig::new(cell)
@@ -197,11 +198,11 @@ async fn check_in_process(
     ds: &Dataset,
     cal: &Calibration,
 ) -> anyhow::Result<CheckReport> {
-    let aims: Vec<Aim> = ds
+    let aims: Vec<CheckLandmark> = ds
         .landmarks
         .iter()
         .enumerate()
-        .map(|(m, l)| Aim {
+        .map(|(m, l)| CheckLandmark {
             landmark_id: l.id,
             u: l.image.u,
             v: l.image.v,

@@ -12,7 +12,7 @@ use crate::fixture;
 
 /// The paper's dataset (`fixtures/sato2023.json`).
 pub fn paper() -> Dataset {
-    Dataset::load(&fixture("sato2023.json")).expect("the paper fixture is valid")
+    tabletcal::dataset::load(&fixture("sato2023.json")).expect("the paper fixture is valid")
 }
 
 /// The fast settings for `model` and `seed` with the dataset's own bounds
@@ -39,7 +39,7 @@ pub fn fit(ds: &Dataset, model: Model, seed: u64) -> Calibration {
 /// by seeded normal amounts: 2 mm / 2° and 5 mm / 5°), with its true six-DoF
 /// parameters.
 pub fn varied_cell(seed: u64) -> (Cell, SixDof) {
-    let mut g = tabletcal::calibration::quality::synth::Gaussian::new(seed);
+    let mut g = tabletcal::numeric::Gaussian::new(seed);
     let p0 = SixDof::PAPER_OPTIMUM;
     let p = SixDof {
         xc: p0.xc + 2.0 * g.normal(),

@@ -16,7 +16,12 @@
 //!    page by page (the blank page, every landmark, coded groups of them); the
 //!    page answers each with [`Shown`] once it has painted it, so that the
 //!    daemon knows from when on the camera's frames show it.
-//! 5. A message the daemon cannot use gets an [`ErrorReply`] with an
+//! 5. While an active pen hovers above the glass (in the digitiser's range,
+//!    not touching), the page reports [`Hover`] with its position, at most
+//!    once per animation frame, and one [`Hover`] without a position when the
+//!    pen leaves the range: the robot's automatic touches descend fast until
+//!    the pen is in range and slowly from there on.
+//! 6. A message the daemon cannot use gets an [`ErrorReply`] with an
 //!    [`ErrorCode`]; the connection stays open unless the code says otherwise.
 //!
 //! Every message is an object with a `"type"` tag in snake case. Unknown fields
@@ -36,8 +41,9 @@ use crate::layout::Layout;
 /// The protocol version this crate speaks. A `hello` with another version gets
 /// [`ErrorCode::UnsupportedVersion`] and the connection is closed.
 ///
-/// Version 2 added the show's [`Pattern`] and the page's [`Shown`].
-pub const PROTOCOL_VERSION: u32 = 2;
+/// Version 2 added the show's [`Pattern`] and the page's [`Shown`]; version 3
+/// the page's [`Hover`].
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Largest message either side accepts, in bytes. A page message is a few
 /// hundred bytes; a `show` with a few hundred landmarks stays well below this.
@@ -113,6 +119,19 @@ pub struct Contact {
     /// (often empty or just the point itself).
     #[serde(default)]
     pub coalesced: Vec<ContactPoint>,
+}
+
+/// Page → daemon: a pointer hovers above the screen without touching it (an
+/// active pen in its digitiser's range: `pointerType` pen, `buttons` 0,
+/// pressure 0), or has left the range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hover {
+    /// What hovers (pen; other types only when the show accepts them).
+    pub pointer_type: PointerType,
+    /// Where it is, pressure 0; `None`: it has left the range
+    /// (`pointerleave`, `pointerout` or `pointercancel`).
+    pub point: Option<ContactPoint>,
 }
 
 /// What the page shows, and why.
@@ -322,6 +341,8 @@ pub enum PageMessage {
     Contact(Contact),
     /// See [`Shown`].
     Shown(Shown),
+    /// See [`Hover`].
+    Hover(Hover),
 }
 
 /// Every message the daemon sends.
@@ -362,7 +383,7 @@ impl DecodeError {
     }
 }
 
-const PAGE_TYPES: &[&str] = &["hello", "contact", "shown"];
+const PAGE_TYPES: &[&str] = &["hello", "contact", "shown", "hover"];
 const DAEMON_TYPES: &[&str] = &["welcome", "show", "ack", "error"];
 
 fn decode_tagged<T: serde::de::DeserializeOwned>(
@@ -546,6 +567,29 @@ mod golden {
                 pointer_type: PointerType::Pen,
                 point,
                 coalesced: vec![point],
+            }),
+        );
+    }
+
+    #[test]
+    fn hover() {
+        page(
+            include_str!("../../../fixtures/tablet/hover.json"),
+            PageMessage::Hover(Hover {
+                pointer_type: PointerType::Pen,
+                point: Some(ContactPoint {
+                    x: 684.5,
+                    y: 455.75,
+                    pressure: 0.0,
+                    timestamp_ms: 1_765_638_000_789.5,
+                }),
+            }),
+        );
+        page(
+            include_str!("../../../fixtures/tablet/hover-left.json"),
+            PageMessage::Hover(Hover {
+                pointer_type: PointerType::Pen,
+                point: None,
             }),
         );
     }

@@ -190,7 +190,7 @@ impl FrameSource for ExecSource {
                 said(&log)
             )));
         }
-        let frame = Frame::load(&dir)
+        let frame = super::file::load(&dir)
             .map_err(|e| self.fail(format!("wrote a capture that does not load: {e}")))?;
         // Read: the daemon saves its own copy with the session.
         let _ = std::fs::remove_dir_all(&dir);

@@ -41,95 +41,94 @@ pub struct CameraFile {
     pub captured_at_unix_ms: u64,
 }
 
-impl Frame {
-    /// Writes the frame into `dir` (created if needed) as `colour.png`,
-    /// `depth.png` and `camera.json`.
-    ///
-    /// # Errors
-    /// [`CameraError::Io`] or [`CameraError::Image`] naming the file that failed.
-    pub fn save(&self, dir: &Path) -> Result<(), CameraError> {
-        std::fs::create_dir_all(dir).map_err(|source| CameraError::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
-        let colour = dir.join(COLOUR_FILE);
-        self.colour
-            .save_with_format(&colour, ImageFormat::Png)
-            .map_err(|e| image_error(&colour, &e))?;
-        let depth = dir.join(DEPTH_FILE);
-        self.depth
-            .save_with_format(&depth, ImageFormat::Png)
-            .map_err(|e| image_error(&depth, &e))?;
-        let camera = dir.join(CAMERA_FILE);
-        let json = serde_json::to_vec_pretty(&CameraFile {
-            intrinsics: self.intrinsics,
-            depth_scale_mm: self.depth_scale_mm,
-            captured_at_unix_ms: self.captured_at_unix_ms(),
-        })
-        .map_err(|source| CameraError::Json {
-            path: camera.clone(),
-            source,
-        })?;
-        std::fs::write(&camera, json).map_err(|source| CameraError::Io {
-            path: camera,
-            source,
-        })
-    }
+/// Writes `frame` into `dir` (created if needed) as `colour.png`,
+/// `depth.png` and `camera.json`.
+///
+/// # Errors
+/// [`CameraError::Io`] or [`CameraError::Image`] naming the file that failed.
+pub fn save(frame: &Frame, dir: &Path) -> Result<(), CameraError> {
+    std::fs::create_dir_all(dir).map_err(|source| CameraError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let colour = dir.join(COLOUR_FILE);
+    frame
+        .colour
+        .save_with_format(&colour, ImageFormat::Png)
+        .map_err(|e| image_error(&colour, &e))?;
+    let depth = dir.join(DEPTH_FILE);
+    frame
+        .depth
+        .save_with_format(&depth, ImageFormat::Png)
+        .map_err(|e| image_error(&depth, &e))?;
+    let camera = dir.join(CAMERA_FILE);
+    let json = serde_json::to_vec_pretty(&CameraFile {
+        intrinsics: frame.intrinsics,
+        depth_scale_mm: frame.depth_scale_mm,
+        captured_at_unix_ms: frame.captured_at_unix_ms(),
+    })
+    .map_err(|source| CameraError::Json {
+        path: camera.clone(),
+        source,
+    })?;
+    std::fs::write(&camera, json).map_err(|source| CameraError::Io {
+        path: camera,
+        source,
+    })
+}
 
-    /// Reads a frame saved by [`Frame::save`] from `dir`.
-    ///
-    /// # Errors
-    /// The file that is missing, not a PNG of the right kind (colour must be
-    /// 8-bit RGB, RGBA or greyscale, depth 16-bit greyscale), truncated, or
-    /// inconsistent with `camera.json`.
-    pub fn load(dir: &Path) -> Result<Frame, CameraError> {
-        let camera = dir.join(CAMERA_FILE);
-        let text = std::fs::read(&camera).map_err(|source| CameraError::Io {
-            path: camera.clone(),
-            source,
-        })?;
-        let meta: CameraFile =
-            serde_json::from_slice(&text).map_err(|source| CameraError::Json {
-                path: camera.clone(),
-                source,
-            })?;
-        let colour_path = dir.join(COLOUR_FILE);
-        let colour = match read_png(&colour_path)? {
-            DynamicImage::ImageRgb8(img) => img,
-            DynamicImage::ImageRgba8(img) => DynamicImage::ImageRgba8(img).to_rgb8(),
-            DynamicImage::ImageLuma8(img) => DynamicImage::ImageLuma8(img).to_rgb8(),
-            other => {
-                return Err(CameraError::Image {
-                    path: colour_path,
-                    what: format!(
-                        "expected an 8-bit RGB, RGBA or greyscale PNG, found {:?}",
-                        other.color()
-                    ),
-                });
-            }
-        };
-        let depth_path = dir.join(DEPTH_FILE);
-        let depth: DepthImage = match read_png(&depth_path)? {
-            DynamicImage::ImageLuma16(img) => img,
-            other => {
-                return Err(CameraError::Image {
-                    path: depth_path,
-                    what: format!("expected a 16-bit greyscale PNG, found {:?}", other.color()),
-                });
-            }
-        };
-        let frame = Frame {
-            colour,
-            depth,
-            depth_scale_mm: meta.depth_scale_mm,
-            intrinsics: meta.intrinsics,
-            captured_at: Frame::time_from_unix_ms(meta.captured_at_unix_ms),
-        };
-        frame
-            .validate()
-            .map_err(|e| CameraError::Invalid(format!("{}: {e}", dir.display())))?;
-        Ok(frame)
-    }
+/// Reads a frame saved by [`save`] from `dir`.
+///
+/// # Errors
+/// The file that is missing, not a PNG of the right kind (colour must be
+/// 8-bit RGB, RGBA or greyscale, depth 16-bit greyscale), truncated, or
+/// inconsistent with `camera.json`.
+pub fn load(dir: &Path) -> Result<Frame, CameraError> {
+    let camera = dir.join(CAMERA_FILE);
+    let text = std::fs::read(&camera).map_err(|source| CameraError::Io {
+        path: camera.clone(),
+        source,
+    })?;
+    let meta: CameraFile = serde_json::from_slice(&text).map_err(|source| CameraError::Json {
+        path: camera.clone(),
+        source,
+    })?;
+    let colour_path = dir.join(COLOUR_FILE);
+    let colour = match read_png(&colour_path)? {
+        DynamicImage::ImageRgb8(img) => img,
+        DynamicImage::ImageRgba8(img) => DynamicImage::ImageRgba8(img).to_rgb8(),
+        DynamicImage::ImageLuma8(img) => DynamicImage::ImageLuma8(img).to_rgb8(),
+        other => {
+            return Err(CameraError::Image {
+                path: colour_path,
+                what: format!(
+                    "expected an 8-bit RGB, RGBA or greyscale PNG, found {:?}",
+                    other.color()
+                ),
+            });
+        }
+    };
+    let depth_path = dir.join(DEPTH_FILE);
+    let depth: DepthImage = match read_png(&depth_path)? {
+        DynamicImage::ImageLuma16(img) => img,
+        other => {
+            return Err(CameraError::Image {
+                path: depth_path,
+                what: format!("expected a 16-bit greyscale PNG, found {:?}", other.color()),
+            });
+        }
+    };
+    let frame = Frame {
+        colour,
+        depth,
+        depth_scale_mm: meta.depth_scale_mm,
+        intrinsics: meta.intrinsics,
+        captured_at: Frame::time_from_unix_ms(meta.captured_at_unix_ms),
+    };
+    frame
+        .validate()
+        .map_err(|e| CameraError::Invalid(format!("{}: {e}", dir.display())))?;
+    Ok(frame)
 }
 
 fn read_png(path: &Path) -> Result<DynamicImage, CameraError> {
@@ -185,6 +184,6 @@ impl FrameSource for FileSource {
     fn capture(&mut self) -> Result<Frame, CameraError> {
         let dir = &self.dirs[self.next % self.dirs.len()];
         self.next = (self.next + 1) % self.dirs.len();
-        Frame::load(dir)
+        load(dir)
     }
 }

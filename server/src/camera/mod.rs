@@ -1,6 +1,7 @@
-//! Camera frames and where they come from: the [`Frame`] type (colour, depth
-//! aligned to colour with its scale, intrinsics, time of capture) and the
-//! [`FrameSource`] trait with its implementations.
+//! Where camera frames come from: the [`FrameSource`] trait with its
+//! implementations. The [`Frame`] itself (colour, depth aligned to colour
+//! with its scale, intrinsics, time of capture) is the engine's
+//! ([`crate::vision::Frame`]): vision works on it without knowing cameras.
 //!
 //! - [`file`](mod@file): a frame saved as three files (colour PNG, 16-bit depth PNG,
 //!   `camera.json`), the same files the daemon saves for every capture, so any
@@ -20,11 +21,8 @@
 //! [`FrameSource::capture`] returns a frame of the scene as it is when called.
 
 use std::path::PathBuf;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use image::{ImageBuffer, Luma, RgbImage};
-
-use crate::geometry::Intrinsics;
+pub use crate::vision::{DepthImage, Frame, InvalidFrame};
 
 pub mod check;
 pub mod exec;
@@ -36,85 +34,6 @@ pub mod realsense_settings;
 pub mod source;
 
 pub use file::FileSource;
-
-/// A depth image: one `u16` per pixel, depth along the optical axis in units of
-/// [`Frame::depth_scale_mm`]; 0 means "no depth here" (a dropout).
-pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;
-
-/// One RGB-D frame with everything needed to interpret it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Frame {
-    /// The colour image (8-bit RGB).
-    pub colour: RgbImage,
-    /// The depth image, aligned to the colour image pixel for pixel.
-    pub depth: DepthImage,
-    /// Millimetres per depth unit (the SR300 reports ≈ 0.125 mm).
-    pub depth_scale_mm: f64,
-    /// The colour stream's intrinsics (depth is aligned to it, so they hold for
-    /// both images).
-    pub intrinsics: Intrinsics,
-    /// When the frame was captured.
-    pub captured_at: SystemTime,
-}
-
-impl Frame {
-    /// Checks that the parts agree: non-empty images of the same size as the
-    /// intrinsics say, and a positive finite depth scale.
-    ///
-    /// # Errors
-    /// [`CameraError::Invalid`] naming what disagrees.
-    pub fn validate(&self) -> Result<(), CameraError> {
-        let (w, h) = self.colour.dimensions();
-        if w == 0 || h == 0 {
-            return Err(CameraError::Invalid(format!(
-                "the colour image is empty ({w}×{h})"
-            )));
-        }
-        if self.depth.dimensions() != (w, h) {
-            let (dw, dh) = self.depth.dimensions();
-            return Err(CameraError::Invalid(format!(
-                "the depth image is {dw}×{dh} but the colour image is {w}×{h} (depth must be aligned to colour)"
-            )));
-        }
-        if (self.intrinsics.width, self.intrinsics.height) != (w, h) {
-            return Err(CameraError::Invalid(format!(
-                "the intrinsics are for {}×{} but the images are {w}×{h}",
-                self.intrinsics.width, self.intrinsics.height
-            )));
-        }
-        if !(self.depth_scale_mm.is_finite() && self.depth_scale_mm > 0.0) {
-            return Err(CameraError::Invalid(format!(
-                "depth scale {} mm/unit is not a positive number",
-                self.depth_scale_mm
-            )));
-        }
-        Ok(())
-    }
-
-    /// Depth at pixel (x, y) in mm, or `None` for a dropout or a pixel off the image.
-    pub fn depth_mm(&self, x: u32, y: u32) -> Option<f64> {
-        if x >= self.depth.width() || y >= self.depth.height() {
-            return None;
-        }
-        match self.depth.get_pixel(x, y).0[0] {
-            0 => None,
-            raw => Some(f64::from(raw) * self.depth_scale_mm),
-        }
-    }
-
-    /// Milliseconds since the Unix epoch of [`Frame::captured_at`] (0 before 1970).
-    pub fn captured_at_unix_ms(&self) -> u64 {
-        self.captured_at
-            .duration_since(UNIX_EPOCH)
-            .map(|d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
-            .unwrap_or(0)
-    }
-
-    /// The time `ms` milliseconds after the Unix epoch.
-    pub fn time_from_unix_ms(ms: u64) -> SystemTime {
-        UNIX_EPOCH + Duration::from_millis(ms)
-    }
-}
 
 /// Something that captures frames: a device, a folder of files, a simulator.
 ///
@@ -182,4 +101,10 @@ pub enum CameraError {
     /// The external grabber program failed, timed out or wrote a bad capture.
     #[error("camera grabber: {0}")]
     Grabber(String),
+}
+
+impl From<InvalidFrame> for CameraError {
+    fn from(e: InvalidFrame) -> Self {
+        CameraError::Invalid(e.0)
+    }
 }

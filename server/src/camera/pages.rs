@@ -118,7 +118,7 @@ pub fn load_pages(dir: &Path) -> Result<Option<Pages>, CameraError> {
     if !list.exists() {
         return Ok(None);
     }
-    let frame = Frame::load(dir)?;
+    let frame = super::file::load(dir)?;
     let text = std::fs::read(&list).map_err(|source| CameraError::Io {
         path: list.clone(),
         source,

@@ -110,7 +110,7 @@ fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let any = match AnyDataset::load(&args.dataset) {
+    let any = match crate::dataset::load_any(&args.dataset) {
         Ok(d) => d,
         Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
     };
@@ -128,7 +128,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         Err(e) => return bad_input(format_args!("dataset {}: {e}", args.dataset.display())),
     };
     if args.compare {
-        return super::quality::run(&super::quality::Args::compare(args), out);
+        return super::quality::run(&compare_args(args), out);
     }
     let kind = match model {
         ModelArg::Htm | ModelArg::Htm3d => ModelKind::Htm,
@@ -151,9 +151,12 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         BoundsSource::Paper => Some(crate::calibration::bounds::paper(kind)),
     };
     let Some(bounds) = bounds else {
-        return bad_input(
-            "cannot derive search bounds from these data (degenerate geometry); add a `bounds` section",
-        );
+        let why = crate::calibration::bounds::data_bounds(&ds.problem(), kind)
+            .err()
+            .map_or_else(|| "degenerate geometry".to_owned(), |e| e.to_string());
+        return bad_input(format!(
+            "cannot derive search bounds from these data: {why}; add a `bounds` section"
+        ));
     };
     let problem = ds.problem();
     let pool = {
@@ -221,8 +224,11 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             model: kind.name(),
             runs: &runs,
         };
-        serde_json::to_writer_pretty(&mut *out, &o)?;
-        writeln!(out)?;
+        // One write: stdout is line-buffered, and the pretty JSON of one run
+        // has a thousand lines (a write each cost as much as the fit).
+        let mut text = serde_json::to_vec_pretty(&o)?;
+        text.push(b'\n');
+        out.write_all(&text)?;
         return Ok(ExitCode::SUCCESS);
     }
     print_tables(out, args, &ds, &runs, &times)?;
@@ -489,4 +495,20 @@ fn print_tables(
         writeln!(out)?;
     }
     Ok(())
+}
+
+/// `calibrate --compare`'s arguments as a `quality --compare` run.
+fn compare_args(a: &Args) -> super::quality::Args {
+    super::quality::Args {
+        dataset: a.dataset.clone(),
+        model: ModelKind::Htm,
+        compare: true,
+        dh_compat: a.dh_compat,
+        seed: a.seeds.first().copied().unwrap_or(1),
+        restarts: crate::calibration::quality::DEFAULT_RESTARTS,
+        warm_refits: false,
+        k_fold: None,
+        map: None,
+        json: a.json,
+    }
 }

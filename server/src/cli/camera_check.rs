@@ -90,8 +90,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         ..DetectorConfig::default()
     };
     let analysis = vision::analyse(&frame, &layout, &config);
-    frame
-        .save(&args.out)
+    crate::camera::file::save(&frame, &args.out)
         .with_context(|| format!("saving the capture in {}", args.out.display()))?;
     let overlay_path = args.out.join(OVERLAY_FILE);
     vision::overlay::overlay(&frame.colour, &analysis)

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use protocol::layout::Layout;
 
-use crate::camera::Frame;
+use crate::camera;
 use crate::camera::file::OVERLAY_FILE;
 use crate::camera::pages::load_pages;
 use crate::vision::{self, DetectorConfig, Orientation};
@@ -71,7 +71,7 @@ pub(super) fn orientation(degrees: &str) -> Orientation {
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let frame = match Frame::load(&args.capture) {
+    let frame = match camera::file::load(&args.capture) {
         Ok(frame) => frame,
         Err(e) => {
             eprintln!("tabletcal: {e}");

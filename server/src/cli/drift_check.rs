@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use super::EXIT_BAD_INPUT;
-use crate::usage::drift::{self, Thresholds};
-use crate::usage::file::load_observations;
+use crate::usage::drift::{self, DriftThresholds};
+use crate::usage::load_observations;
 
 /// Exit status when the check finds drift.
 pub(super) const EXIT_DRIFT: u8 = 3;
@@ -31,13 +31,13 @@ pub struct Args {
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(2..=3))]
     pub touches: u8,
     /// Tablet shift limit, mm.
-    #[arg(long, default_value_t = Thresholds::default().tablet_mm)]
+    #[arg(long, default_value_t = DriftThresholds::default().tablet_mm)]
     pub tablet_mm: f64,
     /// Tool change limit, mm.
-    #[arg(long, default_value_t = Thresholds::default().tool_mm)]
+    #[arg(long, default_value_t = DriftThresholds::default().tool_mm)]
     pub tool_mm: f64,
     /// Camera tilt or roll limit, degrees.
-    #[arg(long, default_value_t = Thresholds::default().camera_deg)]
+    #[arg(long, default_value_t = DriftThresholds::default().camera_deg)]
     pub camera_deg: f64,
     /// Print JSON instead of text.
     #[arg(long)]
@@ -76,7 +76,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             return Ok(ExitCode::from(EXIT_BAD_INPUT));
         }
     };
-    let th = Thresholds {
+    let th = DriftThresholds {
         tablet_mm: args.tablet_mm,
         tool_mm: args.tool_mm,
         camera_deg: args.camera_deg,

@@ -10,12 +10,15 @@ use clap::{Parser, Subcommand};
 mod calibrate;
 pub mod camera_args;
 mod camera_check;
+mod compare_classical;
 mod detect;
 mod drift_check;
 mod export;
 pub mod quality;
 mod recalibrate_pen;
+mod report;
 pub mod serve;
+mod sim_autotouch;
 mod sim_capture;
 mod sim_cell;
 mod sim_robot;
@@ -60,8 +63,9 @@ pub enum Command {
     /// Run the simulated DENSO controller: a b-CAP server on TCP that any
     /// b-CAP client can drive (timed motion, keep-alives, busy replies).
     SimRobot(sim_robot::Args),
-    /// Run the daemon: the tablet page at /tablet and its WebSocket (the
-    /// operator console, robot and camera come later).
+    /// Run the daemon: the tablet page (/tablet), the operator console (/),
+    /// the robot over b-CAP and the camera; `--simulate` runs the whole
+    /// simulated cell behind real sockets.
     Serve(serve::Args),
     /// Judge a calibration: held-out (leave-one-out) touching error, parameter
     /// standard errors, the predicted error map and identifiability warnings;
@@ -71,6 +75,10 @@ pub enum Command {
     /// affine corrections) and print the paper's tables, residuals and the
     /// predicted touching error.
     Calibrate(calibrate::Args),
+    /// The calibration report to keep: one self-contained HTML file (setup,
+    /// parameters with standard errors, the expected touching error over the
+    /// area (held-out), warnings, plots).
+    Report(report::Args),
     /// The hand pose that puts the tool tip on an image point (u, v) with
     /// depth, or a camera-frame point, from a saved calibration.
     Target(target::Args),
@@ -89,12 +97,21 @@ pub enum Command {
     Detect(detect::Args),
     /// Save the simulated camera's capture frame as a capture folder.
     SimCapture(sim_capture::Args),
+    /// The robot collects touches by itself on the simulated cell: it finds
+    /// the screen from the capture pose with a rough pen length, learns the
+    /// pen tip and the screen from a few contacts, then touches N points
+    /// over the area the camera saw (kept in a session with --data-dir).
+    SimAutotouch(sim_autotouch::Args),
     /// Check the camera before starting: one capture of the tablet's landmark
     /// page (run `tabletcal serve` without --camera and open its tablet page),
     /// the detection drawn over it, and a verdict in words: landmarks found n
     /// of N, their contrast, clipped highlights, where depth is missing.
     /// Exits 0 when ready, 1 when not.
     CameraCheck(camera_check::Args),
+    /// The classical baseline beside the joint fit: OpenCV's PnP and AX = XB
+    /// (Tsai, Park, Horaud, Andreff, Daniilidis) with the four-point pen, on
+    /// a dataset or, with none, the simulated study's touching-error table.
+    CompareClassical(compare_classical::Args),
 }
 
 /// Runs a parsed command line, writing its output to `out`.
@@ -107,11 +124,14 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         Command::Calibrate(args) => calibrate::run(&args, out),
         Command::Detect(args) => detect::run(&args, out),
         Command::SimCapture(args) => sim_capture::run(&args, out),
+        Command::SimAutotouch(args) => sim_autotouch::run(&args, out),
         Command::CameraCheck(args) => camera_check::run(&args, out),
         Command::Target(args) => target::run(&args, out),
+        Command::Report(args) => report::run(&args, out),
         Command::Export(args) => export::run(&args, out),
         Command::RecalibratePen(args) => recalibrate_pen::run(&args, out),
         Command::DriftCheck(args) => drift_check::run(&args, out),
+        Command::CompareClassical(args) => compare_classical::run(&args, out),
     };
     match result {
         Ok(code) => code,

@@ -16,7 +16,6 @@ use crate::calibration::quality::compare::{self, Comparison};
 use crate::calibration::quality::holdout::Scheme;
 use crate::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
 use crate::calibration::{FitSettings, Model, ModelKind};
-use crate::dataset::AnyDataset;
 
 /// Arguments of `tabletcal quality`.
 #[derive(Debug, Clone, clap::Args)]
@@ -38,9 +37,15 @@ pub struct Args {
     /// DE seed of the first fit; each fit also tries the next seeds (--restarts).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Seeds per fit (the best is kept; guards the refits against local minima).
+    /// Seeds of the fit on all landmarks, and of a held-out refit that
+    /// landed away from it (the best is kept; guards against local minima).
     #[arg(long, default_value_t = DEFAULT_RESTARTS)]
     pub restarts: usize,
+    /// Refit each fold from the fit on all landmarks (a local polish; DE
+    /// from --restarts seeds only where it lands elsewhere) instead of from
+    /// scratch: far faster, not yet converged as tightly as a cold refit.
+    #[arg(long)]
+    pub warm_refits: bool,
     /// Hold out folds of a k-fold split instead of one landmark at a time
     /// (default: leave-one-out up to 16 landmarks, 8-fold above).
     #[arg(long, value_name = "K")]
@@ -52,23 +57,6 @@ pub struct Args {
     /// Print the report as JSON instead of text.
     #[arg(long)]
     pub json: bool,
-}
-
-impl Args {
-    /// `calibrate --compare`'s arguments as a `quality --compare` run.
-    pub(super) fn compare(a: &super::calibrate::Args) -> Args {
-        Args {
-            dataset: a.dataset.clone(),
-            model: ModelKind::Htm,
-            compare: true,
-            dh_compat: a.dh_compat,
-            seed: a.seeds.first().copied().unwrap_or(1),
-            restarts: DEFAULT_RESTARTS,
-            k_fold: None,
-            map: None,
-            json: a.json,
-        }
-    }
 }
 
 fn parse_model(s: &str) -> Result<ModelKind, String> {
@@ -93,13 +81,14 @@ fn options(args: &Args) -> Result<Options, String> {
     Ok(Options {
         scheme,
         restarts: args.restarts,
+        warm_start: args.warm_refits,
         ..Options::default()
     })
 }
 
 /// Runs `tabletcal quality` (and `calibrate --compare`).
 pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let ds = match AnyDataset::load(&args.dataset).and_then(|d| d.planar()) {
+    let ds = match crate::dataset::load_any(&args.dataset).and_then(|d| d.planar()) {
         Ok(ds) => ds,
         Err(err) => {
             eprintln!("tabletcal: error: {}: {err}", args.dataset.display());
@@ -214,8 +203,15 @@ pub fn write_report(out: &mut dyn Write, r: &QualityReport) -> std::io::Result<(
     };
     writeln!(
         out,
-        "\nheld-out touching error ({scheme}: {} refits in {:.2} s; fit on all {:.3} s)",
-        h.folds, h.seconds, r.timings.fit
+        "\nheld-out touching error ({scheme}: {} refits in {:.3} s, {}; fit on all {:.3} s)",
+        h.folds,
+        h.seconds,
+        match h.restarted() {
+            0 => "all warm from the fit on all landmarks".to_string(),
+            n if n == h.folds => "all from scratch".to_string(),
+            n => format!("{n} restarted from scratch (the warm refit landed elsewhere)"),
+        },
+        r.timings.fit
     )?;
     writeln!(
         out,

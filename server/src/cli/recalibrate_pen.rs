@@ -10,7 +10,7 @@ use anyhow::Context;
 
 use super::EXIT_BAD_INPUT;
 use crate::usage::export::TransformsFile;
-use crate::usage::file::load_observations;
+use crate::usage::load_observations;
 use crate::usage::refit_pen;
 
 /// Arguments of `tabletcal recalibrate-pen`.

@@ -349,10 +349,15 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         out.flush()?;
         let shutdown = CancellationToken::new();
         let on_signal = shutdown.clone();
+        // Ends with the shutdown, whatever gave it.
         tokio::spawn(async move {
-            shutdown_signal().await;
-            tracing::info!("shutting down");
-            on_signal.cancel();
+            tokio::select! {
+                () = shutdown_signal() => {
+                    tracing::info!("shutting down");
+                    on_signal.cancel();
+                }
+                () = on_signal.cancelled() => {}
+            }
         });
         config.data_dir = Some(args.devices.data_dir.clone());
         let (workspace, max_speed) = args.guard();

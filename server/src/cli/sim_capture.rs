@@ -54,7 +54,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
     match args.coded {
         None => {
             let frame = render(&cell, &config, args.seed);
-            frame.save(&args.out_dir)?;
+            crate::camera::file::save(&frame, &args.out_dir)?;
             writeln!(
                 out,
                 "wrote the simulated capture frame to {}",
@@ -66,7 +66,10 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             let plan = Plan::for_layout(&cell.layout);
             let scene = Scene::new(&cell, &config, &[]);
             let pages = coded_pages(&scene, &plan, frames, args.seed);
-            pages_frame(&pages, std::time::SystemTime::UNIX_EPOCH).save(&args.out_dir)?;
+            crate::camera::file::save(
+                &pages_frame(&pages, std::time::SystemTime::UNIX_EPOCH),
+                &args.out_dir,
+            )?;
             save_pages(&args.out_dir, &pages)?;
             writeln!(
                 out,

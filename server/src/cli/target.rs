@@ -9,7 +9,7 @@ use super::EXIT_BAD_INPUT;
 use crate::calibration::HandOrientation;
 use crate::geometry::DensoPose;
 use crate::usage::anywhere::Target3d;
-use crate::usage::{Aim, Loaded, Stages, TargetRequest};
+use crate::usage::{Aim, Loaded, Stages, TargetError, TargetRequest};
 
 /// Parses "A,B" or "A,B,C" into `N` finite numbers.
 pub(super) fn numbers<const N: usize>(s: &str) -> Result<[f64; N], String> {
@@ -92,6 +92,17 @@ fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::from(EXIT_BAD_INPUT))
 }
 
+/// A refused target in words, naming the flag to change: the engine's
+/// messages speak of its request fields, the command line of its flags.
+fn refusal(e: &TargetError) -> String {
+    match e {
+        TargetError::OutsideArea { .. } => format!("{e} (--allow-extrapolation)"),
+        TargetError::OffImage { .. } => format!("--uv: {e}"),
+        TargetError::Depth(_) => format!("--depth: {e}"),
+        _ => e.to_string(),
+    }
+}
+
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     let loaded = match crate::usage::load_any(&args.calibration) {
         Ok(l) => l,
@@ -149,10 +160,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
     };
     let t = match map.target(&req) {
         Ok(t) => t,
-        Err(e) => {
-            eprintln!("tabletcal target: {e}");
-            return Ok(ExitCode::from(EXIT_BAD_INPUT));
-        }
+        Err(e) => return bad_input(refusal(&e)),
     };
     if args.json {
         serde_json::to_writer_pretty(&mut *out, &t)?;
@@ -230,4 +238,30 @@ fn print_3d(t: &Target3d, json: bool, out: &mut dyn Write) -> anyhow::Result<Exi
         }
     )?;
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::refusal;
+    use crate::usage::TargetError;
+
+    #[test]
+    fn a_refused_target_names_the_flag_to_change() {
+        let outside = TargetError::OutsideArea {
+            x: 1.0,
+            y: 2.0,
+            distance_mm: 30.0,
+            tolerance_mm: 1.0,
+            landmarks: 9,
+        };
+        assert!(refusal(&outside).ends_with("(--allow-extrapolation)"));
+        let off = TargetError::OffImage {
+            u: -1.0,
+            v: 0.0,
+            width: 640,
+            height: 480,
+        };
+        assert!(refusal(&off).starts_with("--uv: pixel (-1, 0)"));
+        assert!(refusal(&TargetError::Depth(-3.0)).starts_with("--depth: "));
+    }
 }

@@ -1,10 +1,9 @@
 //! SVG plots of a calibration, like the paper's figures: landmark positions
 //! in the robot base frame with residual arrows (Fig. 3: where the camera
 //! puts each landmark vs where the tablet model puts it; Figs. 6 and 7: the
-//! predicted hand position vs the recorded, touch-compensated one). Pure:
-//! a calibration in, an SVG string out.
-
-use std::fmt::Write;
+//! predicted hand position vs the recorded, touch-compensated one), drawn
+//! with plotters' SVG backend on mm axes. Pure: a calibration in, an SVG
+//! string out.
 
 use crate::calibration::Calibration;
 use crate::calibration::quality::map::escape;
@@ -96,26 +95,25 @@ pub fn plot(c: &Calibration, kind: PlotKind) -> String {
     render(&title, from_label, to_label, &arrows)
 }
 
-fn render(title: &str, from_label: &str, to_label: &str, arrows: &[Arrow]) -> String {
-    const W: f64 = 640.0;
-    const H: f64 = 480.0;
-    const PAD: f64 = 60.0;
-    let pts = arrows.iter().flat_map(|a| [a.from, a.to]);
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for p in pts {
-        x0 = x0.min(p[0]);
-        x1 = x1.max(p[0]);
-        y0 = y0.min(p[1]);
-        y1 = y1.max(p[1]);
-    }
-    if arrows.is_empty() {
-        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-    }
-    let span = (x1 - x0).max(y1 - y0).max(1.0);
-    let scale = (W - 2.0 * PAD).min(H - 2.0 * PAD) / span;
-    // Robot base frame: x to the right, y up.
-    let sx = |x: f64| PAD + (x - x0) * scale;
-    let sy = |y: f64| H - PAD - (y - y0) * scale;
+/// The plot's frame: a square window in the base frame around the points
+/// and the magnified arrows' tips (the same mm per pixel on both axes), its
+/// half width, and the residuals' magnification.
+fn frame(arrows: &[Arrow]) -> ([f64; 2], f64, f64) {
+    let bounds = |pts: &mut dyn Iterator<Item = [f64; 2]>| {
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for p in pts {
+            (x0, x1) = (x0.min(p[0]), x1.max(p[0]));
+            (y0, y1) = (y0.min(p[1]), y1.max(p[1]));
+        }
+        if x0 > x1 {
+            (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+        }
+        (
+            [(x0 + x1) / 2.0, (y0 + y1) / 2.0],
+            (x1 - x0).max(y1 - y0).max(1.0),
+        )
+    };
+    let (_, span) = bounds(&mut arrows.iter().flat_map(|a| [a.from, a.to]));
     let longest = arrows
         .iter()
         .map(|a| (a.to[0] - a.from[0]).hypot(a.to[1] - a.from[1]))
@@ -126,35 +124,114 @@ fn render(title: &str, from_label: &str, to_label: &str, arrows: &[Arrow]) -> St
     } else {
         1.0
     };
+    let (centre, reach) = bounds(&mut arrows.iter().flat_map(|a| {
+        [
+            a.from,
+            [
+                a.from[0] + gain * (a.to[0] - a.from[0]),
+                a.from[1] + gain * (a.to[1] - a.from[1]),
+            ],
+        ]
+    }));
+    (centre, 0.58 * reach, gain)
+}
+
+/// The arrow head at `to`, coming from `from` (data coordinates): `len`
+/// long, at most half the arrow.
+fn head(from: (f64, f64), to: (f64, f64), len: f64) -> Option<Vec<(f64, f64)>> {
+    let (dx, dy) = (to.0 - from.0, to.1 - from.1);
+    let n = dx.hypot(dy);
+    if n < 1e-12 {
+        return None;
+    }
+    let len = len.min(0.5 * n);
+    let (ux, uy) = (dx / n, dy / n);
+    let (bx, by) = (to.0 - len * ux, to.1 - len * uy);
+    let w = len * 0.4;
+    Some(vec![
+        to,
+        (bx - w * uy, by + w * ux),
+        (bx + w * uy, by - w * ux),
+    ])
+}
+
+fn render(title: &str, from_label: &str, to_label: &str, arrows: &[Arrow]) -> String {
     let mut svg = String::new();
-    let _ = write!(
-        svg,
-        r##"<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {W} {H}" width="{W}" height="{H}" font-family="sans-serif" font-size="12">
-<defs><marker id="arrow" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="6" markerHeight="6" orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#c0392b"/></marker></defs>
-<rect width="{W}" height="{H}" fill="white"/>
-<text x="{tx}" y="20" text-anchor="middle" font-size="13">{title}</text>
-<text x="{tx}" y="{by}" text-anchor="middle">base x (mm) →   ·   ● {from_label}   → {to_label} (arrows ×{gain})</text>
-"##,
-        tx = W / 2.0,
-        by = H - 15.0,
-        title = escape(title),
-        from_label = escape(from_label),
-        to_label = escape(to_label),
-    );
-    for a in arrows {
-        let (fx, fy) = (sx(a.from[0]), sy(a.from[1]));
-        let tx = sx(a.from[0] + gain * (a.to[0] - a.from[0]));
-        let ty = sy(a.from[1] + gain * (a.to[1] - a.from[1]));
-        let _ = writeln!(
-            svg,
-            r##"<circle cx="{fx:.1}" cy="{fy:.1}" r="4" fill="#2c3e50"/><line x1="{fx:.1}" y1="{fy:.1}" x2="{tx:.1}" y2="{ty:.1}" stroke="#c0392b" stroke-width="1.5" marker-end="url(#arrow)"/><text x="{lx:.1}" y="{ly:.1}">{id}</text>"##,
-            lx = fx + 6.0,
-            ly = fy - 6.0,
-            id = a.id,
+    if let Err(e) = draw(&mut svg, title, from_label, to_label, arrows) {
+        // Drawing into a string does not fail; should it, say so in the plot.
+        svg = format!(
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="600" height="40"><text x="10" y="25">{}</text></svg>"#,
+            escape(&format!("no plot: {e}"))
         );
     }
-    svg.push_str("</svg>\n");
     svg
+}
+
+/// Landmarks as dots, residuals as magnified arrows, on mm axes (plotters'
+/// SVG backend: real ticks and labels instead of a hand-placed frame).
+fn draw(
+    svg: &mut String,
+    title: &str,
+    from_label: &str,
+    to_label: &str,
+    arrows: &[Arrow],
+) -> Result<(), Box<dyn std::error::Error>> {
+    use plotters::prelude::*;
+    let ([cx, cy], half, gain) = frame(arrows);
+    let red = RGBColor(0xc0, 0x39, 0x2b);
+    let dot = RGBColor(0x2c, 0x3e, 0x50);
+    let tip = |a: &Arrow| {
+        (
+            a.from[0] + gain * (a.to[0] - a.from[0]),
+            a.from[1] + gain * (a.to[1] - a.from[1]),
+        )
+    };
+    let root = SVGBackend::with_string(svg, (600, 600)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)?;
+    chart
+        .configure_mesh()
+        .x_desc("base x (mm)")
+        .y_desc("base y (mm)")
+        .label_style(("sans-serif", 15))
+        .light_line_style(WHITE)
+        .draw()?;
+    chart
+        .draw_series(
+            arrows.iter().map(|a| {
+                PathElement::new(vec![(a.from[0], a.from[1]), tip(a)], red.stroke_width(2))
+            }),
+        )?
+        .label(format!("{to_label} (arrows ×{gain})"))
+        .legend(move |(x, y)| PathElement::new(vec![(x - 8, y), (x + 8, y)], red.stroke_width(2)));
+    chart.draw_series(
+        arrows
+            .iter()
+            .filter_map(|a| head((a.from[0], a.from[1]), tip(a), 0.05 * half))
+            .map(|p| Polygon::new(p, red.filled())),
+    )?;
+    chart
+        .draw_series(arrows.iter().map(|a| {
+            EmptyElement::at((a.from[0], a.from[1]))
+                + Circle::new((0, 0), 4, dot.filled())
+                + Text::new(a.id.to_string(), (6, -18), ("sans-serif", 16))
+        }))?
+        .label(from_label)
+        .legend(move |(x, y)| Circle::new((x, y), 4, dot.filled()));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .label_font(("sans-serif", 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -178,9 +255,11 @@ mod tests {
         let svg = render("t <x>", "a", "b", &arrows);
         assert!(svg.starts_with("<svg"));
         assert!(svg.contains("t &lt;x&gt;"));
-        assert_eq!(svg.matches("<circle").count(), 2);
-        assert_eq!(svg.matches("marker-end").count(), 2);
-        assert!(svg.contains(">7</text>"));
+        // Two landmarks and the legend's dot; two arrows with their heads.
+        assert_eq!(svg.matches("<circle").count(), 3, "{svg}");
+        assert_eq!(svg.matches("<polygon").count(), 2, "{svg}");
+        assert!(svg.contains(">\n7\n</text>"), "{svg}");
         assert!(svg.contains("arrows ×20"), "{svg}");
+        assert!(svg.contains("base x (mm)") && svg.contains("base y (mm)"));
     }
 }

@@ -8,14 +8,13 @@
 //! a tablet token on an operator-only endpoint gets 403 ([`RequireOperator`]).
 
 use std::fmt;
+use std::sync::Arc;
 
 use axum::extract::{FromRequestParts, Request, State};
 use axum::http::request::Parts;
 use axum::http::{StatusCode, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-
-use super::AppState;
 
 /// What a request's token allows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -146,12 +145,12 @@ fn presented_token(parts: &Parts) -> Option<String> {
 /// Middleware: resolves the request's [`Role`] (and [`Presented`] token) or
 /// answers 401.
 pub async fn require_token(
-    State(state): State<AppState>,
+    State(access): State<Arc<Access>>,
     request: Request,
     next: Next,
 ) -> Response {
     let (mut parts, body) = request.into_parts();
-    let (role, presented) = match &*state.access {
+    let (role, presented) = match &*access {
         Access::Open => (Role::Operator, None),
         Access::Tokens(tokens) => {
             let Some(token) = presented_token(&parts) else {

@@ -4,7 +4,7 @@
 //! `axum::serve` accepts whatever the kernel hands it and sets no header-read
 //! timeout, so a peer that opens sockets and sends nothing holds them for
 //! ever, and a connection cap that makes newcomers wait then locks out
-//! everyone, STOP included (issue 20). Here instead:
+//! everyone, STOP included. Here instead:
 //!
 //! - **Header-read and idle timeout** ([`Limits::header_timeout`]): a
 //!   connection must deliver a request's whole header within this time of

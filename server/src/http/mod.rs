@@ -1,134 +1,37 @@
 //! The daemon's HTTP face: the axum router (tablet page and its assets, the
-//! tablet WebSocket, a status API), token auth for LAN mode, the same-origin
-//! rules ([`origin`]), and the limits on request size, message size, tablet
-//! connections, connections per peer and in all, and header-read time
-//! ([`listener`]).
+//! tablet WebSocket, a status API, the operator console's page, REST API and
+//! event WebSocket ([`console`]), the run-time target ([`target`])), token
+//! auth for LAN mode, the same-origin rules ([`origin`]), and the limits on
+//! request size, message size, tablet connections, connections per peer and
+//! in all, and header-read time ([`listener`]).
 //!
 //! [`router`] builds the whole app from an [`AppState`] and binds nothing, so
-//! route tests call it with `tower::ServiceExt::oneshot` and no socket. Later
-//! parts (the console) add their routes to [`routes`] and pass the result
-//! through [`finish`], which puts every route behind the same auth and limits.
+//! route tests call it with `tower::ServiceExt::oneshot` and no socket.
+//! [`finish`] puts every route of [`routes`] (and any a test adds) behind the
+//! same auth and limits. Handlers take the parts of the state they use as
+//! axum sub-state (`FromRef`): the console's take the [`crate::console::Console`] alone.
 
 pub mod assets;
 pub mod auth;
+pub mod console;
 pub mod listener;
 pub mod origin;
+pub mod state;
 mod tablet_ws;
 pub mod target;
-
-use std::sync::Arc;
-use std::time::Duration;
 
 use axum::extract::State;
 use axum::routing::get;
 use axum::{Json, Router, middleware};
-use tokio::sync::Semaphore;
-use tokio_util::sync::CancellationToken;
 use tower_http::limit::RequestBodyLimitLayer;
 
-use crate::console::Console;
-use crate::devices::Devices;
-use crate::tablet::{HubStatus, TabletHub};
+use crate::tablet::HubStatus;
 pub use auth::{Access, RequireOperator, Role, Tokens};
-
-/// Request, message and connection limits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Limits {
-    /// Tablet WebSocket connections served at once (one or two is normal).
-    pub max_tablets: usize,
-    /// Largest WebSocket message or frame, bytes.
-    pub max_message_bytes: usize,
-    /// Largest HTTP request body, bytes.
-    pub max_body_bytes: usize,
-    /// TCP connections served at once (browsers keep several open per
-    /// page); beyond it the longest-idle one is closed ([`listener`]).
-    pub max_connections: usize,
-    /// TCP connections one peer address may hold at once; beyond it that
-    /// peer's longest-idle one is closed.
-    pub max_connections_per_peer: usize,
-    /// How long a connection may take to send a request's header, from
-    /// opening or from its previous response (so also the idle timeout).
-    pub header_timeout: Duration,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            max_tablets: 4,
-            max_message_bytes: protocol::tablet::MAX_MESSAGE_BYTES,
-            max_body_bytes: 64 * 1024,
-            max_connections: 128,
-            max_connections_per_peer: 32,
-            header_timeout: Duration::from_secs(10),
-        }
-    }
-}
-
-/// Everything the handlers share. Cheap to clone.
-#[derive(Debug, Clone)]
-pub struct AppState {
-    /// The tablets and what they show.
-    pub hub: TabletHub,
-    /// Token policy.
-    pub access: Arc<Access>,
-    /// Limits.
-    pub limits: Limits,
-    /// Cancelled when the daemon shuts down: WebSocket sessions close then.
-    pub shutdown: CancellationToken,
-    /// The calibration the target endpoint aims with (empty until loaded).
-    pub calibration: target::ActiveCalibration,
-    /// The robot, camera and guard box (none of them by default).
-    pub devices: Devices,
-    /// The operator console (sessions, capture, record, calibrate, check).
-    pub console: Arc<Console>,
-    /// The Host names besides its own address that name this daemon.
-    pub hosts: Arc<origin::HostNames>,
-    tablet_slots: Arc<Semaphore>,
-}
-
-impl AppState {
-    /// State for a daemon serving `hub` under `access` with `limits`.
-    pub fn new(
-        hub: TabletHub,
-        access: Access,
-        limits: Limits,
-        shutdown: CancellationToken,
-    ) -> Self {
-        Self {
-            console: Console::new(hub.clone(), Devices::none(), None, shutdown.clone()),
-            hub,
-            access: Arc::new(access),
-            limits,
-            shutdown,
-            calibration: target::ActiveCalibration::default(),
-            devices: Devices::none(),
-            hosts: Arc::default(),
-            tablet_slots: Arc::new(Semaphore::new(limits.max_tablets)),
-        }
-    }
-
-    /// The same state driving `devices`.
-    pub fn with_devices(mut self, devices: Devices) -> Self {
-        self.devices = devices;
-        self
-    }
-
-    /// The same state answering to `hosts` too (see [`origin`]).
-    pub fn with_hosts(mut self, hosts: origin::HostNames) -> Self {
-        self.hosts = Arc::new(hosts);
-        self
-    }
-
-    /// The same state with `console` (built over this state's hub).
-    pub fn with_console(mut self, console: Arc<Console>) -> Self {
-        self.console = console;
-        self
-    }
-}
+pub use state::{AppState, Limits};
 
 /// The routes of this module, without auth or limits (see [`finish`]).
 ///
-/// - `GET /`: the operator console, and its API (see [`crate::console::routes`]);
+/// - `GET /`: the operator console, and its API (see [`console`]);
 /// - `GET /tablet`, `/tablet.js`, `/tablet.css`: the tablet page;
 /// - `GET /ws/tablet`: the tablet WebSocket (`protocol::tablet`);
 /// - `GET /api/status`: [`HubStatus`] as JSON;
@@ -136,7 +39,7 @@ impl AppState {
 ///   ([`target`], operator token).
 pub fn routes() -> Router<AppState> {
     Router::new()
-        .merge(crate::console::routes::routes())
+        .merge(console::routes())
         .route("/tablet", get(assets::tablet_html))
         .route("/tablet.js", get(assets::tablet_js))
         .route("/tablet.css", get(assets::tablet_css))
@@ -151,7 +54,7 @@ pub fn finish(routes: Router<AppState>, state: AppState) -> Router {
     let body_limit = state.limits.max_body_bytes;
     routes
         .layer(middleware::from_fn_with_state(
-            state.clone(),
+            state.access.clone(),
             auth::require_token,
         ))
         .layer(middleware::from_fn_with_state(
@@ -171,6 +74,18 @@ async fn status(State(state): State<AppState>) -> Json<HubStatus> {
     Json(state.hub.status())
 }
 
+/// A number within `[lo, hi]`, or a sentence naming `field`: the one range
+/// check of the requests' and the tablet hello's numbers.
+pub(crate) fn plausible(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{field} = {v} is not plausible (expected {lo} to {hi})"
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -179,7 +94,11 @@ mod tests {
     use axum::response::IntoResponse;
     use protocol::layout::{Layout, Screen};
     use protocol::tablet::{InputFilter, LandmarkSize};
+    use tokio_util::sync::CancellationToken;
     use tower::ServiceExt;
+
+    use crate::console::Console;
+    use crate::tablet::TabletHub;
 
     fn state(access: Access) -> AppState {
         let hub = TabletHub::new(
@@ -189,7 +108,15 @@ mod tests {
             InputFilter::PEN_ONLY,
         )
         .unwrap();
-        AppState::new(hub, access, Limits::default(), CancellationToken::new())
+        let shutdown = CancellationToken::new();
+        let console = Console::start(
+            hub.clone(),
+            crate::devices::Devices::none(),
+            None,
+            shutdown.clone(),
+            tokio_util::task::TaskTracker::new(),
+        );
+        AppState::new(hub, console, access, Limits::default(), shutdown)
     }
 
     async fn get(app: Router, uri: &str, bearer: Option<&str>) -> (StatusCode, String, String) {

@@ -1,5 +1,5 @@
 //! Same-origin rules, so that a web page the operator's browser opens
-//! elsewhere cannot use the daemon (issue 20: a cross-site POST moved the arm
+//! elsewhere cannot use the daemon (a cross-site POST moved the arm
 //! on a loopback daemon, and DNS rebinding worked).
 //!
 //! For every request that came through [`super::listener`]:

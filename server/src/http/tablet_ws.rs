@@ -17,7 +17,7 @@ use protocol::tablet::{
 };
 use tokio::sync::OwnedSemaphorePermit;
 
-use super::AppState;
+use super::{AppState, plausible};
 use crate::tablet::{HubError, TabletHub, TabletId};
 
 /// How long a new connection may take to say hello.
@@ -262,6 +262,22 @@ fn handle(hub: &TabletHub, id: TabletId, text: &str) -> Option<DaemonMessage> {
             let why = check_contact(&contact).expect_err("checked in the guard");
             error(ErrorCode::Malformed, why, Some(contact.seq))
         }
+        Ok(PageMessage::Hover(hover)) => {
+            let checked = hover
+                .point
+                .as_ref()
+                .map_or(Ok(()), |p| check_point("hover.point", p));
+            if let Err(why) = checked {
+                return error(ErrorCode::Malformed, why, None);
+            }
+            match hub.hover(id, &hover) {
+                Ok(()) => None,
+                Err(err @ HubError::InputIgnored(..)) => {
+                    error(ErrorCode::InputIgnored, err.to_string(), None)
+                }
+                Err(err) => error(ErrorCode::Malformed, err.to_string(), None),
+            }
+        }
         Ok(PageMessage::Shown(shown)) => match hub.shown(id, &shown) {
             Ok(()) => None,
             Err(err) => error(ErrorCode::Malformed, err.to_string(), None),
@@ -298,17 +314,6 @@ fn warn_on_ratio_mismatch(hub: &TabletHub, hello: &Hello) {
     }
 }
 
-/// A number within `[lo, hi]`, or a sentence naming `field`.
-fn plausible(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err(format!(
-            "{field} = {v} is not plausible (expected {lo} to {hi})"
-        ))
-    }
-}
-
 /// The hello's numbers and strings within what a browser reports (issue
 /// 20: dpr 0, −1 and 1e308 were accepted and made every Δ in mm wrong).
 fn check_hello(h: &Hello) -> Result<(), String> {
@@ -333,16 +338,17 @@ fn check_hello(h: &Hello) -> Result<(), String> {
 
 /// A contact's points on a plausible page: coordinates within ±10⁶ CSS px,
 /// pressure 0..=1, a finite timestamp.
+fn check_point(at: &str, p: &ContactPoint) -> Result<(), String> {
+    plausible(&format!("{at}.x"), p.x, -1e6, 1e6)?;
+    plausible(&format!("{at}.y"), p.y, -1e6, 1e6)?;
+    plausible(&format!("{at}.pressure"), p.pressure, 0.0, 1.0)?;
+    plausible(&format!("{at}.timestamp_ms"), p.timestamp_ms, 0.0, 1e15)
+}
+
 fn check_contact(c: &Contact) -> Result<(), String> {
-    let point = |at: &str, p: &ContactPoint| {
-        plausible(&format!("{at}.x"), p.x, -1e6, 1e6)?;
-        plausible(&format!("{at}.y"), p.y, -1e6, 1e6)?;
-        plausible(&format!("{at}.pressure"), p.pressure, 0.0, 1.0)?;
-        plausible(&format!("{at}.timestamp_ms"), p.timestamp_ms, 0.0, 1e15)
-    };
-    point("contact.point", &c.point)?;
+    check_point("contact.point", &c.point)?;
     for (i, p) in c.coalesced.iter().enumerate() {
-        point(&format!("contact.coalesced[{i}]"), p)?;
+        check_point(&format!("contact.coalesced[{i}]"), p)?;
     }
     Ok(())
 }

@@ -1,4 +1,4 @@
-//! The run-time target endpoint (issue 9), operator token only:
+//! The run-time target endpoint, operator token only:
 //!
 //! - `PUT /api/target/calibration`: load the calibration to aim with (the JSON
 //!   `tabletcal calibrate` saves, or a `tabletcal export` transforms file);
@@ -7,7 +7,7 @@
 //!   [x, y, z]}`, with `"yaw"` (degrees, default 0) or `"rotation"` ([RX, RY,
 //!   RZ]), optional `"hand_z"`, `"stage1"` and `"allow_extrapolation"` → the
 //!   [`HandTarget`] with its uncertainty (the propagated 1σ per axis and 95 %
-//!   radius at that point, see [`crate::usage::Uncertainty`]). A point outside the
+//!   radius at that point, see [`crate::usage::TargetUncertainty`]). A point outside the
 //!   calibrated tablet area is refused with 422 and `"kind":
 //!   "outside_calibrated_area"` unless `"allow_extrapolation": true`.
 //!
@@ -18,13 +18,14 @@ use std::sync::{Arc, RwLock};
 
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::State;
+use axum::extract::{FromRef, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::routing::{post, put};
 use serde::{Deserialize, Serialize};
 
-use super::{AppState, RequireOperator};
+use super::auth::RequireOperator;
+use super::plausible;
 use crate::calibration::HandOrientation;
 use crate::usage::{Aim, HandTarget, Stages, TargetError, TargetMap, TargetRequest, map_from_json};
 
@@ -46,8 +47,13 @@ impl ActiveCalibration {
     }
 }
 
-/// The routes of this module (mounted by [`super::routes`]).
-pub fn routes() -> axum::Router<AppState> {
+/// The routes of this module (mounted by [`super::routes`]), over any state
+/// that gives the [`ActiveCalibration`].
+pub fn routes<S>() -> axum::Router<S>
+where
+    S: Clone + Send + Sync + 'static,
+    ActiveCalibration: FromRef<S>,
+{
     axum::Router::new()
         .route("/api/target/calibration", put(load).get(loaded))
         .route("/api/target", post(target))
@@ -96,7 +102,11 @@ fn summary(m: &TargetMap) -> Summary {
     }
 }
 
-async fn load(_: RequireOperator, State(state): State<AppState>, body: Bytes) -> Response {
+async fn load(
+    _: RequireOperator,
+    State(active): State<ActiveCalibration>,
+    body: Bytes,
+) -> Response {
     let Ok(text) = std::str::from_utf8(&body) else {
         return error(
             StatusCode::BAD_REQUEST,
@@ -107,7 +117,7 @@ async fn load(_: RequireOperator, State(state): State<AppState>, body: Bytes) ->
     match map_from_json(text) {
         Ok(map) => {
             let s = summary(&map);
-            state.calibration.set(map);
+            active.set(map);
             tracing::info!(
                 model = s.model,
                 landmarks = s.landmarks,
@@ -119,8 +129,8 @@ async fn load(_: RequireOperator, State(state): State<AppState>, body: Bytes) ->
     }
 }
 
-async fn loaded(_: RequireOperator, State(state): State<AppState>) -> Response {
-    match state.calibration.get() {
+async fn loaded(_: RequireOperator, State(active): State<ActiveCalibration>) -> Response {
+    match active.get() {
         Some(m) => Json(summary(&m)).into_response(),
         None => no_calibration(),
     }
@@ -150,7 +160,45 @@ struct TargetBody {
     allow_extrapolation: bool,
 }
 
+/// Plausible ranges of a target request's numbers: finite, and within what a
+/// camera on a robot's hand can mean (a pixel within a 100 000 px image, a
+/// depth or a point within 10 m, a hand height within the 10 m workspace, an
+/// angle within one turn either way). Beyond them the arithmetic still runs
+/// (1e308° is a finite yaw) and answers nonsense; here the field is named.
+const MAX_PIXEL: f64 = 1e5;
+const MAX_DISTANCE_MM: f64 = 1e4;
+const MAX_ANGLE_DEG: f64 = 360.0;
+
+fn check_ranges(b: &TargetBody) -> Result<(), String> {
+    if let Some(uv) = b.uv {
+        for v in uv {
+            plausible("uv", v, -MAX_PIXEL, MAX_PIXEL)?;
+        }
+    }
+    if let Some(depth) = b.depth {
+        plausible("depth", depth, f64::MIN_POSITIVE, MAX_DISTANCE_MM)?;
+    }
+    if let Some(p) = b.camera_point {
+        for v in p {
+            plausible("camera_point", v, -MAX_DISTANCE_MM, MAX_DISTANCE_MM)?;
+        }
+    }
+    if let Some(yaw) = b.yaw {
+        plausible("yaw", yaw, -MAX_ANGLE_DEG, MAX_ANGLE_DEG)?;
+    }
+    if let Some(r) = b.rotation {
+        for v in r {
+            plausible("rotation", v, -MAX_ANGLE_DEG, MAX_ANGLE_DEG)?;
+        }
+    }
+    if let Some(z) = b.hand_z {
+        plausible("hand_z", z, -MAX_DISTANCE_MM, MAX_DISTANCE_MM)?;
+    }
+    Ok(())
+}
+
 fn request(b: &TargetBody) -> Result<TargetRequest, String> {
+    check_ranges(b)?;
     let aim = match (b.uv, b.depth, b.camera_point) {
         (Some([u, v]), Some(depth), None) => Aim::Pixel { u, v, depth },
         (None, None, Some([x, y, z])) => Aim::Camera { x, y, z },
@@ -174,7 +222,11 @@ fn request(b: &TargetBody) -> Result<TargetRequest, String> {
     })
 }
 
-async fn target(_: RequireOperator, State(state): State<AppState>, body: Bytes) -> Response {
+async fn target(
+    _: RequireOperator,
+    State(active): State<ActiveCalibration>,
+    body: Bytes,
+) -> Response {
     let body: TargetBody = match serde_json::from_slice(&body) {
         Ok(b) => b,
         Err(e) => return error(StatusCode::BAD_REQUEST, "bad_request", e.to_string()),
@@ -183,7 +235,7 @@ async fn target(_: RequireOperator, State(state): State<AppState>, body: Bytes) 
         Ok(r) => r,
         Err(e) => return error(StatusCode::BAD_REQUEST, "bad_request", e),
     };
-    let Some(map) = state.calibration.get() else {
+    let Some(map) = active.get() else {
         return no_calibration();
     };
     match map.target(&req) {

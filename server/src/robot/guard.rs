@@ -8,22 +8,7 @@ use std::fmt;
 
 use super::{BoxFuture, Robot, RobotError, Speed};
 use crate::geometry::DensoPose;
-
-/// An axis-aligned box in the robot base frame, mm.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Workspace {
-    /// Smallest X, Y, Z.
-    pub min: [f64; 3],
-    /// Largest X, Y, Z.
-    pub max: [f64; 3],
-}
-
-impl Workspace {
-    /// True if (x, y, z) lies inside (bounds included).
-    pub fn contains(&self, p: [f64; 3]) -> bool {
-        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
-    }
-}
+pub use crate::geometry::Workspace;
 
 /// Why the guard refused a command.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,6 +1,6 @@
 //! [`HaltLink`]: a second b-CAP session that carries nothing but
 //! Robot_Halt, so that a halt never waits behind the call in flight on the
-//! main link (issue 20: a controller sending keep-alives or stale-serial
+//! main link (a controller sending keep-alives or stale-serial
 //! replies to a CurPos held STOP back for 24 s).
 //!
 //! One task owns the session. It opens it with the first halt (four short
@@ -17,7 +17,7 @@ use protocol::bcap::{Request, Variant};
 use tokio::sync::{mpsc, oneshot};
 
 use super::RobotError;
-use super::actor::{BcapConfig, LinkState, RobotSession, call, open_robot};
+use super::link::{BcapConfig, LinkState, RobotSession, call, open_robot};
 
 /// Longest a halt may take on the halt session, opening it included.
 pub const HALT_DEADLINE: Duration = Duration::from_secs(2);

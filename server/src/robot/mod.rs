@@ -4,6 +4,9 @@
 //! - [`connection`]: b-CAP packets over a byte stream (the only socket code).
 //! - [`client`]: request/response on one connection: serials, keep-alives,
 //!   timeouts, HRESULTs → [`RobotError::Remote`].
+//! - `link`: [`BcapConfig`], opening a session up to Controller_GetRobot,
+//!   one call, the main link's last round trip.
+//! - [`halt`]: the second session that serves nothing but Robot_Halt.
 //! - [`actor`]: [`BcapRobot`], the cloneable handle; one task owns the
 //!   connection, reconnects with backoff and never re-sends a motion command;
 //!   a motion command never waits long behind other requests
@@ -51,9 +54,11 @@ pub mod client;
 pub mod connection;
 pub mod guard;
 pub mod halt;
+mod link;
 
-pub use actor::{BcapConfig, BcapRobot};
+pub use actor::BcapRobot;
 pub use guard::{GuardError, MotionGuard, Workspace};
+pub use link::BcapConfig;
 
 /// A boxed future, so that [`Robot`] can be used as `Arc<dyn Robot>`.
 pub type BoxFuture<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;

@@ -4,11 +4,11 @@
 //! | file | content |
 //! |---|---|
 //! | `session.json` | [`SessionInfo`]: id, label, creation time, layout and screen |
-//! | `log.jsonl` | every [`Entry`] (captures, touches, calibrations, quality reports, check trials, pen re-calibrations, drift checks), one JSON line each, fsynced before it is acknowledged ([`log`]) |
+//! | `log.jsonl` | every [`Entry`] (captures, touches, automatic touches, calibrations, quality reports, check trials, pen re-calibrations, drift checks), one JSON line each, fsynced before it is acknowledged ([`log`]) |
 //! | `captures/NNN/` | each capture's frame in the `camera::file` layout (`colour.png`, `depth.png`, `camera.json`) plus `overlay.png` |
 //! | `calibration-NNN.json` | each [`Calibration`]: fitted, pen re-calibrated or imported |
 //! | `quality-NNN.json`, `quality-NNN-map.svg` | calibration NNN's quality report (held-out error, standard errors, warnings) and its predicted touching-error map |
-//! | `dataset.json` | the export: the `dataset` format `tabletcal calibrate` reads |
+//! | `dataset.json` | the export: the `dataset` format `tabletcal calibrate` reads (version 2 once the session has automatic touches) |
 //!
 //! Nothing is overwritten or deleted: a redo of a landmark appends a new touch
 //! that supersedes the earlier one (the history stays in the log), a new
@@ -17,6 +17,10 @@
 //! samples, so the same samples always give the same bytes.
 //!
 //! Blocking file I/O and no tasks: the console calls it from blocking threads.
+//!
+//! Long because the log's record types and the store that writes and replays
+//! them are one format, read together; the records are to move to their own
+//! file once the automatic-touch records have landed.
 
 pub mod log;
 
@@ -129,6 +133,36 @@ pub struct TouchRecord {
     /// Δ = contact − landmark, CSS px and mm.
     pub delta: Delta,
     /// The tablet connection and contact sequence number the Δ came from.
+    pub tablet_id: u64,
+    /// The page's sequence number of the contact.
+    pub touch_seq: u64,
+    /// When it was recorded, ms since the Unix epoch.
+    pub recorded_at_unix_ms: u64,
+}
+
+/// A touch the robot collected by itself (issue 15): aimed at any page point,
+/// not necessarily a landmark, so it is kept as the hand pose and the contact
+/// the tablet measured (a version-2 dataset's touch).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutoTouchRecord {
+    /// 1, 2, … among the session's automatic touches.
+    pub n: u32,
+    /// The collection run it belongs to (1, 2, …).
+    pub run: u32,
+    /// One of the run's bootstrap touches (finding the screen).
+    pub bootstrap: bool,
+    /// The page point it aimed at, CSS px.
+    pub aim: PagePoint,
+    /// The hand yaw it used, degrees (the paper's φ).
+    pub phi_deg: f64,
+    /// How far the hand leaned from straight down, degrees.
+    pub tilt_deg: f64,
+    /// The hand pose read from the controller, pen on the glass.
+    pub hand: DensoPose,
+    /// The contact the tablet measured, CSS px.
+    pub contact: PagePoint,
+    /// The tablet connection the contact came from.
     pub tablet_id: u64,
     /// The page's sequence number of the contact.
     pub touch_seq: u64,
@@ -324,6 +358,8 @@ pub enum Entry {
     PenFit(PenFitRecord),
     /// A drift check ended.
     Drift(DriftRecord),
+    /// A touch the robot collected by itself.
+    AutoTouch(AutoTouchRecord),
 }
 
 /// Why a session operation failed.
@@ -341,10 +377,11 @@ pub enum SessionError {
         message: String,
     },
     /// There is no session with this id.
-    #[error("there is no session {0:?}")]
+    #[error("there is no session {0:?}: pick one from the session list or create one")]
     NoSuchSession(String),
-    /// The session cannot be exported yet.
-    #[error("cannot export yet: {0}")]
+    /// The session has not the samples asked for yet (to export or fit):
+    /// the message names the step that makes them.
+    #[error("{0}")]
     NotReady(String),
     /// The frame files could not be written.
     #[error("cannot save the frame: {0}")]
@@ -644,6 +681,20 @@ impl Session {
         std::fs::read(&path).map_err(io(&path))
     }
 
+    /// Every automatic touch, oldest first.
+    pub fn auto_touches(&self) -> impl Iterator<Item = &AutoTouchRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::AutoTouch(t) => Some(t),
+            _ => None,
+        })
+    }
+
+    /// The number the next automatic touch gets, and the next run's.
+    pub fn next_auto_touch_no(&self) -> (u32, u32) {
+        let last = self.auto_touches().last();
+        (last.map_or(1, |t| t.n + 1), last.map_or(1, |t| t.run + 1))
+    }
+
     /// The number the next capture gets.
     pub fn next_capture_no(&self) -> u32 {
         self.captures().map(|c| c.n).max().unwrap_or(0) + 1
@@ -678,9 +729,7 @@ impl Session {
         use crate::camera::file::{CAMERA_FILE, COLOUR_FILE, DEPTH_FILE, OVERLAY_FILE};
         let rel = format!("captures/{n:03}");
         let dir = self.dir.join(&rel);
-        frame
-            .save(&dir)
-            .map_err(|e| SessionError::Frame(e.to_string()))?;
+        crate::camera::file::save(frame, &dir).map_err(|e| SessionError::Frame(e.to_string()))?;
         let overlay_path = dir.join(OVERLAY_FILE);
         overlay
             .save_with_format(&overlay_path, image::ImageFormat::Png)
@@ -726,7 +775,9 @@ impl Session {
     /// [`SessionError::NotReady`] without a usable capture or any touch.
     pub fn dataset(&self) -> Result<Dataset, SessionError> {
         let capture = self.current_capture().ok_or_else(|| {
-            SessionError::NotReady("no usable capture yet (take one in the capture step)".into())
+            SessionError::NotReady(
+                "no usable capture yet: take one in the capture step (every landmark found)".into(),
+            )
         })?;
         let touches = self.current_touches();
         let landmarks: Vec<LandmarkRecord> = self
@@ -746,9 +797,9 @@ impl Session {
                     },
                     depth_mm: seen.depth_mm,
                     blob: Some(seen.blob),
-                    touch: dataset::Touch {
+                    touch: dataset::LandmarkTouch {
                         hand: touch.hand,
-                        delta: dataset::Delta {
+                        delta: dataset::TouchDelta {
                             dx: touch.delta.dx,
                             dy: touch.delta.dy,
                         },
@@ -758,7 +809,8 @@ impl Session {
             .collect();
         if landmarks.is_empty() {
             return Err(SessionError::NotReady(
-                "no landmark has been recorded yet".into(),
+                "no landmark has been recorded yet: record the landmarks in the record step first"
+                    .into(),
             ));
         }
         let mut meta = serde_json::Map::new();
@@ -780,13 +832,36 @@ impl Session {
         })
     }
 
+    /// [`Session::dataset`] as a version-2 dataset with the session's
+    /// automatic touches (the bootstrap's included) after the landmark
+    /// touches, each a touch aimed at no landmark: the 3-D model fits them.
+    ///
+    /// # Errors
+    /// As [`Session::dataset`].
+    pub fn dataset_v2(&self) -> Result<dataset::v2::DatasetV2, SessionError> {
+        let mut d = dataset::v2::DatasetV2::from_v1(&self.dataset()?);
+        d.touches
+            .extend(self.auto_touches().map(|t| dataset::v2::TouchRecord {
+                hand: t.hand,
+                contact: t.contact,
+                landmark: None,
+            }));
+        Ok(d)
+    }
+
     /// Writes the dataset as `dataset.json` in the session directory (beside
-    /// `captures/`) and returns its text.
+    /// `captures/`) and returns its text: version 1 ([`Session::dataset`]),
+    /// or version 2 ([`Session::dataset_v2`]) once the session has automatic
+    /// touches.
     ///
     /// # Errors
     /// As [`Session::dataset`], or the file cannot be written.
     pub fn export(&self) -> Result<String, SessionError> {
-        let text = self.dataset()?.to_json();
+        let text = if self.auto_touches().next().is_some() {
+            self.dataset_v2()?.to_json()
+        } else {
+            self.dataset()?.to_json()
+        };
         log::write_atomic(&self.dir.join(DATASET_FILE), text.as_bytes())?;
         Ok(text)
     }
@@ -856,6 +931,25 @@ mod tests {
         }
     }
 
+    fn auto_touch(n: u32) -> AutoTouchRecord {
+        AutoTouchRecord {
+            n,
+            run: 1,
+            bootstrap: n == 1,
+            aim: PagePoint { x: 600.0, y: 400.0 },
+            phi_deg: 30.0 * f64::from(n),
+            tilt_deg: 0.0,
+            hand: DensoPose::downward(300.0 + f64::from(n), -70.0, 228.5, 30.0 * f64::from(n)),
+            contact: PagePoint {
+                x: 600.0 + f64::from(n),
+                y: 401.5,
+            },
+            tablet_id: 1,
+            touch_seq: u64::from(n),
+            recorded_at_unix_ms: 2000 + u64::from(n),
+        }
+    }
+
     #[test]
     fn a_reopened_session_has_every_entry_and_redo_supersedes() {
         let root = tmp("redo");
@@ -894,6 +988,48 @@ mod tests {
             .unwrap();
         assert_eq!(again.info().id, "002");
         assert_eq!(store.list().unwrap().len(), 2);
+    }
+
+    #[test]
+    fn automatic_touches_join_the_export_as_version_2() {
+        use crate::dataset::v2::{AnyDataset, DatasetV2};
+        let root = tmp("auto-export");
+        let store = SessionStore::open(&root).unwrap();
+        let layout = Layout::paper();
+        let mut s = store
+            .create(None, layout.clone(), Screen::SURFACE_PRO_7, 5)
+            .unwrap();
+        s.append(Entry::Capture(capture(1, &layout))).unwrap();
+        for id in 0..4 {
+            s.append(Entry::Touch(touch(
+                id + 1,
+                id,
+                289.0 + 20.0 * f64::from(id),
+            )))
+            .unwrap();
+        }
+        let v1 = s.export().unwrap();
+        assert_eq!(AnyDataset::from_json(&v1).unwrap().version(), 1);
+        let (a, b) = (auto_touch(1), auto_touch(2));
+        s.append(Entry::AutoTouch(a)).unwrap();
+        s.append(Entry::AutoTouch(b)).unwrap();
+        let text = s.export().unwrap();
+        let d = DatasetV2::from_json(&text).unwrap();
+        d.validate().unwrap();
+        assert_eq!(d.version, 2);
+        assert_eq!(d.captures.len(), 1);
+        assert_eq!(d.touches.len(), 6);
+        assert_eq!(d.touches[0].landmark, Some(0));
+        for (t, r) in d.touches[4..].iter().zip([a, b]) {
+            assert_eq!(t.landmark, None);
+            assert_eq!((t.hand, t.contact), (r.hand, r.contact));
+        }
+        let on_disk = std::fs::read_to_string(s.dir().join(DATASET_FILE)).unwrap();
+        assert_eq!(on_disk, text);
+        // The same samples, the same bytes, after a restart too.
+        drop(s);
+        let s = store.open_session("001").unwrap();
+        assert_eq!(s.export().unwrap(), text);
     }
 
     #[test]

@@ -190,6 +190,50 @@ impl Cell {
         )
     }
 
+    /// A random cell (seeded), the family the 3-D model's and the classical
+    /// baseline's studies run on: tablet turned up to ±40° and tilted a few
+    /// degrees, camera and pen offsets, heights and screen density varied, a
+    /// 3×3, 4×4 or 5×4 layout; the capture pose over the layout's centre.
+    pub fn random(seed: u64) -> Self {
+        let mut g = crate::numeric::Gaussian::new(seed);
+        let mut u = |lo: f64, hi: f64| lo + (hi - lo) * g.uniform();
+        let p = SixDof {
+            xc: u(-15.0, 15.0),
+            yc: u(20.0, 50.0),
+            ac: u(-3.0, 3.0),
+            bc: u(-3.0, 3.0),
+            gc: u(-10.0, 10.0),
+            xp: u(-15.0, 15.0),
+            yp: u(-40.0, -10.0),
+            at: u(-4.0, 4.0),
+            bt: u(-12.0, 12.0),
+            gt: u(-40.0, 40.0),
+            xt: 190.0,
+            yt: 30.0,
+        };
+        let (cols, rows) = [(3, 3), (4, 4), (5, 4)][(seed % 3) as usize];
+        let layout = Layout::even_grid(
+            cols,
+            rows,
+            (480.0, 880.0),
+            (300.0, 620.0),
+            protocol::layout::GridOrder::Snake,
+        );
+        let screen = Screen {
+            ppi: u(220.0, 267.0),
+            device_pixel_ratio: 2.0,
+        };
+        let out_of_plane = (u(20.0, 60.0), u(120.0, 180.0), u(150.0, 200.0));
+        Self::centred(
+            &p,
+            DensoPose::new(300.0, -60.0, 300.0, 180.0, 0.0, 180.0),
+            Intrinsics::PAPER_SR300,
+            screen,
+            layout,
+            out_of_plane,
+        )
+    }
+
     /// Like [`Cell::from_six_dof`], with the capture pose's x, y moved (from
     /// `capture_guess`) until the camera sees the layout's centre at the
     /// principal point.

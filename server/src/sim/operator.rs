@@ -6,7 +6,7 @@
 //! the hand to the landmark's yaw, and lower it slowly until the tablet reports
 //! the touch. Every motion goes through the [`Robot`] interface (b-CAP), so the
 //! console's record button runs exactly as on hardware. [`SimJogger`] is the
-//! daemon's [`SimOperator`] in the simulated cell.
+//! daemon's [`Jogger`] in the simulated cell.
 
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
@@ -17,7 +17,7 @@ use tokio::sync::watch;
 
 use super::noise::{self, NoiseConfig, gaussian};
 use super::world::{PenContact, PhysicalArm, Truth};
-use crate::devices::SimOperator;
+use crate::devices::Jogger;
 use crate::geometry::DensoPose;
 use crate::robot::{BoxFuture, Robot, RobotError, Speed};
 
@@ -220,7 +220,7 @@ impl SimJogger {
     }
 }
 
-impl SimOperator for SimJogger {
+impl Jogger for SimJogger {
     fn jog_to(&self, landmark_id: u32, phi_deg: f64) -> BoxFuture<'_, Result<(), String>> {
         Box::pin(async move {
             SimJogger::jog_to(self, landmark_id, phi_deg)

@@ -13,11 +13,11 @@ use protocol::tablet::Size;
 use serde::{Deserialize, Serialize};
 
 use super::cell::Cell;
-use crate::calibration::quality::synth::Gaussian;
 use crate::dataset::v2::{CaptureRecord, DatasetV2, SeenLandmark, TouchRecord, VERSION_2};
 use crate::dataset::{FORMAT, ImagePoint, PagePoint};
 use crate::devices::default_phi_deg;
 use crate::geometry::DensoPose;
+use engine::numeric::Gaussian;
 
 /// Standard deviations of the simulated measurement errors (per axis,
 /// Gaussian, independent).

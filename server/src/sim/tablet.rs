@@ -13,7 +13,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use futures_util::{SinkExt, StreamExt};
 use protocol::layout::Layout;
 use protocol::tablet::{
-    Ack, Contact, ContactPoint, DaemonMessage, DecodeError, Draw, ErrorReply, Hello,
+    Ack, Contact, ContactPoint, DaemonMessage, DecodeError, Draw, ErrorReply, Hello, Hover,
     PROTOCOL_VERSION, PageMessage, PointerType, Show, Shown, Size, Welcome,
 };
 use tokio::net::TcpStream;
@@ -234,6 +234,26 @@ impl SimTablet {
             timestamp_ms: now_ms(),
         };
         self.contact(PointerType::Pen, point).await
+    }
+
+    /// An active pen hovers at (`x_css`, `y_css`), or (`None`) has left the
+    /// digitiser's range: sends the hover report (the daemon answers only
+    /// when it refuses one; that error is read with the next messages).
+    ///
+    /// # Errors
+    /// [`SimTabletError::WebSocket`] when the socket fails.
+    pub async fn hover(&mut self, at: Option<(f64, f64)>) -> Result<(), SimTabletError> {
+        let point = at.map(|(x, y)| ContactPoint {
+            x,
+            y,
+            pressure: 0.0,
+            timestamp_ms: now_ms(),
+        });
+        self.send(&PageMessage::Hover(Hover {
+            pointer_type: PointerType::Pen,
+            point,
+        }))
+        .await
     }
 
     /// Any pointer comes down at `point`; returns the ack.

@@ -18,8 +18,8 @@ use std::time::Duration;
 
 use protocol::layout::{Layout, Screen};
 use protocol::tablet::{
-    Ack, Contact, ContactPoint, Delta, Draw, Hello, InputFilter, LandmarkSize, Pattern, Phase,
-    PointerType, Show, Shown,
+    Ack, Contact, ContactPoint, Delta, Draw, Hello, Hover, InputFilter, LandmarkSize, Pattern,
+    Phase, PointerType, Show, Shown,
 };
 use serde::Serialize;
 use tokio::sync::{broadcast, watch};
@@ -45,6 +45,17 @@ pub struct Touch {
     pub contact: ContactPoint,
     /// Δ = contact − landmark (CSS px and mm); `None` when no landmark is active.
     pub delta: Option<Delta>,
+}
+
+/// A pen hovering above a tablet's screen, in its digitiser's range.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PenHover {
+    /// The tablet that reported it.
+    pub tablet_id: TabletId,
+    /// What hovers.
+    pub pointer_type: PointerType,
+    /// Where, CSS px (pressure 0).
+    pub point: ContactPoint,
 }
 
 /// What the hub knows of one connected tablet (from its latest `hello`).
@@ -129,6 +140,8 @@ struct Inner {
     tablets: Mutex<Tablets>,
     show: watch::Sender<Show>,
     touches: broadcast::Sender<Touch>,
+    /// The pen in range, if any (only the latest report matters).
+    hover: watch::Sender<Option<PenHover>>,
     connected: watch::Sender<usize>,
     /// Counts `shown` reports (and connects and disconnects), so that a waiter
     /// re-checks the tablets on every change.
@@ -172,6 +185,7 @@ impl TabletHub {
                 }),
                 show: watch::Sender::new(show),
                 touches: broadcast::Sender::new(TOUCH_BACKLOG),
+                hover: watch::Sender::new(None),
                 connected: watch::Sender::new(0),
                 shown: watch::Sender::new(0),
             }),
@@ -344,6 +358,45 @@ impl TabletHub {
         self.inner.touches.subscribe()
     }
 
+    /// The pen hovering in range now, if any: updated on every hover report,
+    /// cleared when the pen leaves the range, touches or its tablet goes.
+    pub fn watch_hover(&self) -> watch::Receiver<Option<PenHover>> {
+        self.inner.hover.subscribe()
+    }
+
+    /// Records a hover report.
+    ///
+    /// # Errors
+    /// [`HubError::InputIgnored`] for a pointer type not accepted now,
+    /// [`HubError::UnknownTablet`] when `id` is not connected.
+    pub fn hover(&self, id: TabletId, hover: &Hover) -> Result<(), HubError> {
+        let show = self.show();
+        if !show.input.accepts(hover.pointer_type) {
+            return Err(HubError::InputIgnored(hover.pointer_type, show.input));
+        }
+        if !self.lock().connected.contains_key(&id) {
+            return Err(HubError::UnknownTablet(id));
+        }
+        let now = hover.point.map(|point| PenHover {
+            tablet_id: id,
+            pointer_type: hover.pointer_type,
+            point,
+        });
+        self.inner.hover.send_replace(now);
+        Ok(())
+    }
+
+    /// Clears the hover if it came from tablet `id`.
+    fn clear_hover(&self, id: TabletId) {
+        self.inner.hover.send_if_modified(|h| match h {
+            Some(p) if p.tablet_id == id => {
+                *h = None;
+                true
+            }
+            _ => false,
+        });
+    }
+
     /// The number of connected tablets, updated on every connect and
     /// disconnect ("tablet not connected" in the console; tests wait on it).
     pub fn watch_connected(&self) -> watch::Receiver<usize> {
@@ -400,6 +453,7 @@ impl TabletHub {
         tablets.connected.remove(&id);
         self.inner.connected.send_replace(tablets.connected.len());
         drop(tablets);
+        self.clear_hover(id);
         // A waiter may have been waiting for this one only.
         self.inner.shown.send_modify(|n| *n += 1);
     }
@@ -434,6 +488,8 @@ impl TabletHub {
             contact: contact.point,
             delta,
         };
+        // A pen on the glass no longer hovers.
+        self.clear_hover(id);
         // No subscriber is fine: nobody is recording right now.
         let _ = self.inner.touches.send(touch);
         Ok(Ack {

@@ -6,7 +6,7 @@
 //! stays pure; every request's arrival and reply is logged ([`SimEvent`]) so
 //! tests can say what reached the controller in which order.
 //!
-//! Connection hygiene (issue 20), as for the daemon ([`crate::admission`]):
+//! Connection hygiene, as for the daemon ([`crate::admission`]):
 //! every connection is accepted at once; at most [`MAX_CONNECTIONS`] in all
 //! (the reference server's 20) and [`MAX_PER_PEER`] per address, the
 //! longest-idle one that holds no arm and runs no request closing to make

@@ -1,0 +1,60 @@
+//! The calibration engine (Sato 2023, `docs/model.md`): the six-DoF and DH models,
+//! the stage-1 and stage-2 fitness, differential evolution with a local polish,
+//! search bounds and the two-stage fit with its result type. Pure: no tokio, no
+//! logging, no I/O; a seed in, bit-identical results out whatever the thread count.
+//!
+//! - [`model`]: prepared observations ([`Problem`]), the models' parameters and
+//!   kinematics, F¹ and per-landmark residuals.
+//! - [`batch`]: F¹ of several six-DoF candidates at once (SIMD over
+//!   individuals), the optimiser's fast path.
+//! - [`stage2`]: the affine corrections and F².
+//! - [`de`]: DE/rand/1/bin, deterministic and parallel.
+//! - [`polish`]: bounded Nelder–Mead.
+//! - [`bounds`]: the paper's ranges and data-derived defaults.
+//! - [`capture_set`]: the hand poses of a capture set (several views).
+//! - [`rigid`]: the 3-D model (camera and tablet six-DoF, pen x, y, z) and
+//!   its maximum-likelihood fit over every capture and touch.
+//! - [`classical`]: the classical baseline beside the joint fit (OpenCV's
+//!   PnP and AX = XB, the four-point pen fit).
+//! - [`bounded`]: SVD and eigen-decompositions with a finite check and an
+//!   iteration cap (no input can spin them).
+//! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
+//! - [`quality`]: held-out error, uncertainty, identifiability warnings and
+//!   model selection.
+
+use std::ops::ControlFlow;
+
+use crate::geometry::Intrinsics;
+
+pub mod batch;
+pub mod bounded;
+pub mod bounds;
+pub mod capture_set;
+pub mod classical;
+pub mod de;
+pub mod fit;
+pub mod model;
+pub mod polish;
+pub mod quality;
+pub mod rigid;
+pub mod stage2;
+mod trig;
+
+pub use fit::{Calibration, FitError, FitSettings, HandOrientation, Progress};
+pub use model::{Kinematics, Model, ModelKind, Problem, Score};
+pub use trig::sincos_deg;
+
+/// Fits a problem and computes the fit's parameter covariance (what the
+/// run-time mapping propagates to a target). `progress` is called after every
+/// DE generation and can stop the fit (the result then holds the best found
+/// so far).
+pub fn calibrate(
+    problem: &Problem,
+    intrinsics: &Intrinsics,
+    settings: &FitSettings,
+    progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<Calibration, FitError> {
+    let mut c = fit::fit_only(problem, intrinsics, settings, progress)?;
+    c.covariance = Some(fit::FitCovariance::of(problem, &c));
+    Ok(c)
+}

@@ -1,0 +1,214 @@
+//! The classical hand–eye baseline through OpenCV itself: on exact
+//! data PnP, every AX = XB method and the four-point pen give the truth back
+//! (so the comparison is not lost to a plumbing error); a four-axis arm gives
+//! AX = XB and the pen fit nothing to solve, and says so; the study on a
+//! cell runs every method on the same captures; the command reads a dataset.
+//!
+//! These tests need OpenCV's Python bindings (`./run-tests` sets them up with
+//! `server/scripts/opencv.sh`); without them they fail, saying what to
+//! install, rather than skip.
+
+use clap::Parser;
+use nalgebra::Isometry3;
+use tabletcal::calibration::classical::{
+    self, HandEyeAnswer, HandEyeJob, HandEyeMethod, MethodAnswer, Transform,
+};
+use tabletcal::dataset::DatasetV2;
+use tabletcal::opencv;
+use tabletcal::sim::cell::Cell;
+use tabletcal::sim::classical::{
+    DIAG_CAMERA, DIAG_PEN, JOINT_ALL, JOINT_SAME, Protocol, TRUTH, classical_label,
+    compare_on_cell, recorder,
+};
+use tabletcal::sim::recording::RecordingNoise;
+
+/// OpenCV's answer to `ds`'s job, or a failure that names what to install.
+fn answer(ds: &DatasetV2) -> HandEyeAnswer {
+    opencv::run(&HandEyeJob::of(ds)).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The largest entry of the difference of two transforms' 4×4 matrices.
+fn gap(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    (a.to_homogeneous() - b.to_homogeneous()).amax()
+}
+
+#[test]
+fn exact_data_give_the_truth_back_through_pnp_every_method_and_the_pivot() {
+    for cell in [Cell::paper(), Cell::alternative(), Cell::random(1003)] {
+        let ds = recorder(&cell, Protocol::SIX_AXIS)
+            .record(&cell, &RecordingNoise::NONE, 1)
+            .unwrap();
+        let a = answer(&ds);
+        assert!(a.opencv.starts_with("4."), "{}", a.opencv);
+        // PnP: the tablet in the camera frame, per capture.
+        let tablet = cell.base_to_tablet.to_isometry();
+        for (c, p) in ds.captures.iter().zip(&a.pnp) {
+            let truth = cell.base_to_camera(&c.hand).inverse() * tablet;
+            let got = Transform {
+                rotation: p.rotation,
+                translation: p.translation,
+            }
+            .isometry();
+            assert!(gap(&got, &truth) < 1e-6, "PnP {got} vs {truth}");
+            assert!(p.rms_px < 1e-6, "{}", p.rms_px);
+        }
+        // AX = XB, each method: the camera in the hand frame.
+        let x = cell.hand_to_camera.to_isometry();
+        assert_eq!(a.hand_eye.len(), 5);
+        for (m, r) in &a.hand_eye {
+            let MethodAnswer::Solved(t) = r else {
+                panic!("{m:?}: {r:?}")
+            };
+            assert!(
+                gap(&t.isometry(), &x) < 1e-6,
+                "{m:?}: {} vs {x}",
+                t.isometry()
+            );
+        }
+        // The four-point pen and the composed calibrations.
+        let c = classical::classical(&ds, &a);
+        assert_eq!(c.pivot_touches.len(), 4, "{:?}", c.pivot_touches);
+        let pivot = c.pivot.as_ref().unwrap();
+        let pen = nalgebra::Vector3::from(pivot.pen_tip) - cell.pen_tip();
+        assert!(pen.amax() < 1e-6, "{pivot:?}");
+        for (m, r) in &c.methods {
+            let cal = r.as_ref().unwrap_or_else(|e| panic!("{m:?}: {e}"));
+            let t = cal.params.base_to_tablet.to_isometry();
+            assert!(gap(&t, &tablet) < 1e-6, "{m:?}: {t} vs {tablet}");
+            assert!(cal.tablet_spread_mm < 1e-6);
+        }
+    }
+}
+
+#[test]
+fn a_four_axis_arm_gives_ax_xb_and_the_pivot_nothing_to_solve() {
+    let cell = Cell::alternative();
+    let ds = recorder(&cell, Protocol::FOUR_AXIS)
+        .record(&cell, &RecordingNoise::DEFAULT, 2)
+        .unwrap();
+    let c = classical::classical(&ds, &answer(&ds));
+    assert!(c.capture_axis_spread_deg < 1e-6);
+    assert!(c.pivot.as_ref().unwrap_err().contains("four-axis"));
+    assert_eq!(c.methods.len(), 5);
+    for (m, r) in &c.methods {
+        let e = r.as_ref().unwrap_err();
+        assert!(
+            e.contains("AX = XB") && e.contains("four-axis"),
+            "{m:?}: {e}"
+        );
+    }
+}
+
+#[test]
+fn the_study_on_a_cell_measures_every_method_on_the_same_captures() {
+    let cell = Cell::paper();
+    let mut calls = 0;
+    let rows = compare_on_cell(&cell, Protocol::SIX_AXIS, 3, &mut |job| {
+        calls += 1;
+        opencv::run(job).map_err(|e| e.to_string())
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(calls, 1, "one OpenCV run per cell");
+    let labels: Vec<&str> = rows.iter().map(|r| r.method.as_str()).collect();
+    let mut want: Vec<String> = HandEyeMethod::ALL.map(classical_label).to_vec();
+    want.extend([DIAG_CAMERA, DIAG_PEN, JOINT_SAME, JOINT_ALL, TRUTH].map(String::from));
+    assert_eq!(labels, want);
+    let row = |label: &str| rows.iter().find(|r| r.method == label).unwrap();
+    let mean = |label: &str| {
+        let e = row(label).errors.as_ref().unwrap();
+        assert!(e.len() > 100, "{label}: {} targets", e.len());
+        e.iter().sum::<f64>() / e.len() as f64
+    };
+    for m in HandEyeMethod::ALL {
+        let r = row(&classical_label(m));
+        assert_eq!((r.captures, r.touches), (5, 4), "{}", r.method);
+    }
+    assert_eq!(
+        row(JOINT_SAME).touches,
+        4,
+        "the joint fit with the same touches"
+    );
+    assert_eq!(row(JOINT_SAME).captures, 5);
+    assert_eq!(row(JOINT_ALL).captures, 5);
+    // Every calibration aims within a few mm, none better than the truth's
+    // floor by more than noise, and the joint fit within 10 % of that floor.
+    let floor = mean(TRUTH);
+    for label in &want {
+        let m = mean(label);
+        assert!(m < 5.0 && m > 0.9 * floor, "{label}: {m} (floor {floor})");
+    }
+    assert!(
+        mean(JOINT_ALL) < 1.1 * floor,
+        "{} vs {floor}",
+        mean(JOINT_ALL)
+    );
+}
+
+#[test]
+fn compare_classical_reads_a_dataset_and_prints_every_method() {
+    let cell = Cell::alternative();
+    let ds = recorder(&cell, Protocol::SIX_AXIS)
+        .record(&cell, &RecordingNoise::DEFAULT, 4)
+        .unwrap();
+    let dir = crate::console::temp_dir("classical");
+    let path = dir.join("dataset.json");
+    std::fs::write(&path, ds.to_json()).unwrap();
+    let cli = tabletcal::cli::Cli::try_parse_from([
+        "tabletcal",
+        "compare-classical",
+        path.to_str().unwrap(),
+    ])
+    .unwrap();
+    let mut out = Vec::new();
+    assert_eq!(
+        tabletcal::cli::run(cli, &mut out),
+        std::process::ExitCode::SUCCESS
+    );
+    let text = String::from_utf8(out).unwrap();
+    for m in HandEyeMethod::ALL {
+        assert!(text.contains(&classical_label(m)), "{text}");
+    }
+    assert!(text.contains(JOINT_ALL), "{text}");
+    assert!(text.contains("four-point pen (4 touches"), "{text}");
+    // Two captures are too few for AX = XB: a clear refusal, exit 2.
+    let mut short = ds.clone();
+    short.captures.truncate(2);
+    std::fs::write(&path, short.to_json()).unwrap();
+    let cli = tabletcal::cli::Cli::try_parse_from([
+        "tabletcal",
+        "compare-classical",
+        path.to_str().unwrap(),
+    ])
+    .unwrap();
+    assert_eq!(
+        tabletcal::cli::run(cli, &mut Vec::new()),
+        std::process::ExitCode::from(2)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_python_without_opencv_is_named_with_what_to_install() {
+    let cell = Cell::paper();
+    let ds = recorder(&cell, Protocol::SIX_AXIS)
+        .record(&cell, &RecordingNoise::NONE, 1)
+        .unwrap();
+    let job = HandEyeJob::of(&ds);
+    let e = opencv::run_with(std::path::Path::new("/nonexistent/python3"), &job).unwrap_err();
+    assert!(matches!(e, opencv::OpencvError::NoPython { .. }), "{e}");
+    assert!(e.to_string().contains("TABLETCAL_PYTHON"), "{e}");
+    // A Python that cannot see any installed package (no site directory)
+    // has no cv2: the error says how to install it.
+    let dir = crate::console::temp_dir("classical-nocv2");
+    let bare = dir.join("python");
+    std::fs::write(&bare, "#!/bin/sh\nexec python3 -S -I \"$@\"\n").unwrap();
+    std::fs::set_permissions(&bare, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let e = opencv::run_with(&bare, &job).unwrap_err();
+    assert!(matches!(e, opencv::OpencvError::Missing { .. }), "{e}");
+    let text = e.to_string();
+    assert!(
+        text.contains("server/scripts/opencv.sh") && text.contains("requirements.txt"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,136 @@
+// Step 4, calibrate: the fit's settings and button, its progress inline,
+// the open session's latest calibration (scores, parameters, residuals,
+// plots) and the quality report of its latest fitted calibration: first the
+// one figure to trust, the expected touching error over the area
+// (held-out), and a warning when the fit is poor; in-sample figures are
+// labelled in-sample.
+
+import { $, action, api, base, esc, fmt, note, on, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
+
+let assessing = null;
+
+async function showCalibration(rec, session) {
+  const path = `/api/sessions/${session}/calibrations/${rec.n}`;
+  const { calibration: c } = await api("GET", path);
+  if (session !== state.session) return;
+  const s1 = c.stage1, s2 = c.stage2;
+  let html = `<p>Calibration ${rec.n} (${rec.model}, ${rec.landmarks.length} landmarks): ` +
+    `in-sample fitness stage 1 F¹ = ${fmt(s1.score.total, 3)} mm (f1 ${fmt(s1.score.f1, 3)}, f2 ${fmt(s1.score.f2, 3)})` +
+    (s2 ? `, stage 2 F² = ${fmt(s2.score.total, 3)} mm (f1 ${fmt(s2.score.f1, 3)}, f2 ${fmt(s2.score.f2, 3)})` : "") +
+    `. In-sample touching error (on the fit's own landmarks) ${fmt(c.touch_error_stage1.mm, 3)} mm` +
+    (c.touch_error_stage2 ? ` → ${fmt(c.touch_error_stage2.mm, 3)} mm after stage 2` : "") + ".</p>";
+  html += "<table><thead><tr><th>parameter</th><th>value</th><th>unit</th></tr></thead><tbody>";
+  for (const p of s1.parameters.concat(s2 ? s2.parameters : [])) html += `<tr><td>${esc(p.name)}</td><td>${fmt(p.value, 4)}</td><td>${esc(p.unit)}</td></tr>`;
+  html += "</tbody></table>";
+  html += "<table><thead><tr><th>id</th><th>in-sample |x^bi − x^bt| mm</th><th>in-sample |x^bi' − x^r'| mm</th></tr></thead><tbody>";
+  for (const r of s1.residuals) html += `<tr><td>${r.id}</td><td>${fmt(r.camera_tablet_mm, 3)}</td><td>${fmt(r.hand_mm, 3)}</td></tr>`;
+  html += "</tbody></table>";
+  $("calibration-result").innerHTML = html;
+  $("plots").innerHTML = ["camera-tablet", "hand-stage1", "hand-stage2"]
+    .map((n) => `<img alt="${n}" src="${url(`${path}/plots/${n}.svg`)}">`).join("");
+}
+
+function showQuality(q, session) {
+  if (session !== state.session) return;
+  state.quality = q;
+  refreshDisabled();
+  const r = q.report, h = r.hold_out, x = r.expected.hull;
+  const row = (name, m) => m ? `<tr><td>${name}</td><td>${fmt(m.mm, 3)} ± ${fmt(m.se_mm, 3)}</td><td>${fmt(m.px, 2)}</td><td>${fmt(m.max_mm, 3)}</td></tr>` : "";
+  const scheme = h.scheme === "leave_one_out" ? "leave-one-out" : h.scheme.k_fold.k + "-fold";
+  let html = `<h3>Quality of calibration ${q.record.calibration_n}</h3>` +
+    `<p id="expected-error" class="figure">Expected touching error over the area (held-out): <b>${fmt(q.expected_mm, 3)} mm</b> (${fmt(q.expected_px, 2)} px)` +
+    `${x.stage2 ? ", stages 1 + 2" : ", stage 1"}.</p>`;
+  if (q.fit_warnings.length) {
+    html += `<div id="fit-warnings" class="warn"><b>Poor fit:</b><ul>${q.fit_warnings.map((w) => `<li>${esc(w)}</li>`).join("")}</ul></div>`;
+  }
+  html += `<table class="quality-errors"><thead><tr><th>touching error</th><th>mm (mean ± SE)</th><th>px</th><th>max mm</th></tr></thead><tbody>` +
+    row("expected over the area (held-out), stage 1", x.stage1) +
+    row("expected over the area (held-out), stages 1 + 2", x.stage2) +
+    row(`raw ${scheme} at the held-out landmarks, stage 1`, h.stage1) +
+    row(`raw ${scheme} at the held-out landmarks, stages 1 + 2`, h.stage2) +
+    `<tr><td>in-sample (on the fit's own landmarks)</td><td>${fmt(q.in_sample_mm, 3)}</td><td>${fmt(q.in_sample_px, 2)}</td><td></td></tr>` +
+    `</tbody></table><p id="quality-advice">${esc(q.advice)}</p>`;
+  const warns = r.warnings.filter((w) => !w.known);
+  html += warns.length
+    ? `<ul class="problems">${warns.map((w) => `<li>${esc(w.message)}</li>`).join("")}</ul>`
+    : "<p>No identifiability warnings.</p>";
+  // The figure again, named the same, above the calibration's details.
+  const head = $("expected-headline");
+  head.hidden = false;
+  head.innerHTML = `Calibration ${q.record.calibration_n}: expected touching error over the area (held-out) <b>${fmt(q.expected_mm, 3)} mm</b>` +
+    (q.fit_warnings.length ? ' <span class="verdict-bad">poor fit: see the warnings in its quality report</span>' : "");
+  html += `<table class="quality-se"><thead><tr><th>stage-1 parameter</th><th>value</th><th>1σ</th></tr></thead><tbody>`;
+  for (const p of r.stage1_uncertainty.parameters) {
+    html += `<tr><td>${esc(p.name)}</td><td>${fmt(p.value, 3)} ${esc(p.unit)}</td><td>${p.se === null ? "not identifiable" : "± " + fmt(p.se, 3)}${p.at_bound ? " (at bound)" : ""}</td></tr>`;
+  }
+  html += "</tbody></table>";
+  if (q.record.map_file) html += `<img id="quality-map" alt="predicted touching-error map" src="${url(`/api/sessions/${session}/calibrations/${q.record.calibration_n}/quality/map.svg`)}">`;
+  $("quality-result").innerHTML = html;
+}
+
+onView((v) => {
+  const cal = v && v.calibrations[v.calibrations.length - 1];
+  const session = state.session;
+  $("calibrate-report-line").hidden = !cal;
+  if (cal) $("calibrate-report").href = url(`/api/sessions/${session}/calibrations/${cal.n}/report.html`);
+  if (!cal) {
+    $("calibration-result").textContent = v ? "Not calibrated yet." : "";
+    $("plots").innerHTML = "";
+  } else {
+    showCalibration(cal, session).catch((e) => say(e.message));
+  }
+  const fitted = v ? v.calibrations.filter((c) => !c.origin) : [];
+  const lastFit = fitted[fitted.length - 1];
+  if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
+    api("GET", `/api/sessions/${session}/calibrations/${lastFit.n}/quality`)
+      .then((q) => showQuality(q, session), (e) => say(e.message));
+  } else {
+    state.quality = null;
+    $("expected-headline").hidden = true;
+    if (assessing !== session) $("quality-result").innerHTML = "";
+  }
+});
+
+on("progress", (e) => {
+  if (e.session !== state.session) return;
+  $("progress").hidden = false;
+  $("progress-text").textContent = `stage ${e.stage}, generation ${e.generation}, best ${fmt(e.best, 4)} mm`;
+});
+
+on("assessing", (e) => {
+  if (e.session !== state.session) return;
+  assessing = e.session;
+  $("quality-result").innerHTML = `<p class="busy">Assessing calibration ${e.calibration_n}: held-out refits, standard errors, the error map…</p>`;
+});
+
+on("assessed", (e) => {
+  assessing = null;
+  if (e.session === state.session) refresh();
+});
+on("calibrated", (e) => { if (e.session === state.session) refresh(); });
+
+action("calibrate-btn", "calibrate", async () => {
+  const session = state.session;
+  const path = base();
+  const seed = $("seed").value.trim();
+  if (seed === "" || !Number.isInteger(Number(seed)) || Number(seed) < 0) {
+    throw new Error(`seed must be a whole number of 0 or more, not "${seed}"`);
+  }
+  $("progress").hidden = false;
+  note("calibrate", "Fitting…", "busy");
+  state.fitting = true;
+  refreshDisabled();
+  let r;
+  try {
+    r = await api("POST", `${path}/calibrate`, { model: $("model").value, stage2: $("stage2").checked, seed: Number(seed) });
+  } finally {
+    state.fitting = false;
+    $("progress").hidden = true;
+    $("progress-text").textContent = "";
+    assessing = null;
+  }
+  note("calibrate", `Calibration ${r.record.n} kept.`, "ok");
+  if (r.quality) showQuality(r.quality, session);
+  else if (r.quality_error) say(r.quality_error);
+  await refresh();
+});
