@@ -517,7 +517,7 @@ fn sim_robot_command_rejects_a_bad_speed_with_exit_status_2() {
         "sim-robot",
         "--listen",
         "127.0.0.1:0",
-        "--max-speed",
+        "--sim-speed",
         "0",
     ])
     .unwrap();
@@ -677,4 +677,43 @@ async fn a_move_right_after_a_reply_is_never_busy() {
             .unwrap_or_else(|e| panic!("move {i}: {e}"));
     }
     assert_eq!(sim.requests_received(fid::ROBOT_MOVE), 100);
+}
+
+#[tokio::test]
+async fn a_simulated_cell_releases_its_b_cap_session_before_its_controller_stops() {
+    use tabletcal::sim::cell::Cell;
+    use tabletcal::sim::world::{SimWorld, WorldConfig};
+
+    let world = within(
+        LIMIT,
+        "the simulated cell",
+        SimWorld::start(WorldConfig::new(Cell::paper()), CancellationToken::new()),
+    )
+    .await
+    .unwrap();
+    let robot = world.robot();
+    within(LIMIT, "taking the arm", robot.take_arm())
+        .await
+        .unwrap();
+    within(LIMIT, "the orderly shutdown", world.shutdown()).await;
+    let log = world.controller().events();
+    let replied = |function: i32| {
+        log.iter()
+            .position(|e| e.function == function && e.kind == SimEventKind::Replied)
+            .unwrap_or_else(|| panic!("no reply to function {function}: {log:?}"))
+    };
+    // GiveArm (a Robot_Execute after the TakeArm), then every release, in
+    // order, each answered: no step met a closed link.
+    let give_arm = log
+        .iter()
+        .rposition(|e| e.function == fid::ROBOT_EXECUTE && e.kind == SimEventKind::Replied)
+        .unwrap();
+    let order = [
+        give_arm,
+        replied(fid::VARIABLE_RELEASE),
+        replied(fid::ROBOT_RELEASE),
+        replied(fid::CONTROLLER_DISCONNECT),
+        replied(fid::SERVICE_STOP),
+    ];
+    assert!(order.is_sorted(), "{order:?} in {log:?}");
 }

@@ -735,7 +735,9 @@ pub async fn simulate(
             .with_context(|| format!("cannot create the data directory {}", dir.display()))?;
         config.data_dir = Some(dir);
     }
-    let world = SimWorld::start(world_config, shutdown.child_token())
+    // The cell has its own token, cancelled once the daemon has stopped: the
+    // daemon releases its b-CAP session while the controller still listens.
+    let world = SimWorld::start(world_config, CancellationToken::new())
         .await
         .context("cannot start the simulated cell")?;
     let mut devices = world.devices(guard.max_speed);

@@ -613,10 +613,17 @@ impl Actor {
             );
         }
         for req in steps {
-            if let Err(CallError::Answered(e) | CallError::Link { error: e, .. }) =
-                s.client.call(&req).await
-            {
-                tracing::warn!(cause = %e, "b-CAP shutdown step failed");
+            match s.client.call(&req).await {
+                Ok(_) => {}
+                Err(CallError::Answered(e)) => {
+                    tracing::warn!(cause = %e, "b-CAP shutdown step failed");
+                }
+                // The link is gone: nothing further can be sent, and the
+                // controller releases a closed session's objects itself.
+                Err(CallError::Link { error, .. }) => {
+                    tracing::warn!(cause = %error, "b-CAP link closed before the session was");
+                    break;
+                }
             }
         }
         self.arm_wanted = false;

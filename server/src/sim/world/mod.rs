@@ -454,10 +454,11 @@ impl SimWorld {
         self.tablet_stop.cancel();
     }
 
-    /// Stops the tablet, the client and the controller, and waits for them.
+    /// Stops the client (it releases its b-CAP session while the controller
+    /// still listens), the tablet and the controller, and waits for them.
     pub async fn shutdown(&self) {
-        self.shutdown.cancel();
         self.robot.shutdown().await;
+        self.shutdown.cancel();
         self.tracker.close();
         self.tracker.wait().await;
         self.controller.shutdown().await;
