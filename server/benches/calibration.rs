@@ -369,7 +369,7 @@ fn json_section(ds: &Dataset) {
         let list: Vec<String> = (1..=seeds).map(|s| s.to_string()).collect();
         let t = Instant::now();
         let out = Command::new(env!("CARGO_BIN_EXE_tabletcal"))
-            .args(["calibrate", FIXTURE, "--json", "--threads", "1", "--seeds"])
+            .args(["calibrate", FIXTURE, "--json", "--threads", "1", "--seed"])
             .arg(list.join(","))
             .stdout(Stdio::piped())
             .output()

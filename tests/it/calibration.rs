@@ -281,7 +281,7 @@ fn the_fit_is_bit_identical_on_one_and_two_threads() {
 fn calibrate_command_prints_the_tables_and_json() {
     let path = fixture("sato2023.json");
     let p = path.to_str().unwrap();
-    let (code, text) = cli(&["calibrate", p, "--seeds", "1,2"]);
+    let (code, text) = cli(&["calibrate", p, "--seed", "1,2"]);
     assert_eq!(code, ExitCode::SUCCESS);
     for needle in [
         "seed 1",
@@ -294,7 +294,7 @@ fn calibrate_command_prints_the_tables_and_json() {
     ] {
         assert!(text.contains(needle), "missing {needle:?} in\n{text}");
     }
-    let (code, text) = cli(&["calibrate", p, "--seeds", "3", "--json"]);
+    let (code, text) = cli(&["calibrate", p, "--seed", "3", "--json"]);
     assert_eq!(code, ExitCode::SUCCESS);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let run0 = &v["runs"][0];
@@ -308,7 +308,7 @@ fn calibrate_command_prints_the_tables_and_json() {
         "--model",
         "dh",
         "--dh-compat",
-        "--seeds",
+        "--seed",
         "1",
     ]);
     assert_eq!(code, ExitCode::SUCCESS);
@@ -334,7 +334,7 @@ fn bad_datasets_exit_with_status_2() {
         assert_ne!(body, text, "case {name} edits the file");
         let path = dir.join(format!("{name}.json"));
         std::fs::write(&path, body).unwrap();
-        let (code, _) = cli(&["calibrate", path.to_str().unwrap(), "--seeds", "1"]);
+        let (code, _) = cli(&["calibrate", path.to_str().unwrap(), "--seed", "1"]);
         assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT), "case {name}");
     }
     let (code, _) = cli(&["calibrate", dir.join("missing.json").to_str().unwrap()]);

@@ -64,7 +64,7 @@ fn a_recorded_version_2_dataset_fits_with_the_planar_models_on_its_first_capture
         path.to_str().unwrap(),
         "--model",
         "htm",
-        "--seeds",
+        "--seed",
         "1",
         "--json",
     ]);
@@ -133,7 +133,7 @@ fn bad_version_2_datasets_exit_2_with_one_sentence_naming_the_field() {
         edit(&mut v);
         let path = dir.join(format!("{name}.json"));
         std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
-        let (code, _) = cli(&["calibrate", path.to_str().unwrap(), "--seeds", "1"]);
+        let (code, _) = cli(&["calibrate", path.to_str().unwrap(), "--seed", "1"]);
         assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT), "case {name}");
         // What the CLI prints after the file name: one sentence at the field.
         let msg = tabletcal::dataset::load_any(&path).unwrap_err().to_string();

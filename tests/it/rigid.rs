@@ -379,7 +379,7 @@ fn target_refuses_what_a_calibration_cannot_do_naming_the_argument() {
             data.to_str().unwrap(),
             "--model",
             model,
-            "--seeds",
+            "--seed",
             "1",
             "--json",
         ]);

@@ -45,8 +45,15 @@ pub struct Args {
     /// models fit a version-2 dataset's first capture.
     #[arg(long, value_enum)]
     pub model: Option<ModelArg>,
-    /// Seeds to run, comma-separated; one table column per seed.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5")]
+    /// The DE seed, or several comma-separated: one table column per seed
+    /// (`--seeds` is the same flag).
+    #[arg(
+        long = "seed",
+        alias = "seeds",
+        value_name = "SEED[,SEED…]",
+        value_delimiter = ',',
+        default_value = "1,2,3,4,5"
+    )]
     pub seeds: Vec<u64>,
     /// DE population N for both stages (default: 12, with a local polish).
     #[arg(long)]
@@ -66,7 +73,7 @@ pub struct Args {
     /// Where the search bounds come from.
     #[arg(long, value_enum, default_value = "dataset")]
     pub bounds: BoundsSource,
-    /// Fit stage 1 only.
+    /// Fit stage 1 only (`target --stage1-only` applies stage 1 only).
     #[arg(long)]
     pub stage1_only: bool,
     /// Worker threads for the parallel evaluation (default: all cores). The
@@ -139,7 +146,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         return bad_input("--dh-compat applies to --model dh only");
     }
     if args.seeds.is_empty() {
-        return bad_input("--seeds needs at least one seed");
+        return bad_input("--seed needs at least one seed");
     }
     let model = Model {
         kind,
@@ -249,7 +256,7 @@ fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<
         return bad_input("--dh-compat applies to --model dh only");
     }
     let Some(&seed) = args.seeds.first() else {
-        return bad_input("--seeds needs at least one seed");
+        return bad_input("--seed needs at least one seed");
     };
     let ds = any.to_v2();
     let start = Instant::now();

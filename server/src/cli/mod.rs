@@ -142,3 +142,84 @@ pub fn run(cli: Cli, out: &mut dyn Write) -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::{CommandFactory, Parser};
+
+    use super::{Cli, Command};
+
+    /// Every subcommand's flags with this long name, with their help.
+    fn flags(long: &str) -> Vec<(String, String)> {
+        Cli::command()
+            .get_subcommands()
+            .flat_map(|sub| {
+                sub.get_arguments()
+                    .filter(|a| a.get_long() == Some(long))
+                    .map(|a| {
+                        let help = a
+                            .get_long_help()
+                            .or(a.get_help())
+                            .map(ToString::to_string)
+                            .unwrap_or_default();
+                        (sub.get_name().to_owned(), help)
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    fn commands(flags: &[(String, String)]) -> Vec<&str> {
+        flags.iter().map(|(c, _)| c.as_str()).collect()
+    }
+
+    #[test]
+    fn a_flag_name_means_one_thing_in_every_command() {
+        let sim = flags("sim-speed");
+        assert_eq!(commands(&sim), ["sim-robot", "serve", "sim-autotouch"]);
+        for (command, help) in &sim {
+            assert!(help.contains("mm/s"), "{command} --sim-speed: {help}");
+        }
+        let max = flags("max-speed");
+        assert_eq!(commands(&max), ["serve"]);
+        assert!(max[0].1.contains('%'), "{}", max[0].1);
+        assert_eq!(commands(&flags("stage1-only")), ["calibrate", "target"]);
+        assert!(flags("stage1").is_empty());
+        assert!(flags("seeds").is_empty());
+        let seed = commands(&flags("seed")).join(" ");
+        for command in ["calibrate", "quality", "sim-autotouch"] {
+            assert!(seed.contains(command), "--seed in {seed}");
+        }
+    }
+
+    #[test]
+    fn the_old_flag_names_still_parse_as_the_new_ones() {
+        let Command::SimRobot(robot) =
+            Cli::parse_from(["tabletcal", "sim-robot", "--max-speed", "900"]).command
+        else {
+            panic!("sim-robot");
+        };
+        assert_eq!(robot.max_speed, 900.0);
+        let Command::Calibrate(fit) =
+            Cli::parse_from(["tabletcal", "calibrate", "d.json", "--seeds", "4,7"]).command
+        else {
+            panic!("calibrate");
+        };
+        assert_eq!(fit.seeds, [4, 7]);
+        let Command::Target(target) = Cli::parse_from([
+            "tabletcal",
+            "target",
+            "c.json",
+            "--uv",
+            "1,2",
+            "--depth",
+            "300",
+            "--stage1",
+        ])
+        .command
+        else {
+            panic!("target");
+        };
+        assert!(target.stage1);
+    }
+}

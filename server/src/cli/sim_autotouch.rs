@@ -42,8 +42,13 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// The simulated arm's speed at 100 %, mm/s (the descents stay slow in
-    /// mm/s whatever it is).
-    #[arg(long, default_value_t = 250.0)]
+    /// mm/s whatever it is; the same as `serve --sim-speed`).
+    #[arg(
+        long = "sim-speed",
+        alias = "max-speed",
+        value_name = "MM_PER_S",
+        default_value_t = 250.0
+    )]
     pub max_speed: f64,
     /// A passive stylus: no hover, the first descent slow all the way.
     #[arg(long)]
@@ -69,7 +74,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         }
     };
     if !(args.max_speed.is_finite() && args.max_speed > 0.0 && args.pen_error.is_finite()) {
-        eprintln!("tabletcal sim-autotouch: --max-speed must be positive, --pen-error a number");
+        eprintln!("tabletcal sim-autotouch: --sim-speed must be positive, --pen-error a number");
         return Ok(ExitCode::from(super::EXIT_BAD_INPUT));
     }
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
@@ -227,8 +232,8 @@ async fn collect(args: &Args, cell: Cell, out: &mut dyn Write) -> anyhow::Result
     for l in &lines {
         writeln!(out, "{l}")?;
     }
-    shutdown.cancel();
     world.shutdown().await;
+    shutdown.cancel();
     let _ = serving.await;
     let report = match result {
         Ok(r) => r,

@@ -20,13 +20,20 @@ pub struct Args {
 
     /// Linear speed of the simulated arm at Speed=100 and ExtSpeed=100, in
     /// mm/s (orientation moves at the same number in deg/s).
-    #[arg(long, default_value_t = 250.0)]
+    /// (`serve --sim-speed` is the same setting; `serve --max-speed` is the
+    /// motion guard's cap in %.)
+    #[arg(
+        long = "sim-speed",
+        alias = "max-speed",
+        value_name = "MM_PER_S",
+        default_value_t = 250.0
+    )]
     pub max_speed: f64,
 }
 
 pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     if !(args.max_speed.is_finite() && args.max_speed > 0.0) {
-        eprintln!("tabletcal: error: --max-speed must be a positive number of mm/s");
+        eprintln!("tabletcal: error: --sim-speed must be a positive number of mm/s");
         return Ok(ExitCode::from(super::EXIT_BAD_INPUT));
     }
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;

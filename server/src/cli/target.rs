@@ -76,8 +76,9 @@ pub struct Args {
     /// the height at which the tip touches (a 3-D one does: not with it).
     #[arg(long, allow_hyphen_values = true)]
     pub hand_z: Option<f64>,
-    /// Apply stage 1 only, even when the calibration has stage 2.
-    #[arg(long)]
+    /// Apply stage 1 only, even when the calibration has stage 2 (the
+    /// same name as `calibrate --stage1-only`; `--stage1` is the same flag).
+    #[arg(long = "stage1-only", alias = "stage1")]
     pub stage1: bool,
     /// Aim outside the calibrated tablet area too (the result says so).
     #[arg(long)]
