@@ -1231,3 +1231,34 @@ async fn the_console_page_shows_the_quality_report_and_runs_the_drift_check() {
     .unwrap();
     b.close().await.unwrap();
 }
+
+/// Every console is told when the one long job begins and ends, whichever
+/// console started it: a page that did not start a fit still shows it
+/// running (and waits with its own Calibrate).
+#[tokio::test]
+async fn every_console_is_told_when_a_job_begins_and_ends() {
+    let rig = Rig::start(None).await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    rig.record_all(&id, &mut console).await;
+    let mut other = rig.console().await;
+    let watch = async {
+        let began = other.until(|e| e["type"] == "job").await;
+        let mut between = Vec::new();
+        loop {
+            let e = other.until(|_| true).await;
+            if e["type"] == "job" {
+                return (began, between, e);
+            }
+            between.push(e["type"].as_str().unwrap_or("").to_owned());
+        }
+    };
+    let (_, (began, between, ended)) = tokio::join!(rig.calibrate(&id), watch);
+    assert_eq!(began["job"], json!("calibrating"), "{began}");
+    assert!(between.iter().any(|t| t == "progress"), "{between:?}");
+    assert!(between.iter().any(|t| t == "calibrated"), "{between:?}");
+    assert_eq!(ended["job"], Value::Null, "{ended}");
+    let (s, status) = rig.get("/api/console/status").await;
+    assert_eq!(s, 200, "{status}");
+    assert_eq!(status["job"], Value::Null, "{status}");
+}

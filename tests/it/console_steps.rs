@@ -548,3 +548,70 @@ async fn a_check_started_elsewhere_shows_as_running_from_its_trials() {
     }
     b.close().await.unwrap();
 }
+
+/// A fit this page did not start (another console's, or the page reloaded
+/// meanwhile) shows as running: the stepper and the calibrate panel say so
+/// and Calibrate waits until it ends; then the step is done.
+#[tokio::test]
+async fn a_fit_started_elsewhere_shows_as_running_and_calibrate_waits() {
+    let rig = Rig::start(None).await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    rig.record_all(&id, &mut console).await;
+    let mut b = console_page(&rig).await;
+    b.wait_for(
+        "document.querySelector('#stepper li[data-step=calibrate]')?.dataset.state === 'next'",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    b.eval(
+        "(() => { window.seen = []; const note = () => window.seen.push({
+             step: document.querySelector('#stepper li[data-step=calibrate]').dataset.state,
+             button: document.getElementById('calibrate-btn').disabled,
+             status: document.querySelector('#calibrate .note').textContent });
+           new MutationObserver(note).observe(document.body, { subtree: true, childList: true, characterData: true, attributes: true }); })()",
+    )
+    .await
+    .unwrap();
+    // While it runs, the picture (the calibrate step under the sticky header).
+    let shoot = async {
+        b.wait_for(
+            "document.querySelector('#stepper li[data-step=calibrate]').dataset.state === 'running'",
+            LONG,
+        )
+        .await
+        .unwrap();
+        b.eval(
+            "(() => { const top = document.getElementById('top').getBoundingClientRect().height;
+               const s = document.getElementById('calibrate');
+               window.scrollTo(0, s.getBoundingClientRect().top + window.scrollY - top - 8); })()",
+        )
+        .await
+        .unwrap();
+        let shot = b.screenshot().await.unwrap();
+        shot.save(screenshot_dir().join("console-fit-elsewhere-running.png"))
+            .unwrap();
+    };
+    tokio::join!(rig.calibrate(&id), shoot);
+    b.wait_for(
+        "document.querySelector('#stepper li[data-step=calibrate]').dataset.state === 'done' && \
+         !document.getElementById('calibrate-btn').disabled",
+        LONG,
+    )
+    .await
+    .unwrap();
+    let seen = b
+        .eval("window.seen.filter((s) => s.step === 'running')")
+        .await
+        .unwrap();
+    let seen = seen.as_array().unwrap();
+    assert!(!seen.is_empty(), "the fit showed as running");
+    assert!(seen.iter().all(|s| s["button"] == json!(true)), "{seen:?}");
+    assert!(
+        seen.iter()
+            .any(|s| s["status"].as_str().unwrap().contains("another console")),
+        "{seen:?}"
+    );
+    b.close().await.unwrap();
+}

@@ -5,7 +5,7 @@
 // (held-out), and a warning when the fit is poor; in-sample figures are
 // labelled in-sample.
 
-import { $, action, api, base, esc, fmt, note, on, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
+import { $, action, api, base, esc, fmt, note, on, onDisabled, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
 
 let assessing = null;
 
@@ -88,6 +88,22 @@ onView((v) => {
     state.quality = null;
     $("expected-headline").hidden = true;
     if (assessing !== session) $("quality-result").innerHTML = "";
+  }
+});
+
+/// A fit this page did not start (another console's) runs: the button
+/// waits, the step says so.
+onDisabled(() => {
+  const job = state.status && state.status.job;
+  const elsewhere = job === "calibrating" && !state.fitting;
+  $("calibrate-btn").disabled = state.fitting || elsewhere;
+  if (elsewhere) {
+    $("progress").hidden = false;
+    note("calibrate", "A fit started from another console is running…", "busy");
+  } else if (!state.fitting && !$("progress").hidden) {
+    $("progress").hidden = true;
+    $("progress-text").textContent = "";
+    note("calibrate", "");
   }
 });
 

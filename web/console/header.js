@@ -3,7 +3,7 @@
 // every device shows red; when it is back the open sections refresh by
 // themselves.
 
-import { $, api, emit, fmt, on, say, state } from "./api.js";
+import { $, api, emit, fmt, on, refreshDisabled, say, state } from "./api.js";
 
 function set(id, text, ok) {
   const el = $(id);
@@ -53,6 +53,11 @@ function showDisconnected() {
 on("hello", (e) => showStatus(e.status));
 on("lagged", (e) => showStatus(e.status));
 on("pose", (e) => showPose(e.pose, e.error));
+// The daemon's one long job, whichever console started it.
+on("job", (e) => {
+  if (state.status) state.status.job = e.job;
+  refreshDisabled();
+});
 on("error", (e) => say(e.message));
 
 /// Connects to /ws/console; `onReconnect()` runs when the connection comes

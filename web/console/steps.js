@@ -44,7 +44,9 @@ function derive(v, s) {
 
   const cal = v.calibrations[v.calibrations.length - 1];
   const q = state.quality && cal && state.quality.record.calibration_n === cal.n ? state.quality : null;
+  const job = s && s.job;
   if (state.fitting) out.calibrate = running("fitting…", "the fit and its quality report");
+  else if (job === "calibrating") out.calibrate = running("fitting…", "a fit started from another console");
   else if (n < MIN_TOUCHES && !cal) out.calibrate = blocked(`needs ${MIN_TOUCHES} touches (${n} so far)`, `a fit needs at least ${MIN_TOUCHES} recorded touches (step 3)`);
   else if (!cal) out.calibrate = todo("not calibrated yet", "press Calibrate (step 4)");
   else if (q && q.fit_warnings.length) out.calibrate = { ...done(`poor fit: ${fmt(q.expected_mm, 2)} mm`, q.fit_warnings.join("; ")), warn: true };

@@ -155,9 +155,12 @@ impl Console {
     }
 
     pub(super) fn end_check(&self) {
-        let mut live = lock(&self.live);
-        live.job = None;
-        live.check_stop = None;
+        {
+            let mut live = lock(&self.live);
+            live.job = None;
+            live.check_stop = None;
+        }
+        self.emit(Event::Job { job: None });
     }
 
     /// Before a check's or a drift check's touches: every pose of `plan`
@@ -180,12 +183,15 @@ impl Console {
         let mut live = lock(&self.live);
         if let Some(running) = live.job {
             return Err(ConsoleError::conflict(format!(
-                "busy: {running:?} is running; wait for it or press stop"
+                "busy: {} is running; wait for it or press stop",
+                running.describe()
             )));
         }
         live.job = Some(job);
         live.check_stop = Some(stop.clone());
         live.active = None;
+        drop(live);
+        self.emit(Event::Job { job: Some(job) });
         Ok(stop)
     }
 

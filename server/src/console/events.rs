@@ -4,7 +4,7 @@
 
 use serde::Serialize;
 
-use super::state::ActiveLandmark;
+use super::state::{ActiveLandmark, Job};
 use crate::check::{CheckReport, Trial};
 use crate::geometry::DensoPose;
 use crate::session::{
@@ -130,6 +130,11 @@ pub enum Event {
         session: String,
         /// The report.
         report: CheckReport,
+    },
+    /// The one long job began or ended (whichever console started it).
+    Job {
+        /// What runs now; `None`: nothing.
+        job: Option<Job>,
     },
     /// Something went wrong outside a request.
     Error {

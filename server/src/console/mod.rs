@@ -120,6 +120,7 @@ struct JobGuard<'a> {
 impl Drop for JobGuard<'_> {
     fn drop(&mut self) {
         lock(&self.console.live).job = None;
+        self.console.emit(Event::Job { job: None });
     }
 }
 
@@ -261,6 +262,8 @@ impl Console {
             )));
         }
         live.job = Some(job);
+        drop(live);
+        self.emit(Event::Job { job: Some(job) });
         Ok(JobGuard { console: self })
     }
 
