@@ -34,6 +34,8 @@
 //! - [`session`]: durable sessions (one directory each, fsynced log, export).
 //! - [`console`]: the operator console: one file per flow over the devices,
 //!   the hub and the sessions.
+//! - [`plots`]: the SVG plots, drawn with plotters: residual arrows (the
+//!   paper's Figs. 3, 6, 7) and the predicted touching-error map.
 //! - [`report`]: the calibration report to keep, one self-contained HTML file
 //!   (`tabletcal report` and the console's report link).
 //! - [`http`]: the axum router: tablet page, tablet WebSocket, the console's
@@ -61,6 +63,7 @@ pub mod dataset;
 pub mod devices;
 pub mod http;
 pub mod opencv;
+pub mod plots;
 pub mod report;
 pub mod robot;
 pub mod session;

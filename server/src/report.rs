@@ -12,7 +12,7 @@ use crate::calibration::Calibration;
 use crate::calibration::quality::QualityReport;
 use crate::calibration::quality::map::escape;
 use crate::check::{CheckReport, TrialOutcome};
-use crate::console::plots::{PlotKind, plot};
+use crate::plots::residuals::{PlotKind, plot};
 
 /// What a report is made of.
 #[derive(Debug, Clone, Copy)]
@@ -276,9 +276,10 @@ fn plots(out: &mut String, input: &ReportInput<'_>) {
         out.push_str(inline_svg(&plot(input.calibration, kind)));
     }
     if let Some(map) = input.quality.and_then(|q| q.map.as_ref()) {
-        out.push_str(inline_svg(
-            &map.to_svg("predicted touching error over the page (stage 1)"),
-        ));
+        out.push_str(inline_svg(&crate::plots::error_map::svg(
+            map,
+            "predicted touching error over the page (stage 1)",
+        )));
     }
     out.push_str("</div>");
 }

@@ -442,8 +442,13 @@ fn quality_command_prints_json_and_writes_the_map() {
     assert_eq!(r.hold_out.landmarks.len(), 9);
     let svg = std::fs::read_to_string(&map).unwrap();
     std::fs::remove_file(&map).ok();
-    assert!(svg.starts_with("<svg") && svg.ends_with("</svg>"));
-    assert_eq!(svg.matches("<circle").count(), 9);
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    // Every landmark labelled (plotters puts each text on lines of its own).
+    let text = svg.replace('\n', "");
+    for l in &r.hold_out.landmarks {
+        assert!(text.contains(&format!(">{}: ", l.id)), "landmark {}", l.id);
+    }
+    assert!(text.contains("page x (mm)"), "mm axes");
 }
 
 #[test]

@@ -149,7 +149,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
             }
         };
         if let Some(m) = &report.map {
-            std::fs::write(path, m.to_svg(&title))
+            std::fs::write(path, crate::plots::error_map::svg(m, &title))
                 .with_context(|| format!("cannot write the map to {}", path.display()))?;
         }
     }

@@ -18,7 +18,6 @@
 //!   holds and which part moved;
 //! - [`export`]: the session as a dataset file;
 //! - [`pose`]: back to the capture pose (guarded, slow);
-//! - [`plots`]: SVG plots of landmarks and residuals (the paper's Figs. 3, 6, 7);
 //! - [`tasks`]: [`Console::start`] and the background tasks;
 //!
 //! with plain data in [`state`] (the landmark being recorded, the job, the
@@ -41,7 +40,6 @@ pub mod error;
 pub mod events;
 pub mod export;
 pub mod pen;
-pub mod plots;
 pub mod pose;
 pub mod quality;
 pub mod record;

@@ -210,10 +210,13 @@ pub(super) fn assess_and_keep(
     let n = job.calibration_n;
     let json = serde_json::to_vec_pretty(&report).expect("a quality report serialises");
     let svg = report.map.as_ref().map(|m| {
-        m.to_svg(&format!(
-            "session {}, calibration {n}: predicted touching error (stage 1)",
-            job.session_id
-        ))
+        crate::plots::error_map::svg(
+            m,
+            &format!(
+                "session {}, calibration {n}: predicted touching error (stage 1)",
+                job.session_id
+            ),
+        )
     });
     let mut session = lock(session);
     let file = session.save_file(&report_file(n), &json)?;

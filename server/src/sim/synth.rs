@@ -318,8 +318,10 @@ mod tests {
         // Corners of the map (outside the landmarks) are worse than its centre.
         let centre = m.mm[7][10];
         assert!(m.mm[0][0] > centre && m.mm[14][20] > centre, "{m:?}");
-        let svg = m.to_svg("test <map>");
+        let svg = crate::plots::error_map::svg(&m, "test <map>").replace('\n', "");
         assert!(svg.contains("test &lt;map&gt;"));
-        assert_eq!(svg.matches("<circle").count(), 9);
+        for l in &m.landmarks {
+            assert!(svg.contains(&format!(">{}: ", l.id)), "landmark {}", l.id);
+        }
     }
 }

@@ -62,10 +62,10 @@ use super::state::AppState;
 use super::target::ActiveCalibration;
 use crate::console::drift::DriftRequest;
 use crate::console::pen::{PenStartRequest, PenStepRequest};
-use crate::console::plots::{PlotKind, plot};
 use crate::console::{
     CalibrateRequest, CheckRequest, Console, ConsoleError, ErrorKind, NewSession,
 };
+use crate::plots::residuals::{PlotKind, plot};
 
 /// The console's routes (to merge into the daemon's, before `http::finish`).
 pub fn routes() -> Router<AppState> {

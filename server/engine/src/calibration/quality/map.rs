@@ -1,4 +1,5 @@
-//! The predicted touching-error map over the tablet area, and its SVG.
+//! The predicted touching-error map over the tablet area (its picture is the
+//! server's `plots::error_map`).
 //!
 //! For a page point p the camera point t(p) is affine in p (the screen is a
 //! plane), so it is fitted to the landmarks' (page, camera point) pairs by
@@ -33,6 +34,10 @@ pub struct ErrorMap {
     pub floor_mm: f64,
     /// Mean of the predicted error over the landmarks, mm.
     pub mean_at_landmarks_mm: f64,
+    /// The screen's mm per CSS px (the plot's axes in mm); absent in maps
+    /// kept before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mm_per_css_px: Option<f64>,
 }
 
 /// A landmark on the map.
@@ -176,24 +181,8 @@ pub fn error_map(
         landmarks,
         floor_mm: (std::f64::consts::FRAC_PI_4 * 2.0 * u.sigma_f2_mm.powi(2)).sqrt(),
         mean_at_landmarks_mm: mean,
+        mm_per_css_px: Some(k),
     })
-}
-
-/// Viridis at a few stops, linearly interpolated; `t` in [0, 1].
-fn colour(t: f64) -> (u8, u8, u8) {
-    const STOPS: [(f64, f64, f64); 5] = [
-        (68.0, 1.0, 84.0),
-        (59.0, 82.0, 139.0),
-        (33.0, 145.0, 140.0),
-        (94.0, 201.0, 98.0),
-        (253.0, 231.0, 37.0),
-    ];
-    let t = t.clamp(0.0, 1.0) * (STOPS.len() - 1) as f64;
-    let i = (t.floor() as usize).min(STOPS.len() - 2);
-    let f = t - i as f64;
-    let (a, b) = (STOPS[i], STOPS[i + 1]);
-    let mix = |x: f64, y: f64| (x + (y - x) * f).round() as u8;
-    (mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
 }
 
 impl ErrorMap {
@@ -201,92 +190,9 @@ impl ErrorMap {
     pub fn max_mm(&self) -> f64 {
         self.mm.iter().flatten().copied().fold(0.0, f64::max)
     }
-
-    /// The map as a standalone SVG: page coordinates (CSS px, y down) scaled to
-    /// 640 px wide, cells coloured by the predicted error (viridis, 0 to the
-    /// maximum), landmarks as circles labelled with id and error, and a legend.
-    pub fn to_svg(&self, title: &str) -> String {
-        use std::fmt::Write;
-        let (nx, ny) = (self.xs.len(), self.ys.len());
-        if nx < 2 || ny < 2 {
-            return String::new();
-        }
-        let (x0, x1) = (self.xs[0], self.xs[nx - 1]);
-        let (y0, y1) = (self.ys[0], self.ys[ny - 1]);
-        let w = 640.0;
-        let s = w / (x1 - x0).max(1e-9);
-        let h = (y1 - y0) * s;
-        let (top, legend) = (28.0, 56.0);
-        let max = self.max_mm().max(1e-9);
-        let mut svg = String::new();
-        let _ = write!(
-            svg,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w:.0}" height="{:.0}" viewBox="0 0 {w:.0} {:.0}" font-family="sans-serif" font-size="12">"#,
-            h + top + legend,
-            h + top + legend
-        );
-        let _ = write!(
-            svg,
-            r#"<text x="4" y="18" font-size="14">{}</text>"#,
-            escape(title)
-        );
-        let (dx, dy) = (
-            (x1 - x0) / (nx - 1) as f64 * s,
-            (y1 - y0) / (ny - 1) as f64 * s,
-        );
-        for (r, row) in self.mm.iter().enumerate() {
-            for (c, v) in row.iter().enumerate() {
-                let (cr, cg, cb) = colour(v / max);
-                let cx = (self.xs[c] - x0) * s - dx / 2.0;
-                let cy = (self.ys[r] - y0) * s - dy / 2.0 + top;
-                let _ = write!(
-                    svg,
-                    r#"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="rgb({cr},{cg},{cb})"><title>{:.3} mm</title></rect>"#,
-                    cx.max(0.0),
-                    cy.max(top),
-                    dx + 0.6,
-                    dy + 0.6,
-                    v
-                );
-            }
-        }
-        for l in &self.landmarks {
-            let (cx, cy) = ((l.x - x0) * s, (l.y - y0) * s + top);
-            let label = match l.held_out_mm {
-                Some(e) => format!("{}: {:.2} (LOO {:.2})", l.id, l.predicted_mm, e),
-                None => format!("{}: {:.2}", l.id, l.predicted_mm),
-            };
-            let _ = write!(
-                svg,
-                r#"<circle cx="{cx:.1}" cy="{cy:.1}" r="5" fill="white" stroke="black"/><text x="{:.1}" y="{:.1}" fill="white" stroke="black" stroke-width="0.3">{}</text>"#,
-                cx + 7.0,
-                cy - 6.0,
-                escape(&label)
-            );
-        }
-        let ly = h + top + 12.0;
-        for i in 0..=40 {
-            let (cr, cg, cb) = colour(i as f64 / 40.0);
-            let _ = write!(
-                svg,
-                r#"<rect x="{:.1}" y="{ly:.1}" width="8.5" height="14" fill="rgb({cr},{cg},{cb})"/>"#,
-                10.0 + 8.0 * i as f64
-            );
-        }
-        let _ = write!(
-            svg,
-            r#"<text x="10" y="{:.1}">0 mm</text><text x="300" y="{:.1}">{max:.2} mm</text><text x="360" y="{:.1}">predicted mean touching error (stage 1); floor {:.2} mm</text></svg>"#,
-            ly + 28.0,
-            ly + 28.0,
-            ly + 11.0,
-            self.floor_mm
-        );
-        svg
-    }
 }
 
-/// `s` as SVG/XML text: `&`, `<` and `>` escaped (also used by the console's
-/// plots).
+/// `s` as SVG/XML text: `&`, `<` and `>` escaped (for the plots' own text).
 pub fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
