@@ -312,6 +312,11 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             }
         }
     }
+    // The banner (where to go, what is connected) comes out in one block once
+    // the devices are up, after their start-up log lines rather than among
+    // them.
+    let mut banner = AtFlush::new(out);
+    let out: &mut dyn Write = &mut banner;
     let runtime = tokio::runtime::Runtime::new().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(args.listen)
@@ -346,7 +351,6 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             }
             config.access = Access::Tokens(tokens);
         }
-        out.flush()?;
         let shutdown = CancellationToken::new();
         let on_signal = shutdown.clone();
         // Ends with the shutdown, whatever gave it.
@@ -407,6 +411,41 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
     Ok(ExitCode::SUCCESS)
 }
 
+/// A writer that holds what it is given until it is flushed (or dropped).
+struct AtFlush<'a> {
+    held: Vec<u8>,
+    out: &'a mut dyn Write,
+}
+
+impl<'a> AtFlush<'a> {
+    fn new(out: &'a mut dyn Write) -> Self {
+        Self {
+            held: Vec::new(),
+            out,
+        }
+    }
+}
+
+impl Write for AtFlush<'_> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.held.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.write_all(&self.held)?;
+        self.held.clear();
+        self.out.flush()
+    }
+}
+
+impl Drop for AtFlush<'_> {
+    fn drop(&mut self) {
+        // A start that failed half-way still shows what it had printed.
+        let _ = self.flush();
+    }
+}
+
 async fn shutdown_signal() {
     let ctrl_c = async {
         if tokio::signal::ctrl_c().await.is_err() {
@@ -438,6 +477,43 @@ mod tests {
     use crate::camera::realsense_settings::{Emitter, Exposure, RealSenseDevice};
     use crate::camera::source::{CameraSpec, SourceArg};
     use crate::cli::{Cli, Command};
+
+    /// A terminal that can be read while a writer holds it.
+    #[derive(Clone, Default)]
+    struct Screen(std::rc::Rc<std::cell::RefCell<Vec<u8>>>);
+
+    impl Write for Screen {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0.borrow_mut().extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Screen {
+        fn text(&self) -> String {
+            String::from_utf8(self.0.borrow().clone()).unwrap()
+        }
+    }
+
+    #[test]
+    fn the_banner_comes_out_in_one_block_at_the_flush() {
+        let screen = Screen::default();
+        let mut terminal = screen.clone();
+        {
+            let mut banner = AtFlush::new(&mut terminal);
+            writeln!(banner, "serving on …").unwrap();
+            writeln!(banner, "  console: …").unwrap();
+            assert_eq!(screen.text(), "", "nothing before the flush");
+            banner.flush().unwrap();
+            assert_eq!(screen.text(), "serving on …\n  console: …\n");
+            writeln!(banner, "  late line").unwrap();
+        }
+        // The drop gives what came after the flush.
+        assert_eq!(screen.text(), "serving on …\n  console: …\n  late line\n");
+    }
 
     fn args(flags: &[&str]) -> Result<Args, clap::Error> {
         let cli = Cli::try_parse_from(["tabletcal", "serve"].iter().chain(flags))?;
