@@ -31,6 +31,9 @@ pub struct Devices {
     pub workspace: Workspace,
     /// The speed cap of every autonomous move.
     pub max_speed: Speed,
+    /// The arm's linear speed at 100 %, mm/s, when known: the automatic
+    /// touches set their slow descents in mm/s and need it.
+    pub arm_mm_s: Option<f64>,
 }
 
 /// A workspace that contains no point (min > max): with it the motion guard
@@ -50,6 +53,7 @@ impl Devices {
             operator: None,
             workspace: NO_WORKSPACE,
             max_speed: Speed::percent(10.0).expect("10 % is a valid speed"),
+            arm_mm_s: None,
         }
     }
 }

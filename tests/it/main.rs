@@ -45,6 +45,8 @@ mod report;
 mod console_steps;
 // The robot collects the touches itself (hover, planner, driver, faults).
 mod autotouch;
+// The console's automatic touch collection.
+mod console_autotouch;
 // Durable sessions: SIGKILL after every acknowledged record, redo history.
 mod sessions;
 // Issue 20: connection hygiene, same-origin rules, the halt path, hostile input.

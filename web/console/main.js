@@ -10,6 +10,7 @@ import { loadSessions } from "./sessions.js";
 import "./steps.js";
 import "./capture.js";
 import "./record.js";
+import "./autotouch.js";
 import "./calibrate.js";
 import "./check.js";
 import "./pen.js";

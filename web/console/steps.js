@@ -38,13 +38,16 @@ function derive(v, s) {
   else out.capture = todo("not captured yet", "put the arm at the capture pose and press Capture (step 2)");
 
   const n = v.touches.length, total = v.landmarks.length;
-  if (!captured) out.record = blocked("needs a usable capture", "the touches need a capture that found the landmarks (step 2)");
+  const job = s && s.job;
+  const auto = v.auto_touches ? v.auto_touches.length : 0;
+  if (job === "collecting") out.record = running("collecting…", "the robot collects touches by itself");
+  else if (!captured) out.record = blocked("needs a usable capture", "the touches need a capture that found the landmarks (step 2)");
   else if (n >= total) out.record = done(`${n} of ${total} recorded`, "every landmark is recorded; redo one from its row");
+  else if (auto && n < MIN_TOUCHES) out.record = done(`${auto} automatic`, "the robot collected touches (export the dataset and fit it with the 3-D model); record landmarks by hand for the console's fit");
   else out.record = todo(`${n} of ${total} recorded`, "select a landmark, jog the pen onto it with the yaw shown, record (step 3)");
 
   const cal = v.calibrations[v.calibrations.length - 1];
   const q = state.quality && cal && state.quality.record.calibration_n === cal.n ? state.quality : null;
-  const job = s && s.job;
   if (state.fitting) out.calibrate = running("fitting…", "the fit and its quality report");
   else if (job === "calibrating") out.calibrate = running("fitting…", "a fit started from another console");
   else if (n < MIN_TOUCHES && !cal) out.calibrate = blocked(`needs ${MIN_TOUCHES} touches (${n} so far)`, `a fit needs at least ${MIN_TOUCHES} recorded touches (step 3)`);
@@ -96,7 +99,11 @@ function render() {
     line.textContent = `${where}Next: ${next[1].toLowerCase()}: ${steps[next[0]].why}.`;
     line.className = "";
   } else {
-    line.textContent = `${where}Every step is done.`;
+    // Nothing to do next but a step still not possible: say why.
+    const stuck = STEPS.find(([id]) => steps[id].state === "blocked");
+    line.textContent = stuck
+      ? `${where}Not yet possible: ${stuck[1].toLowerCase()}: ${steps[stuck[0]].why}.`
+      : `${where}Every step is done.`;
     line.className = "";
   }
 }

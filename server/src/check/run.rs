@@ -58,6 +58,11 @@ impl StopSignal {
             .unwrap_or_else(|| "stopped".into())
     }
 
+    /// The token the signal cancels (for loops that take one).
+    pub fn token(&self) -> &CancellationToken {
+        &self.token
+    }
+
     async fn stopped(&self) {
         self.token.cancelled().await;
     }

@@ -134,6 +134,12 @@ pub struct DeviceArgs {
     /// Speed cap of every autonomous move, % of the controller's maximum.
     #[arg(long, value_name = "PERCENT", default_value_t = 10.0)]
     pub max_speed: f64,
+
+    /// The arm's linear speed at 100 % (Speed = ExtSpeed = 100), mm/s: the
+    /// automatic touches set their slow descents in mm/s and are refused
+    /// without it (the simulated cell knows its own).
+    #[arg(long, value_name = "MM_PER_S")]
+    pub arm_speed: Option<f64>,
 }
 
 /// `--grid-order` values.
@@ -163,6 +169,11 @@ impl Args {
                 "--tablet-dpr must be a positive number, not {}",
                 self.tablet_dpr
             );
+        }
+        if let Some(v) = self.devices.arm_speed {
+            if !(v.is_finite() && v > 0.0) {
+                anyhow::bail!("--arm-speed must be a positive number of mm/s, not {v}");
+            }
         }
         if Speed::percent(self.devices.max_speed).is_none() {
             anyhow::bail!(
@@ -402,6 +413,7 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
             operator: None,
             workspace,
             max_speed,
+            arm_mm_s: args.devices.arm_speed,
         };
         Daemon::with_devices(config, devices, shutdown)?
             .serve(listener)

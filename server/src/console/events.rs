@@ -4,6 +4,7 @@
 
 use serde::Serialize;
 
+use super::autotouch::AutoTouchProgress;
 use super::state::{ActiveLandmark, Job};
 use crate::check::{CheckReport, Trial};
 use crate::geometry::DensoPose;
@@ -130,6 +131,13 @@ pub enum Event {
         session: String,
         /// The report.
         report: CheckReport,
+    },
+    /// The automatic touch collection's progress.
+    AutoTouch {
+        /// The session.
+        session: String,
+        /// What happened.
+        progress: AutoTouchProgress,
     },
     /// The one long job began or ended (whichever console started it).
     Job {

@@ -8,6 +8,8 @@
 //! - [`sessions`]: list, create, everything about one session;
 //! - [`capture`]: grab, detect, save frame + overlay;
 //! - [`record`]: the landmark being recorded, the touch, the simulated jog;
+//! - [`autotouch`]: the robot collects touches by itself, each kept as it
+//!   lands;
 //! - [`calibrate`]: the fit, with progress, kept in the session;
 //! - [`quality`]: the calibrate step's quality report (held-out error,
 //!   standard errors, warnings, the predicted touching-error map), kept
@@ -32,6 +34,7 @@
 //! [`crate::check::StopSignal`]: the stop button, the last console disconnecting, or the
 //! daemon shutting down give it.
 
+pub mod autotouch;
 pub mod calibrate;
 pub mod capture;
 pub mod check;

@@ -10,8 +10,8 @@ use super::{ActiveLandmark, Console, ConsoleError, blocking, lock, now_unix_ms};
 use crate::check::CheckReport;
 use crate::devices::default_phi_deg;
 use crate::session::{
-    CalibrationRecord, CaptureRecord, DriftRecord, PenFitRecord, PenStart, PenTouchRecord,
-    QualityRecord, Session, SessionInfo, TouchRecord,
+    AutoTouchRecord, CalibrationRecord, CaptureRecord, DriftRecord, PenFitRecord, PenStart,
+    PenTouchRecord, QualityRecord, Session, SessionInfo, TouchRecord,
 };
 
 /// Request body of a new session.
@@ -52,6 +52,8 @@ pub struct SessionView {
     pub pen_fits: Vec<PenFitRecord>,
     /// Every drift check.
     pub drifts: Vec<DriftRecord>,
+    /// The touches the robot collected by itself.
+    pub auto_touches: Vec<AutoTouchRecord>,
 }
 
 /// One row of the record step.
@@ -160,6 +162,7 @@ fn view_of(session: &Session) -> SessionView {
             .unwrap_or_default(),
         pen_fits: session.pen_fits().cloned().collect(),
         drifts: session.drifts().cloned().collect(),
+        auto_touches: session.auto_touches().copied().collect(),
         info,
     }
 }

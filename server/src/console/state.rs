@@ -38,6 +38,8 @@ pub enum Job {
     DriftChecking,
     /// The arm goes back to the capture pose.
     Returning,
+    /// The robot collects touches by itself.
+    Collecting,
 }
 
 impl Job {
@@ -49,6 +51,7 @@ impl Job {
             Job::Jogging => "a jog",
             Job::DriftChecking => "the drift check",
             Job::Returning => "the move to the capture pose",
+            Job::Collecting => "the automatic touch collection",
         }
     }
 }

@@ -36,6 +36,7 @@ impl SimWorld {
             camera: Some(camera),
             workspace: self.workspace(),
             max_speed,
+            arm_mm_s: Some(self.config().max_speed_mm_s),
         }
     }
 }

@@ -13,7 +13,7 @@ use super::estimate::Estimate;
 use crate::geometry::DensoPose;
 
 /// A box on the page, CSS px.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct PageBox {
     /// Left and right edges.
     pub x: [f64; 2],

@@ -41,6 +41,10 @@ pub const CONSOLE_MODULES: &[(&str, &str)] = &[
         include_str!("../../../../web/console/calibrate.js"),
     ),
     ("check.js", include_str!("../../../../web/console/check.js")),
+    (
+        "autotouch.js",
+        include_str!("../../../../web/console/autotouch.js"),
+    ),
     ("pen.js", include_str!("../../../../web/console/pen.js")),
     ("drift.js", include_str!("../../../../web/console/drift.js")),
     ("steps.js", include_str!("../../../../web/console/steps.js")),

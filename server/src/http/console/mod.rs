@@ -28,6 +28,7 @@
 //! | POST | `/api/sessions/{id}/pen/fit` | fit the new pen, keep the calibration with it (and aim with it) |
 //! | POST | `/api/sessions/{id}/drift` | `{"calibration": n, "touches": 3, …}`: the drift check's touches and verdict |
 //! | GET | `/api/sessions/{id}/drifts/{n}` (or `latest`) | a drift check |
+//! | POST | `/api/sessions/{id}/autotouch` | `{"pen_length_mm": 150, "touches": 30, "hover": true}`: the robot collects touches by itself |
 //! | POST | `/api/sessions/{id}/check` | `{"calibration": n, "settings": {…}}`: start the touch-error check |
 //! | GET | `/api/sessions/{id}/checks/{n}` (or `latest`) | a check's report |
 //! | GET | `/api/sessions/{id}/dataset.json` | export (also written beside the captures) |
@@ -60,6 +61,7 @@ use tokio::sync::broadcast::error::RecvError;
 use super::auth::{Access, RequireOperator};
 use super::state::AppState;
 use super::target::ActiveCalibration;
+use crate::console::autotouch::AutoTouchRequest;
 use crate::console::drift::DriftRequest;
 use crate::console::pen::{PenStartRequest, PenStepRequest};
 use crate::console::{
@@ -108,6 +110,7 @@ pub fn routes() -> Router<AppState> {
         .route("/api/sessions/{id}/pen/fit", post(pen_fit))
         .route("/api/sessions/{id}/drift", post(drift))
         .route("/api/sessions/{id}/drifts/{n}", get(drift_record))
+        .route("/api/sessions/{id}/autotouch", post(autotouch))
         .route("/api/sessions/{id}/check", post(check))
         .route("/api/sessions/{id}/checks/{n}", get(check_report))
         .route("/api/sessions/{id}/dataset.json", get(export))
@@ -440,6 +443,12 @@ async fn drift(c: SessionCall, b: Bytes) -> ApiResult {
 
 async fn drift_record(c: SessionCall) -> ApiResult {
     ok(c.console.drift_record(&c.id, c.n).await?)
+}
+
+async fn autotouch(c: SessionCall, b: Bytes) -> ApiResult {
+    let req: AutoTouchRequest = body(&b)?;
+    let started = c.console.start_autotouch(&c.id, req).await?;
+    Ok((StatusCode::ACCEPTED, Json(started)).into_response())
 }
 
 async fn check(c: SessionCall, b: Bytes) -> ApiResult {

@@ -1,0 +1,319 @@
+//! The console's "Collect touches automatically" through the real sockets:
+//! the simulated controller over b-CAP behind the motion guard, the simulated
+//! tablet on the daemon's WebSocket, the console's REST API and events.
+
+use std::time::Duration;
+
+use protocol::bcap::message::fid;
+use serde_json::{Value, json};
+use tabletcal::robot::Workspace;
+
+use crate::console::{ConsoleClient, Rig, tablet_box};
+
+/// Longest wait for a whole run's next event.
+const RUN_LIMIT: Duration = Duration::from_secs(40);
+
+/// The tablet box with room for the descents below the glass and the
+/// bootstrap's yaws.
+fn roomy(rig_cell: &tabletcal::sim::cell::Cell) -> Workspace {
+    let b = tablet_box(rig_cell);
+    Workspace {
+        min: [b.min[0] - 60.0, b.min[1] - 60.0, b.min[2] - 30.0],
+        max: [b.max[0] + 60.0, b.max[1] + 60.0, b.max[2] + 60.0],
+    }
+}
+
+async fn rig() -> Rig {
+    Rig::start(Some(roomy(&tabletcal::sim::cell::Cell::paper()))).await
+}
+
+/// The run's events up to its end (`done` or `stopped`), the last one last.
+async fn until_end(console: &mut ConsoleClient) -> Vec<Value> {
+    let mut seen = Vec::new();
+    tokio::time::timeout(RUN_LIMIT, async {
+        loop {
+            let e = console.until(|e| e["type"] == "auto_touch").await;
+            let kind = e["progress"]["kind"].as_str().unwrap().to_owned();
+            seen.push(e);
+            if kind == "done" || kind == "stopped" {
+                return;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("the run did not end within {RUN_LIMIT:?}: {seen:?}"));
+    seen
+}
+
+#[tokio::test]
+async fn the_robot_collects_touches_from_the_console_and_each_is_kept() {
+    let rig = rig().await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    let pen = rig.cell.pen_tip[2] + 20.0;
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/autotouch"),
+            json!({"pen_length_mm": pen, "touches": 4}),
+        )
+        .await;
+    assert_eq!(s, 202, "{v}");
+    assert_eq!(v["planned"], json!(8), "{v}");
+    let events = until_end(&mut console).await;
+    let touches: Vec<&Value> = events
+        .iter()
+        .filter(|e| e["progress"]["kind"] == "touch")
+        .collect();
+    assert_eq!(touches.len(), 8, "{events:?}");
+    let last = events.last().unwrap();
+    assert_eq!(last["progress"]["kind"], "done", "{last}");
+    assert_eq!(last["progress"]["missed"], json!(0), "{last}");
+    // The pen tip from the contacts alone, though its length was given 20 mm wrong.
+    let tip = &last["progress"]["pen_tip_mm"];
+    for (k, truth) in rig.cell.pen_tip.iter().enumerate() {
+        let got = tip[k].as_f64().unwrap();
+        assert!((got - truth).abs() < 0.5, "pen tip {k}: {got} vs {truth}");
+    }
+    // Progress counts up to the plan.
+    let done: Vec<u64> = touches
+        .iter()
+        .map(|e| e["progress"]["done"].as_u64().unwrap())
+        .collect();
+    assert_eq!(done, (1..=8).collect::<Vec<u64>>());
+    // Every touch durable in the session's log and in its view, the
+    // bootstrap's four first.
+    let log = std::fs::read_to_string(rig.data_dir.join(&id).join("log.jsonl")).unwrap();
+    assert_eq!(log.matches("\"kind\":\"auto_touch\"").count(), 8, "{log}");
+    let (s, view) = rig.get(&format!("/api/sessions/{id}")).await;
+    assert_eq!(s, 200, "{view}");
+    let kept = view["auto_touches"].as_array().unwrap();
+    assert_eq!(kept.len(), 8);
+    let bootstrap: Vec<bool> = kept.iter().map(|t| t["bootstrap"] == true).collect();
+    assert_eq!(
+        bootstrap,
+        [true, true, true, true, false, false, false, false]
+    );
+    // The job slot is free again.
+    let (_, status) = rig.get("/api/console/status").await;
+    assert_eq!(status["job"], Value::Null, "{status}");
+}
+
+#[tokio::test]
+async fn stop_halts_the_collection_and_no_motion_follows() {
+    let rig = rig().await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    let pen = rig.cell.pen_tip[2];
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/autotouch"),
+            json!({"pen_length_mm": pen, "touches": 20}),
+        )
+        .await;
+    assert_eq!(s, 202, "{v}");
+    // Two touches, then STOP.
+    for _ in 0..2 {
+        console
+            .until(|e| e["type"] == "auto_touch" && e["progress"]["kind"] == "touch")
+            .await;
+    }
+    let (s, v) = rig.post("/api/stop", json!({})).await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["check_stopped"], true, "{v}");
+    let events = until_end(&mut console).await;
+    let last = events.last().unwrap();
+    assert_eq!(last["progress"]["kind"], "stopped", "{last}");
+    let reason = last["progress"]["reason"].as_str().unwrap();
+    assert!(reason.contains("stopped by the operator"), "{reason}");
+    // No motion command after the last halt the controller received.
+    let log = rig.sim.events();
+    let halt = log
+        .iter()
+        .rposition(|e| e.function == fid::ROBOT_HALT)
+        .expect("a halt");
+    assert!(
+        !log[halt..].iter().any(|e| e.function == fid::ROBOT_MOVE),
+        "a move after the halt"
+    );
+    // What was recorded before STOP stays.
+    let (_, view) = rig.get(&format!("/api/sessions/{id}")).await;
+    let kept = view["auto_touches"].as_array().unwrap().len();
+    let seen = 2 + events
+        .iter()
+        .filter(|e| e["progress"]["kind"] == "touch")
+        .count();
+    assert_eq!(kept, seen, "{view}");
+}
+
+#[tokio::test]
+async fn a_collection_that_cannot_start_says_why_and_moves_nothing() {
+    let rig = rig().await;
+    let _console = rig.console().await;
+    let (s, info) = rig.post("/api/sessions", json!({"label": "it"})).await;
+    assert_eq!(s, 201, "{info}");
+    let id = info["id"].as_str().unwrap().to_owned();
+    let moves = rig.sim.requests_received(fid::ROBOT_MOVE);
+    let path = format!("/api/sessions/{id}/autotouch");
+    // No capture yet.
+    let (s, v) = rig.post(&path, json!({"pen_length_mm": 150})).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(
+        v["error"].as_str().unwrap().contains("no usable capture"),
+        "{v}"
+    );
+    rig.capture(&id).await;
+    // Neither a pen length nor a touch recorded by hand.
+    let (s, v) = rig.post(&path, json!({})).await;
+    assert_eq!(s, 409, "{v}");
+    assert!(
+        v["error"].as_str().unwrap().contains("pen_length_mm"),
+        "{v}"
+    );
+    // Settings out of range, named.
+    let (s, v) = rig
+        .post(&path, json!({"pen_length_mm": 150, "touches": 0}))
+        .await;
+    assert_eq!(s, 400, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("touches is 0"), "{v}");
+    let (s, v) = rig.post(&path, json!({"pen_length_mm": -3})).await;
+    assert_eq!(s, 400, "{v}");
+    assert!(
+        v["error"].as_str().unwrap().contains("pen_length_mm is -3"),
+        "{v}"
+    );
+    let (s, v) = rig.post(&path, json!({"speed": 3})).await;
+    assert_eq!(s, 400, "{v}");
+    assert_eq!(
+        rig.sim.requests_received(fid::ROBOT_MOVE),
+        moves,
+        "no motion"
+    );
+}
+
+/// Through the page's own buttons in Chromium: the operator types the pen's
+/// rough length and clicks "Collect touches automatically"; the progress
+/// counts up inline, the button waits, every touch lands on the map, and the
+/// result is said in words. Screenshots at both sizes.
+#[tokio::test]
+async fn the_console_page_collects_touches_through_its_button() {
+    use crate::console::console_page;
+    use crate::console_flow::{WAIT, click, screenshot_dir};
+
+    let rig = rig().await;
+    let id = rig.session_with_capture().await;
+    let mut b = console_page(&rig).await;
+    b.wait_for(
+        &format!(
+            "document.querySelector('#stepper li[data-step=sessions] span')?.textContent === 'session {id}'"
+        ),
+        WAIT,
+    )
+    .await
+    .unwrap();
+    b.eval(&format!(
+        "(() => {{ document.getElementById('auto-pen').value = '{}';
+           document.getElementById('auto-n').value = '6';
+           window.seen = [];
+           const note = () => window.seen.push({{
+             button: document.getElementById('auto-btn').disabled,
+             progress: document.getElementById('auto-progress-text').textContent,
+             step: document.querySelector('#stepper li[data-step=record]').dataset.state }});
+           new MutationObserver(note).observe(document.body, {{ subtree: true, childList: true, characterData: true, attributes: true }}); }})()",
+        rig.cell.pen_tip[2] - 15.0
+    ))
+    .await
+    .unwrap();
+    click(&mut b, "auto-btn").await;
+    if let Err(e) = b
+        .wait_for(
+            "document.querySelector('#autotouch .note').classList.contains('ok')",
+            RUN_LIMIT,
+        )
+        .await
+    {
+        let shown = b
+            .eval("[document.querySelector('#autotouch .note').textContent, document.getElementById('banner')?.textContent, document.getElementById('auto-progress-text').textContent]")
+            .await
+            .unwrap();
+        panic!("{e}: the page shows {shown}");
+    }
+    let note = b
+        .eval("document.querySelector('#autotouch .note').textContent")
+        .await
+        .unwrap();
+    let note = note.as_str().unwrap();
+    assert!(note.starts_with("10 touches in"), "{note}");
+    assert!(note.contains("0 descents met nothing"), "{note}");
+    let dots = b
+        .eval("document.querySelectorAll('#auto-map circle.contact').length")
+        .await
+        .unwrap();
+    assert_eq!(dots, json!(10));
+    let orange = b
+        .eval("document.querySelectorAll('#auto-map circle.contact.bootstrap').length")
+        .await
+        .unwrap();
+    assert_eq!(orange, json!(4));
+    let seen = b.eval("window.seen").await.unwrap();
+    let seen = seen.as_array().unwrap();
+    for n in 1..=10 {
+        let want = format!("{n} of 10 touches");
+        assert!(
+            seen.iter()
+                .any(|s| s["progress"].as_str().unwrap().starts_with(&want)
+                    && s["button"] == json!(true)
+                    && s["step"] == json!("running")),
+            "{want}: {seen:?}"
+        );
+    }
+    let count = b
+        .eval("document.getElementById('auto-count').textContent")
+        .await
+        .unwrap();
+    assert_eq!(
+        count,
+        json!("10 automatic touches kept in this session (1 run).")
+    );
+    // The stepper counts them once the run is over.
+    b.wait_for(
+        "document.querySelector('#stepper li[data-step=record] span').textContent === '10 automatic'",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    let line = b
+        .eval("document.getElementById('next-step').textContent")
+        .await
+        .unwrap();
+    assert!(
+        line.as_str()
+            .unwrap()
+            .contains("Not yet possible: calibrate"),
+        "{line}"
+    );
+    assert_eq!(
+        b.eval("document.getElementById('auto-btn').disabled")
+            .await
+            .unwrap(),
+        json!(false)
+    );
+    for (w, h) in [(1440, 900), (1024, 768)] {
+        b.call(
+            "Emulation.setDeviceMetricsOverride",
+            json!({ "width": w, "height": h, "deviceScaleFactor": 1, "mobile": false }),
+        )
+        .await
+        .unwrap();
+        b.eval(
+            "(() => { const top = document.getElementById('top').getBoundingClientRect().height;
+               const s = document.getElementById('autotouch');
+               window.scrollTo(0, s.getBoundingClientRect().top + window.scrollY - top - 8); })()",
+        )
+        .await
+        .unwrap();
+        let shot = b.screenshot().await.unwrap();
+        shot.save(screenshot_dir().join(format!("console-autotouch-{w}x{h}.png")))
+            .unwrap();
+    }
+    b.close().await.unwrap();
+}
