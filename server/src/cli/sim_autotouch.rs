@@ -17,9 +17,8 @@ use tokio_util::sync::CancellationToken;
 use crate::autotouch::driver::{self, RunConfig, RunEvent, Start};
 use crate::autotouch::plan::PageBox;
 use crate::daemon::{Config, Daemon};
-use crate::dataset::PagePoint;
 use crate::robot::{MotionGuard, Robot, Speed};
-use crate::session::{AutoTouchRecord, Entry, SessionStore};
+use crate::session::{Entry, SessionStore};
 use crate::sim::cell::Cell;
 use crate::sim::noise::NoiseConfig;
 use crate::sim::recording::{SURFACE_PRO_7_PAGE, view_box};
@@ -178,26 +177,7 @@ async fn collect(args: &Args, cell: Cell, out: &mut dyn Write) -> anyhow::Result
                 eta_s,
             } => {
                 if let Some(s) = session.as_mut() {
-                    let record = AutoTouchRecord {
-                        n: no,
-                        run: run_no,
-                        bootstrap: touch.bootstrap,
-                        aim: PagePoint {
-                            x: touch.aim.page[0],
-                            y: touch.aim.page[1],
-                        },
-                        phi_deg: touch.aim.phi_deg,
-                        tilt_deg: touch.aim.tilt_deg,
-                        hand: touch.hand,
-                        contact: PagePoint {
-                            x: touch.contact[0],
-                            y: touch.contact[1],
-                        },
-                        tablet_id: touch.tablet_id,
-                        touch_seq: touch.touch_seq,
-                        recorded_at_unix_ms: now_ms(),
-                    };
-                    s.append(Entry::AutoTouch(record))
+                    s.append(Entry::AutoTouch(touch.record(no, run_no, now_ms())))
                         .map_err(|e| e.to_string())?;
                     no += 1;
                 }

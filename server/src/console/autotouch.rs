@@ -13,7 +13,6 @@ use super::{Console, ConsoleError, Event, Job, lock, now_unix_ms};
 use crate::autotouch::driver::{self, RunConfig, RunEvent, Start};
 use crate::autotouch::estimate::ContactSample;
 use crate::autotouch::plan::{self, PageBox};
-use crate::check::StopSignal;
 use crate::dataset::PagePoint;
 use crate::robot::{MotionGuard, Robot};
 use crate::session::{AutoTouchRecord, Entry};
@@ -217,22 +216,7 @@ impl Console {
             (config, session.next_auto_touch_no())
         };
         let planned = 4 + req.touches;
-        let stop = StopSignal::new();
-        {
-            let mut live = lock(&self.live);
-            if let Some(running) = live.job {
-                return Err(ConsoleError::conflict(format!(
-                    "busy: {} is running; wait for it or press stop",
-                    running.describe()
-                )));
-            }
-            live.job = Some(Job::Collecting);
-            live.check_stop = Some(stop.clone());
-            live.active = None;
-        }
-        self.emit(Event::Job {
-            job: Some(Job::Collecting),
-        });
+        let stop = self.claim_stoppable(Job::Collecting)?;
         self.hub.set_phase(Phase::Touch);
         let guarded: Arc<dyn Robot> = Arc::new(MotionGuard::new(
             robot,
@@ -267,25 +251,7 @@ impl Console {
                         of,
                         eta_s,
                     } => {
-                        let record = AutoTouchRecord {
-                            n: no,
-                            run: run_no,
-                            bootstrap: touch.bootstrap,
-                            aim: PagePoint {
-                                x: touch.aim.page[0],
-                                y: touch.aim.page[1],
-                            },
-                            phi_deg: touch.aim.phi_deg,
-                            tilt_deg: touch.aim.tilt_deg,
-                            hand: touch.hand,
-                            contact: PagePoint {
-                                x: touch.contact[0],
-                                y: touch.contact[1],
-                            },
-                            tablet_id: touch.tablet_id,
-                            touch_seq: touch.touch_seq,
-                            recorded_at_unix_ms: now_unix_ms(),
-                        };
+                        let record = touch.record(no, run_no, now_unix_ms());
                         // Durable before the arm moves on (one fsynced line).
                         lock(&s)
                             .append(Entry::AutoTouch(record))

@@ -179,6 +179,12 @@ impl Console {
         check::verify(&guard, plan, settings, &current)
             .map_err(|e| ConsoleError::conflict(format!("nothing was sent to the robot: {e}")))?;
         drop(guard);
+        self.claim_stoppable(job)
+    }
+
+    /// Takes the console's one job slot for `job`, which STOP, the last
+    /// console going or [`Self::end_check`] ends: the signal that stops it.
+    pub(super) fn claim_stoppable(&self, job: Job) -> Result<StopSignal, ConsoleError> {
         let stop = StopSignal::new();
         let mut live = lock(&self.live);
         if let Some(running) = live.job {
