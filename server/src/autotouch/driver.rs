@@ -24,10 +24,8 @@ use tokio_util::sync::CancellationToken;
 use super::estimate::{ContactSample, Estimate, Prior};
 use super::fits::Fitter;
 use super::plan::{self, Aim, DescentSettings, PlanSettings};
-use crate::dataset::PagePoint;
 use crate::geometry::DensoPose;
 use crate::robot::{Robot, RobotError, Speed};
-use crate::session::AutoTouchRecord;
 use crate::tablet::{TabletHub, TabletId};
 
 /// How the run moves.
@@ -160,32 +158,6 @@ pub struct Recorded {
     pub tablet_id: TabletId,
     /// The page's sequence number of the contact.
     pub touch_seq: u64,
-}
-
-impl Recorded {
-    /// The session log's record of it: touch `n` of the session's automatic
-    /// touches, in collection run `run`, kept at `recorded_at_unix_ms`.
-    pub fn record(&self, n: u32, run: u32, recorded_at_unix_ms: u64) -> AutoTouchRecord {
-        AutoTouchRecord {
-            n,
-            run,
-            bootstrap: self.bootstrap,
-            aim: PagePoint {
-                x: self.aim.page[0],
-                y: self.aim.page[1],
-            },
-            phi_deg: self.aim.phi_deg,
-            tilt_deg: self.aim.tilt_deg,
-            hand: self.hand,
-            contact: PagePoint {
-                x: self.contact[0],
-                y: self.contact[1],
-            },
-            tablet_id: self.tablet_id,
-            touch_seq: self.touch_seq,
-            recorded_at_unix_ms,
-        }
-    }
 }
 
 /// What the run tells its caller as it goes.

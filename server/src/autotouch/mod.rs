@@ -13,6 +13,7 @@
 //!   edge).
 //! - [`fits`]: the run's fits, off the async threads, with the touches they
 //!   leave out.
+//! - [`record`]: a recorded touch as the session's log keeps it.
 
 pub use engine::autotouch::{estimate, plan, start};
 
@@ -20,3 +21,4 @@ pub mod driver;
 #[cfg(test)]
 mod estimate_tests;
 pub mod fits;
+pub mod record;
