@@ -388,6 +388,62 @@ async fn a_restarted_daemon_refreshes_the_console_and_the_header_is_red_meanwhil
     b.close().await.unwrap();
 }
 
+/// A request the network drops (a daemon restarting, a kept-alive socket
+/// closed as it is reused: seen as "Failed to fetch" in 3 of about 110
+/// restarts on a loaded machine) costs a GET nothing, it is tried again; a
+/// POST is never repeated and says in words that the daemon was not reached.
+#[tokio::test]
+async fn a_dropped_request_is_retried_if_a_get_and_named_if_not() {
+    let rig = Rig::start(None).await;
+    let mut b = console_page(&rig).await;
+    b.wait_for(
+        "document.getElementById('session-none').hidden === false && \
+         document.getElementById('dev-robot').textContent === 'robot: connected'",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    let (s, v) = rig.post("/api/sessions", json!({"label": "net"})).await;
+    assert_eq!(s, 201, "{v}");
+    // The next two fetches fail as a dropped connection does.
+    b.eval(
+        "window.__drops = 2; window.__fetch = window.fetch; \
+         window.fetch = (...a) => window.__drops-- > 0 \
+           ? Promise.reject(new TypeError('Failed to fetch')) : window.__fetch(...a); true",
+    )
+    .await
+    .unwrap();
+    // Re-reading the session list (a GET, through the dropped fetches).
+    b.eval("import('/console/sessions.js').then((m) => m.loadSessions()).then(() => true)")
+        .await
+        .unwrap();
+    b.wait_for(
+        "document.getElementById('session-list').value === '001' && \
+         document.getElementById('message').hidden && window.__drops < 0",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    // A POST dropped once is not sent again: it says so.
+    b.eval("window.__drops = 1; true").await.unwrap();
+    click(&mut b, "session-new").await;
+    b.wait_for(
+        "document.getElementById('message').textContent.startsWith(\
+           'Cannot reach the daemon (POST /api/sessions): Failed to fetch')",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    let (s, list) = rig.get("/api/sessions").await;
+    assert_eq!(s, 200, "{list}");
+    assert_eq!(
+        list.as_array().map(Vec::len),
+        Some(1),
+        "nothing was created: {list}"
+    );
+    b.close().await.unwrap();
+}
+
 /// Acceptance: a double-clicked Record stores one sample (the button and
 /// the daemon both); `trials = 0` is refused, not replaced; a refused drift
 /// check says why in its own section; no session is a sentence.

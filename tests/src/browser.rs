@@ -260,9 +260,53 @@ impl Browser {
         // The page gives up after `limit`; its answer then needs a moment more
         // (a longer `limit` than CALL_DEADLINE must not fail as "no answer").
         if self.eval_within(&script, limit + CALL_DEADLINE).await? != Value::Bool(true) {
-            bail!("the page did not reach `{condition}` within {limit:?}");
+            let unmet = self.unmet_parts(condition).await;
+            bail!("the page did not reach `{condition}` within {limit:?}; {unmet}");
         }
         Ok(())
+    }
+
+    /// Which of `condition`'s top-level `&&` parts are false now, each with
+    /// what its left side reads (`a === b`: the page's `a`), for a time-out's
+    /// message.
+    async fn unmet_parts(&mut self, condition: &str) -> String {
+        let mut unmet = Vec::new();
+        for part in top_level_conjuncts(condition) {
+            let probe = format!(
+                "(() => {{ try {{ return !!({part}); }} catch (e) {{ return 'threw ' + e; }} }})()"
+            );
+            match self.eval(&probe).await {
+                Ok(Value::Bool(true)) => {}
+                Ok(v) => {
+                    let left = part.split("===").next().unwrap_or(part).trim();
+                    // A shown/hidden part: what the element says matters more.
+                    let left = left.strip_suffix(".hidden").map_or(left.to_string(), |el| {
+                        format!("[{el}.hidden, {el}.textContent]")
+                    });
+                    let left = left.as_str();
+                    let reads = match self
+                        .eval(&format!("(() => {{ try {{ return JSON.stringify({left}); }} catch (e) {{ return 'threw ' + e; }} }})()"))
+                        .await
+                    {
+                        Ok(Value::String(s)) => s,
+                        Ok(other) => other.to_string(),
+                        Err(e) => format!("(unreadable: {e})"),
+                    };
+                    let why = if v == Value::Bool(false) {
+                        String::new()
+                    } else {
+                        format!(" ({v})")
+                    };
+                    unmet.push(format!("`{part}` is false{why}: `{left}` is {reads}"));
+                }
+                Err(e) => unmet.push(format!("`{part}` could not be read: {e}")),
+            }
+        }
+        if unmet.is_empty() {
+            "every part holds now (it came true after the limit)".to_string()
+        } else {
+            unmet.join("; ")
+        }
     }
 
     /// A PNG screenshot of the viewport, decoded.
@@ -341,5 +385,49 @@ impl Drop for Browser {
             let _ = child.start_kill();
             let _ = std::fs::remove_dir_all(&self.profile);
         }
+    }
+}
+
+/// `condition` split at its top-level `&&` (outside brackets and strings).
+fn top_level_conjuncts(condition: &str) -> Vec<&str> {
+    let bytes = condition.as_bytes();
+    let (mut depth, mut quote, mut start) = (0i32, None::<u8>, 0);
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < bytes.len() {
+        let c = bytes[i];
+        match quote {
+            Some(_) if c == b'\\' => i += 1,
+            Some(q) if c == q => quote = None,
+            Some(_) => {}
+            None => match c {
+                b'\'' | b'"' | b'`' => quote = Some(c),
+                b'(' | b'[' | b'{' => depth += 1,
+                b')' | b']' | b'}' => depth -= 1,
+                b'&' if depth == 0 && bytes.get(i + 1) == Some(&b'&') => {
+                    parts.push(condition[start..i].trim());
+                    i += 1;
+                    start = i + 1;
+                }
+                _ => {}
+            },
+        }
+        i += 1;
+    }
+    parts.push(condition[start..].trim());
+    parts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::top_level_conjuncts;
+
+    #[test]
+    fn a_condition_splits_at_its_top_level_ands_only() {
+        assert_eq!(
+            top_level_conjuncts("a === 1 && (b && c) && f('&&') && d.e"),
+            ["a === 1", "(b && c)", "f('&&')", "d.e"]
+        );
+        assert_eq!(top_level_conjuncts("x"), ["x"]);
     }
 }

@@ -46,11 +46,7 @@ export function note(section, text, kind) {
 }
 
 export async function api(method, path, body) {
-  const res = await fetch(url(path), {
-    method,
-    headers: body === undefined ? {} : { "Content-Type": "application/json" },
-    body: body === undefined ? undefined : JSON.stringify(body),
-  });
+  const res = await send(method, path, body);
   const text = await res.text();
   let data = null;
   try { data = text ? JSON.parse(text) : null; } catch (_) { data = text; }
@@ -59,6 +55,31 @@ export async function api(method, path, body) {
     throw new Error(why);
   }
   return data;
+}
+
+/// The words every failure to reach the daemon starts with (the header
+/// clears such a message when the connection is back).
+export const UNREACHABLE = "Cannot reach the daemon";
+
+/// One request; a GET that fails on the network (a connection dropped
+/// under it: a daemon restarting, a kept-alive socket closed as it was
+/// reused) is tried twice more, a quarter of a second apart. Anything else
+/// may have acted already, so it is never repeated.
+async function send(method, path, body) {
+  for (let attempt = 1; ; attempt++) {
+    try {
+      return await fetch(url(path), {
+        method,
+        headers: body === undefined ? {} : { "Content-Type": "application/json" },
+        body: body === undefined ? undefined : JSON.stringify(body),
+      });
+    } catch (e) {
+      if (method !== "GET" || attempt === 3) {
+        throw new Error(`${UNREACHABLE} (${method} ${path}): ${e.message}; is it running?`);
+      }
+      await new Promise((r) => setTimeout(r, 250));
+    }
+  }
 }
 
 /// The open session's API base, or a refusal in words when none is open.

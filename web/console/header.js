@@ -3,7 +3,7 @@
 // every device shows red; when it is back the open sections refresh by
 // themselves.
 
-import { $, api, emit, fmt, on, refreshDisabled, say, state } from "./api.js";
+import { $, UNREACHABLE, api, emit, fmt, on, refreshDisabled, say, state } from "./api.js";
 
 function set(id, text, ok) {
   const el = $(id);
@@ -73,7 +73,8 @@ export function connect(onReconnect) {
       document.body.dataset.daemon = "up";
       if (lost) {
         lost = false;
-        if ($("message").textContent.startsWith("Lost")) say("");
+        const m = $("message").textContent;
+        if (m.startsWith("Lost") || m.startsWith(UNREACHABLE)) say("");
         onReconnect();
       }
     };
