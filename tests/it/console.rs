@@ -954,6 +954,45 @@ async fn the_calibrate_step_keeps_a_quality_report_equal_to_assess_fitted_on_the
     assert_eq!(expected.stage1_uncertainty, report.stage1_uncertainty);
 }
 
+/// Issue 20: a daemon shutting down while the quality report is computed
+/// stops the report's refits (they used to run to the end, keeping the
+/// daemon up): the fit is kept, and the answer says why there is no report.
+#[tokio::test]
+async fn shutdown_during_the_quality_report_stops_it_and_keeps_the_fit() {
+    let rig = Rig::start(None).await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    rig.record_all(&id, &mut console).await;
+    // Twenty seeds per refit: minutes of work, unless the report stops.
+    let url = rig.url(&format!("/api/sessions/{id}/calibrate"));
+    let http = rig.http.clone();
+    let answer =
+        tokio::spawn(
+            async move { post(&http, &url, json!({"seed": 7, "quality_restarts": 20})).await },
+        );
+    within(
+        FIT_LIMIT,
+        "the quality report to begin",
+        console.until(|e| e["type"] == "assessing"),
+    )
+    .await;
+    rig.shutdown.cancel();
+    let (s, v) = within(FIT_LIMIT, "the calibrate answer", answer)
+        .await
+        .unwrap();
+    assert_eq!(s, 200, "{v}");
+    assert!(v["quality"].is_null(), "no report: {v}");
+    let why = v["quality_error"].as_str().unwrap_or_default();
+    assert!(why.contains("the daemon is shutting down"), "{v}");
+    assert!(why.contains("the calibration is kept"), "{v}");
+    let session = tabletcal::session::SessionStore::open(&rig.data_dir)
+        .unwrap()
+        .open_session(&id)
+        .unwrap();
+    assert_eq!(session.calibrations().count(), 1, "the fit is kept");
+    assert_eq!(session.qualities().count(), 0, "no half report is kept");
+}
+
 /// Runs the steps of the latest pen re-calibration with the simulated
 /// operator: select, jog at the step's yaw, wait for the touch, record.
 async fn touch_pen_steps(rig: &Rig, id: &str, steps: &[Value], console: &mut ConsoleClient) {

@@ -526,3 +526,52 @@ fn larger_layouts_get_k_fold() {
         r.stage1.f2, r.hold_out.stage1.mm, r.hold_out.seconds
     );
 }
+
+/// A report asked to stop (a daemon shutting down) ends early with the fit's
+/// "stopped" error instead of running every refit; once it says stop, no
+/// further DE generation asks again for long. Never asked, the same report
+/// completes.
+#[test]
+fn a_quality_report_asked_to_stop_ends_early_and_says_so() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use tabletcal::calibration::FitError;
+    use tabletcal::calibration::quality::holdout::HoldOutError;
+    use tabletcal::calibration::quality::{QualityError, StopWhen};
+
+    let ds = paper();
+    let s = settings(&ds, ModelKind::Htm);
+    let full = holdout::fit_best(&ds.problem(), &ds.intrinsics, &s, 1).unwrap();
+    let asked = Arc::new(AtomicUsize::new(0));
+    let counter = asked.clone();
+    let opts = Options {
+        restarts: 4,
+        // Stop after the first few generations of the first refits.
+        stop: StopWhen::new(move || counter.fetch_add(1, Ordering::SeqCst) >= 20),
+        ..Options::default()
+    };
+    let r = quality::assess_fitted(&ds.problem(), &ds.intrinsics, &s, &full, 0.0, &opts);
+    match r {
+        Err(QualityError::HoldOut(HoldOutError::Fit {
+            source: FitError::Stopped,
+            ..
+        })) => {}
+        other => panic!("expected the hold-out to stop, got {other:?}"),
+    }
+    assert_eq!(
+        FitError::Stopped.to_string(),
+        "stopped before the fit finished"
+    );
+    // Every fold asks at each generation: stopping after 20 asks must not
+    // have let the nine folds × four seeds run (hundreds of generations).
+    let n = asked.load(Ordering::SeqCst);
+    assert!(
+        n < 200,
+        "the refits went on after the stop: asked {n} times"
+    );
+    let never = Options {
+        restarts: 1,
+        ..Options::default()
+    };
+    assert!(quality::assess_fitted(&ds.problem(), &ds.intrinsics, &s, &full, 0.0, &never).is_ok());
+}

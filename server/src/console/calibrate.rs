@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::quality::{self, QualityView};
 use super::{Console, ConsoleError, Event, Job, blocking, lock};
+use crate::calibration::quality::StopWhen;
 use crate::calibration::{self, Calibration, FitSettings, Model, ModelKind};
 use crate::session::{CalibrationRecord, Entry};
 
@@ -159,6 +160,10 @@ impl Console {
                     calibration: &calibration,
                     fit_seconds,
                     restarts: req.quality_restarts,
+                    stop: {
+                        let shutdown = console.shutdown.clone();
+                        StopWhen::new(move || shutdown.is_cancelled())
+                    },
                 };
                 match quality::assess_and_keep(&s, &job) {
                     Ok(view) => {

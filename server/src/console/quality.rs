@@ -18,7 +18,7 @@ use super::{Console, ConsoleError, blocking, lock};
 use crate::calibration::Calibration;
 use crate::calibration::Problem;
 use crate::calibration::quality::holdout::Scheme;
-use crate::calibration::quality::{self, Options, QualityReport};
+use crate::calibration::quality::{self, Options, QualityReport, StopWhen};
 use crate::geometry::Intrinsics;
 use crate::session::{Entry, QualityRecord, Session};
 
@@ -64,6 +64,8 @@ pub(super) struct Assessment<'a> {
     pub fit_seconds: f64,
     /// Seeds per held-out refit.
     pub restarts: usize,
+    /// Ends the refits early (the daemon shutting down).
+    pub stop: StopWhen,
 }
 
 /// The name of calibration `n`'s quality report.
@@ -196,6 +198,7 @@ pub(super) fn assess_and_keep(
 ) -> Result<QualityView, ConsoleError> {
     let options = Options {
         restarts: job.restarts,
+        stop: job.stop.clone(),
         ..Options::default()
     };
     let report = quality::assess_fitted(
@@ -206,7 +209,16 @@ pub(super) fn assess_and_keep(
         job.fit_seconds,
         &options,
     )
-    .map_err(|e| ConsoleError::conflict(format!("no quality report: {e}")))?;
+    .map_err(|e| {
+        if job.stop.now() {
+            ConsoleError::conflict(
+                "no quality report: the daemon is shutting down (the calibration is kept; \
+                 `tabletcal quality` on the session's export makes the report)",
+            )
+        } else {
+            ConsoleError::conflict(format!("no quality report: {e}"))
+        }
+    })?;
     let n = job.calibration_n;
     let json = serde_json::to_vec_pretty(&report).expect("a quality report serialises");
     let svg = report.map.as_ref().map(|m| {

@@ -39,6 +39,9 @@ pub enum FitError {
     /// No bounds were given and the data do not allow an estimate.
     #[error("cannot derive search bounds from these data: {0}; give bounds")]
     NoBounds(bounds::Degenerate),
+    /// Asked to stop before the fit finished (a daemon shutting down).
+    #[error("stopped before the fit finished")]
+    Stopped,
     /// DE rejected its settings or bounds.
     #[error("{stage}: {source}")]
     De {

@@ -30,6 +30,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::uncertainty::Sandwich;
+use super::{Options, StopWhen};
 use crate::calibration::fit::{
     Calibration, FitCovariance, FitError, FitSettings, MIN_LANDMARKS, fit_from, fit_only,
 };
@@ -234,7 +235,24 @@ pub fn fit_best(
     settings: &FitSettings,
     restarts: usize,
 ) -> Result<Calibration, FitError> {
-    let mut best = best_of_seeds(problem, intrinsics, settings, restarts)?;
+    fit_best_until(
+        problem,
+        intrinsics,
+        settings,
+        restarts,
+        &StopWhen::default(),
+    )
+}
+
+/// [`fit_best`], ended early with [`FitError::Stopped`] when `stop` says so.
+pub fn fit_best_until(
+    problem: &Problem,
+    intrinsics: &Intrinsics,
+    settings: &FitSettings,
+    restarts: usize,
+    stop: &StopWhen,
+) -> Result<Calibration, FitError> {
+    let mut best = best_of_seeds(problem, intrinsics, settings, restarts, stop)?;
     best.covariance = Some(FitCovariance::of(problem, &best));
     Ok(best)
 }
@@ -245,13 +263,23 @@ fn best_of_seeds(
     intrinsics: &Intrinsics,
     settings: &FitSettings,
     restarts: usize,
+    stop: &StopWhen,
 ) -> Result<Calibration, FitError> {
     let mut best: Option<Calibration> = None;
     for r in 0..restarts.max(1) as u64 {
         let mut s = settings.clone();
         s.stage1.seed = settings.stage1.seed.wrapping_add(r);
         s.stage2.seed = settings.stage2.seed.wrapping_add(r);
-        let c = fit_only(problem, intrinsics, &s, &mut |_| ControlFlow::Continue(()))?;
+        let c = fit_only(problem, intrinsics, &s, &mut |_| {
+            if stop.now() {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })?;
+        if stop.now() {
+            return Err(FitError::Stopped);
+        }
         if best
             .as_ref()
             .is_none_or(|b| c.stage1.score.total < b.stage1.score.total)
@@ -272,10 +300,11 @@ fn refit_fold(
     full: &Calibration,
     sandwich: Option<&Sandwich>,
     held: &[usize],
-    restarts: usize,
+    options: &Options,
 ) -> Result<(Calibration, FoldRefit), FitError> {
+    let (restarts, stop) = (options.restarts, &options.stop);
     let Some(sw) = sandwich else {
-        let cold = best_of_seeds(sub, intrinsics, settings, restarts)?;
+        let cold = best_of_seeds(sub, intrinsics, settings, restarts, stop)?;
         let how = FoldRefit {
             held_out: held.len(),
             moved_sigma: None,
@@ -284,6 +313,9 @@ fn refit_fold(
         return Ok((cold, how));
     };
     let warm = fit_from(sub, intrinsics, settings, full)?;
+    if stop.now() {
+        return Err(FitError::Stopped);
+    }
     let moved = sw.distance_without(held, &full.stage1.vector, &warm.stage1.vector);
     let how = FoldRefit {
         held_out: held.len(),
@@ -293,7 +325,7 @@ fn refit_fold(
     if !how.restarted {
         return Ok((warm, how));
     }
-    let cold = best_of_seeds(sub, intrinsics, settings, restarts)?;
+    let cold = best_of_seeds(sub, intrinsics, settings, restarts, stop)?;
     let keep = if cold.stage1.score.total < warm.stage1.score.total {
         cold
     } else {
@@ -374,17 +406,16 @@ pub fn prediction_error(c: &Calibration, o: &Observation) -> ([f64; 2], Option<[
 /// Refits `problem` once per fold of `scheme` and measures the touching error
 /// on the held-out landmarks. `full` is the fit on all landmarks (for the
 /// in-sample figures, and the start of the warm refits); the refits use
-/// `settings` unchanged. With `warm_start` each refit starts from `full` and
-/// restarts from `restarts` seeds only where it lands elsewhere; without, each
-/// is the best of `restarts` cold seeds ([`fit_best`]).
+/// `settings` unchanged. With `options.warm_start` each refit starts from `full` and
+/// restarts from `options.restarts` seeds only where it lands elsewhere; without, each
+/// is the best of `options.restarts` cold seeds ([`fit_best`]).
 pub fn hold_out(
     problem: &Problem,
     intrinsics: &Intrinsics,
     settings: &FitSettings,
     full: &Calibration,
     scheme: Scheme,
-    restarts: usize,
-    warm_start: bool,
+    options: &Options,
 ) -> Result<HoldOut, HoldOutError> {
     let started = Instant::now();
     let m = problem.len();
@@ -398,8 +429,9 @@ pub fn hold_out(
     }
     let model = full.settings.model;
     let res1 = |p: &[f64], out: &mut Vec<[f64; 2]>| problem.pair_residuals(&model, p, out);
-    let sandwich =
-        warm_start.then(|| Sandwich::new(&res1, &full.stage1.vector, &full.stage1.bounds));
+    let sandwich = options
+        .warm_start
+        .then(|| Sandwich::new(&res1, &full.stage1.vector, &full.stage1.bounds));
     let refits: Vec<Result<(Calibration, FoldRefit), HoldOutError>> = folds
         .par_iter()
         .map(|held| {
@@ -411,7 +443,7 @@ pub fn hold_out(
                 full,
                 sandwich.as_ref(),
                 held,
-                restarts,
+                options,
             )
             .map_err(|source| HoldOutError::Fit {
                 held_out: held.iter().map(|&i| problem.observations[i].id).collect(),

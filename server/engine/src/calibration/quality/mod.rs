@@ -26,6 +26,7 @@ pub mod map;
 pub mod uncertainty;
 pub mod warnings;
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -75,6 +76,47 @@ pub struct Options {
     /// cold fit): every refit is cold, DE from `restarts` seeds.
     #[serde(default)]
     pub warm_start: bool,
+    /// Asked between the refits' DE generations: true ends the report early
+    /// with [`FitError::Stopped`] (a daemon shutting down). Not serialised.
+    #[serde(skip)]
+    pub stop: StopWhen,
+}
+
+/// A question the long loops ask between steps; `true` stops them. The
+/// default never stops. Two are equal when they are the same question.
+#[derive(Clone, Default)]
+pub struct StopWhen(Option<Arc<dyn Fn() -> bool + Send + Sync>>);
+
+impl StopWhen {
+    /// Stops when `now()` answers true.
+    pub fn new(now: impl Fn() -> bool + Send + Sync + 'static) -> Self {
+        StopWhen(Some(Arc::new(now)))
+    }
+
+    /// Whether to stop now.
+    pub fn now(&self) -> bool {
+        self.0.as_ref().is_some_and(|f| f())
+    }
+}
+
+impl std::fmt::Debug for StopWhen {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "StopWhen(set)"
+        } else {
+            "StopWhen(never)"
+        })
+    }
+}
+
+impl PartialEq for StopWhen {
+    fn eq(&self, other: &Self) -> bool {
+        match (&self.0, &other.0) {
+            (None, None) => true,
+            (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+            _ => false,
+        }
+    }
 }
 
 impl Default for Options {
@@ -85,6 +127,7 @@ impl Default for Options {
             thresholds: Thresholds::default(),
             restarts: DEFAULT_RESTARTS,
             warm_start: false,
+            stop: StopWhen::default(),
         }
     }
 }
@@ -184,15 +227,7 @@ pub fn assess_fitted(
     let scheme = options
         .scheme
         .unwrap_or_else(|| Scheme::auto(problem.len(), settings.stage1.seed));
-    let hold_out = holdout::hold_out(
-        problem,
-        intrinsics,
-        settings,
-        full,
-        scheme,
-        options.restarts,
-        options.warm_start,
-    )?;
+    let hold_out = holdout::hold_out(problem, intrinsics, settings, full, scheme, options)?;
     let started = Instant::now();
     let expected = expected::expected(problem, full, &hold_out);
     let (u1, u2) = uncertainties(problem, full);
@@ -244,7 +279,13 @@ pub fn assess(
     options: &Options,
 ) -> Result<(Calibration, QualityReport), QualityError> {
     let started = Instant::now();
-    let full = holdout::fit_best(problem, intrinsics, settings, options.restarts)?;
+    let full = holdout::fit_best_until(
+        problem,
+        intrinsics,
+        settings,
+        options.restarts,
+        &options.stop,
+    )?;
     let fit_seconds = started.elapsed().as_secs_f64();
     let report = assess_fitted(problem, intrinsics, settings, &full, fit_seconds, options)?;
     Ok((full, report))
