@@ -469,3 +469,65 @@ fn target_refuses_what_a_calibration_cannot_do_naming_the_argument() {
     assert_eq!(run(&broken, &[]), bad);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Issue 15: touches that aim at no landmark (the robot's automatic ones)
+/// have no planar start; the 3-D fit then starts from the touches alone (the
+/// pen and the screen from the contacts, the camera from the captures) and
+/// lands where the planar start's fit of the same samples does, on arms with
+/// six axes and four. `tabletcal calibrate` says which start it took.
+#[test]
+fn touches_aimed_at_no_landmark_are_fitted_from_the_touches_alone() {
+    use harness::cli;
+    use std::process::ExitCode;
+    let cells = [
+        ("paper", Cell::paper(), false),
+        ("alternative", Cell::alternative(), true),
+        ("random 1003", Cell::random(1003), false),
+        ("random 1004", Cell::random(1004), true),
+    ];
+    for (i, (name, cell, four_axis)) in cells.iter().enumerate() {
+        let seed = 70 + i as u64;
+        let ds = recorder(cell, *four_axis)
+            .record(cell, &RecordingNoise::DEFAULT, seed)
+            .unwrap();
+        let held = held_out(cell, *four_axis)
+            .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
+            .unwrap();
+        let mut auto = ds.clone();
+        for t in &mut auto.touches {
+            t.landmark = None;
+        }
+        let why = rigid::calibrate(&auto, 1).unwrap_err().to_string();
+        assert!(why.starts_with("the planar start"), "{name}: {why}");
+        let (f, planar) = rigid::calibrate_any(&auto, 1).expect("the touches' start");
+        assert!(planar.is_none(), "{name}: started from the touches");
+        let by_planar = fit(&ds);
+        let got = target_errors(cell, &held, &f.params)[0];
+        let same = target_errors(cell, &held, &by_planar.params)[0];
+        let best = target_errors(cell, &held, &truth(cell))[0];
+        eprintln!(
+            "{name:12} four_axis {four_axis:5}: from the touches {got:.4} mm, from the planar \
+             start {same:.4} mm, truth {best:.4} mm"
+        );
+        assert!((got - same).abs() < 0.01, "{name}: {got} vs {same}");
+        assert!(got <= 1.25 * best, "{name}: {got} vs truth {best}");
+    }
+    // Through the command line, which says where it started.
+    let cell = Cell::paper();
+    let mut auto = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 5)
+        .unwrap();
+    for t in &mut auto.touches {
+        t.landmark = None;
+    }
+    let dir = temp_dir("touches-alone");
+    let data = dir.join("auto.json");
+    std::fs::write(&data, auto.to_json()).unwrap();
+    let (code, text) = cli(&["calibrate", data.to_str().unwrap()]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    assert!(text.contains("from the touches alone"), "{text}");
+    let (code, text) = cli(&["calibrate", data.to_str().unwrap(), "--json"]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["calibration3d"]["planar_start"], serde_json::json!([]));
+}

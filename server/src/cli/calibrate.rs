@@ -279,11 +279,17 @@ fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<
     writeln!(
         out,
         "{}: {} captures, {} camera points, {} touches; 3-D model (htm3d), maximum likelihood \
-         from the planar six-DoF fit of captures[0] (seed {seed}), {:.1} ms",
+         from {}, {:.1} ms",
         args.dataset.display(),
         ds.captures.len(),
         f.counts[0],
         f.counts[1],
+        if cal.planar_start.is_empty() {
+            "the touches alone (none aims at a landmark: the pen and the screen from the contacts)"
+                .to_string()
+        } else {
+            format!("the planar six-DoF fit of captures[0] (seed {seed})")
+        },
         took.as_secs_f64() * 1e3
     )?;
     let pose = |out: &mut dyn Write, name: &str, p: &crate::geometry::DensoPose| {

@@ -16,6 +16,9 @@
 //!   its maximum-likelihood fit over every capture and touch.
 //! - [`classical`]: the classical baseline beside the joint fit (OpenCV's
 //!   PnP and AX = XB, the four-point pen fit).
+//! - [`touch_start`]: the 3-D fit's start from touches that aim at no
+//!   landmark (the pen and the screen from the contacts, the camera from the
+//!   captures).
 //! - [`bounded`]: SVD and eigen-decompositions with a finite check and an
 //!   iteration cap (no input can spin them).
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
@@ -38,6 +41,7 @@ pub mod polish;
 pub mod quality;
 pub mod rigid;
 pub mod stage2;
+pub mod touch_start;
 mod trig;
 
 pub use fit::{Calibration, FitError, FitSettings, HandOrientation, Progress};

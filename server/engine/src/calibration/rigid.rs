@@ -42,6 +42,7 @@ use nalgebra::{
 };
 use serde::{Deserialize, Serialize};
 
+use super::touch_start;
 use crate::dataset::v2::DatasetV2;
 use crate::geometry::{DensoPose, Intrinsics};
 
@@ -734,6 +735,38 @@ pub fn calibrate(ds: &DatasetV2, seed: u64) -> Result<(RigidFit, [f64; 12]), Rig
     Ok((fit(&Problem3d::new(ds), &start)?, v))
 }
 
+/// [`calibrate`] where the planar start can be fitted (touches aimed at
+/// four or more landmarks of the first capture); otherwise the start from
+/// the touches alone ([`super::touch_start`]: the robot's automatic
+/// touches), then [`fit`]. The planar start's vector comes back when it was
+/// used, `None` for the touches' start.
+///
+/// # Errors
+/// [`RigidError::Start`] naming why neither start can be made, or the 3-D
+/// fit's.
+pub fn calibrate_any(
+    ds: &DatasetV2,
+    seed: u64,
+) -> Result<(RigidFit, Option<[f64; 12]>), RigidError> {
+    let planar = match calibrate(ds, seed) {
+        Ok((fit, v)) => return Ok((fit, Some(v))),
+        Err(RigidError::Start(why)) => why,
+        Err(e) => return Err(e),
+    };
+    let start = touch_start::pen_and_screen(ds).and_then(|(pen, screen)| {
+        let camera = touch_start::camera_in_hand(ds, &screen)?;
+        Ok(RigidParams {
+            hand_to_camera: DensoPose::from_isometry(&camera),
+            pen_tip: pen.into(),
+            base_to_tablet: DensoPose::from_isometry(&screen),
+        })
+    });
+    let start = start.map_err(|touches| {
+        RigidError::Start(format!("{planar}; nor from the touches alone: {touches}"))
+    })?;
+    Ok((fit(&Problem3d::new(ds), &start)?, None))
+}
+
 /// The `format` of a saved 3-D calibration.
 pub const CALIBRATION_3D_FORMAT: &str = "tabletcal-calibration-3d";
 
@@ -750,7 +783,8 @@ pub struct Calibration3d {
     /// The first capture's hand pose: where an image is assumed taken when
     /// a target request names no image pose.
     pub capture_pose: DensoPose,
-    /// The planar six-DoF start (HTM vector) and the seed of its fit.
+    /// The planar six-DoF start (HTM vector); empty when the fit started
+    /// from the touches alone ([`calibrate_any`]).
     pub planar_start: Vec<f64>,
     /// The seed of the planar start's fit.
     pub seed: u64,
@@ -759,19 +793,19 @@ pub struct Calibration3d {
 }
 
 impl Calibration3d {
-    /// [`calibrate`] on `ds` with the planar start's `seed`, packed for
+    /// [`calibrate_any`] on `ds` with the planar start's `seed`, packed for
     /// saving.
     ///
     /// # Errors
-    /// As [`calibrate`].
+    /// As [`calibrate_any`].
     pub fn of(ds: &DatasetV2, seed: u64) -> Result<Calibration3d, RigidError> {
-        let (fit, v) = calibrate(ds, seed)?;
+        let (fit, v) = calibrate_any(ds, seed)?;
         Ok(Calibration3d {
             format: CALIBRATION_3D_FORMAT.to_string(),
             intrinsics: ds.intrinsics,
             mm_per_css_px: ds.screen.mm_per_css_px(),
             capture_pose: ds.captures[0].hand,
-            planar_start: v.to_vec(),
+            planar_start: v.map(|v| v.to_vec()).unwrap_or_default(),
             seed,
             fit,
         })
