@@ -96,6 +96,38 @@ async fn the_robot_collects_touches_from_the_console_and_each_is_kept() {
     // The job slot is free again.
     let (_, status) = rig.get("/api/console/status").await;
     assert_eq!(status["job"], Value::Null, "{status}");
+    // The console's own fit is the planar model: it says where to go instead.
+    let (s, v) = rig
+        .post(&format!("/api/sessions/{id}/calibrate"), json!({}))
+        .await;
+    assert_eq!(s, 409, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("run `tabletcal calibrate dataset.json` for the 3-D model")),
+        "{v}"
+    );
+    // The session's export (no touch aims at a landmark) is fitted in 3-D by
+    // `tabletcal calibrate`, from the touches alone.
+    let (s, text) = rig
+        .get_text(&format!("/api/sessions/{id}/dataset.json"))
+        .await;
+    assert_eq!(s, 200, "{text}");
+    let file = crate::console::temp_dir("autotouch-export").join("dataset.json");
+    std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+    std::fs::write(&file, &text).unwrap();
+    let (code, out) = harness::cli(&["calibrate", file.to_str().unwrap(), "--json"]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["calibration3d"]["planar_start"], json!([]), "{out}");
+    let tip = &v["calibration3d"]["fit"]["params"]["pen_tip"];
+    for (k, truth) in rig.cell.pen_tip.iter().enumerate() {
+        let got = tip[k].as_f64().unwrap();
+        assert!(
+            (got - truth).abs() < 0.5,
+            "3-D fit's pen tip {k}: {got} vs {truth}"
+        );
+    }
 }
 
 #[tokio::test]

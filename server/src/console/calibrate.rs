@@ -91,7 +91,20 @@ impl Console {
         let console = self.clone();
         let sid = session.to_owned();
         let result = blocking(move || {
-            let dataset = lock(&s).dataset()?;
+            let dataset = {
+                let session = lock(&s);
+                match session.dataset() {
+                    Err(_) if session.auto_touches().next().is_some() => {
+                        return Err(ConsoleError::conflict(
+                            "this session's touches are automatic and aim at no landmark: the \
+                             console fits the planar model on landmark touches; export the \
+                             dataset (step 8) and run `tabletcal calibrate dataset.json` for \
+                             the 3-D model, which fits automatic touches",
+                        ));
+                    }
+                    d => d?,
+                }
+            };
             dataset.validate().map_err(|e| {
                 ConsoleError::conflict(format!("the samples cannot be fitted: {e}"))
             })?;

@@ -813,13 +813,6 @@ impl Session {
                     .into(),
             ));
         }
-        let mut meta = serde_json::Map::new();
-        meta.insert("session".into(), self.info.id.clone().into());
-        if let Some(label) = &self.info.label {
-            meta.insert("label".into(), label.clone().into());
-        }
-        meta.insert("capture".into(), capture.dir.clone().into());
-        meta.insert("source".into(), "tabletcal console".into());
         Ok(Dataset {
             format: dataset::FORMAT.into(),
             version: dataset::VERSION,
@@ -828,25 +821,92 @@ impl Session {
             capture_pose: capture.capture_pose,
             landmarks,
             bounds: None,
-            meta: Some(serde_json::Value::Object(meta)),
+            meta: Some(self.export_meta(capture)),
         })
     }
 
-    /// [`Session::dataset`] as a version-2 dataset with the session's
-    /// automatic touches (the bootstrap's included) after the landmark
-    /// touches, each a touch aimed at no landmark: the 3-D model fits them.
+    /// The session, its label and capture, and where the file came from.
+    fn export_meta(&self, capture: &CaptureRecord) -> serde_json::Value {
+        let mut meta = serde_json::Map::new();
+        meta.insert("session".into(), self.info.id.clone().into());
+        if let Some(label) = &self.info.label {
+            meta.insert("label".into(), label.clone().into());
+        }
+        meta.insert("capture".into(), capture.dir.clone().into());
+        meta.insert("source".into(), "tabletcal console".into());
+        serde_json::Value::Object(meta)
+    }
+
+    /// The current samples as a version-2 dataset: the current capture with
+    /// every landmark it found (touched or not, in layout order), the
+    /// landmark touches (each aimed at its landmark), then the automatic
+    /// touches (the bootstrap's included), each aimed at no landmark. The 3-D
+    /// model fits it, also with automatic touches only.
     ///
     /// # Errors
-    /// As [`Session::dataset`].
+    /// [`SessionError::NotReady`] without a usable capture or any touch.
     pub fn dataset_v2(&self) -> Result<dataset::v2::DatasetV2, SessionError> {
-        let mut d = dataset::v2::DatasetV2::from_v1(&self.dataset()?);
-        d.touches
-            .extend(self.auto_touches().map(|t| dataset::v2::TouchRecord {
-                hand: t.hand,
-                contact: t.contact,
-                landmark: None,
-            }));
-        Ok(d)
+        use dataset::v2;
+        let capture = self.current_capture().ok_or_else(|| {
+            SessionError::NotReady(
+                "no usable capture yet: take one in the capture step (every landmark found)".into(),
+            )
+        })?;
+        let layout = &self.info.layout.landmarks;
+        let seen = layout
+            .iter()
+            .filter_map(|l| {
+                let s = capture.get(l.id)?;
+                Some(v2::SeenLandmark {
+                    id: l.id,
+                    page: PagePoint { x: l.x, y: l.y },
+                    image: ImagePoint { u: s.u, v: s.v },
+                    depth_mm: s.depth_mm,
+                    blob: Some(s.blob),
+                })
+            })
+            .collect();
+        let current = self.current_touches();
+        let mut touches: Vec<v2::TouchRecord> = layout
+            .iter()
+            .filter_map(|l| {
+                let t = current.get(&l.id)?;
+                Some(v2::TouchRecord {
+                    hand: t.hand,
+                    contact: PagePoint {
+                        x: l.x + t.delta.dx,
+                        y: l.y + t.delta.dy,
+                    },
+                    landmark: Some(l.id),
+                })
+            })
+            .collect();
+        touches.extend(self.auto_touches().map(|t| v2::TouchRecord {
+            hand: t.hand,
+            contact: t.contact,
+            landmark: None,
+        }));
+        if touches.is_empty() {
+            return Err(SessionError::NotReady(
+                "no touch has been recorded yet: record landmarks or collect touches \
+                 automatically first"
+                    .into(),
+            ));
+        }
+        Ok(v2::DatasetV2 {
+            format: dataset::FORMAT.to_string(),
+            version: v2::VERSION_2,
+            screen: self.info.screen,
+            page: None,
+            intrinsics: capture.intrinsics,
+            captures: vec![v2::CaptureRecord {
+                hand: capture.capture_pose,
+                landmarks: seen,
+            }],
+            touches,
+            bounds: None,
+            meta: Some(self.export_meta(capture)),
+        })
     }
 
     /// Writes the dataset as `dataset.json` in the session directory (beside
