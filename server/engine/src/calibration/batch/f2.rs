@@ -22,7 +22,8 @@ pub struct Stage2Batch {
     /// The centre landmark's pen offset (for A2's centre).
     centre_pen: [f64; 2],
     points: Vec<Stage2Point>,
-    arch: Arch,
+    /// The instruction set found at construction (tests set each in turn).
+    pub(super) arch: Arch,
 }
 
 impl PartialEq for Stage2Batch {

@@ -712,10 +712,34 @@ mod tests {
         }
     }
 
+    /// Every SIMD instruction set this CPU has, each as pulp dispatches to
+    /// it, named: AVX-512 and AVX2 both on a CPU with AVX-512 (dispatch alone
+    /// would only ever run the widest). Empty on a CPU with neither, or off
+    /// x86-64: the bit-identity tests then have no SIMD path to compare and
+    /// say so.
+    fn simd_arches() -> Vec<(&'static str, Arch)> {
+        #[allow(unused_mut)]
+        let mut v = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(s) = pulp::x86::V4::try_new() {
+                v.push(("AVX-512 (V4)", Arch::V4(s)));
+            }
+            if let Some(s) = pulp::x86::V3::try_new() {
+                v.push(("AVX2 (V3)", Arch::V3(s)));
+            }
+        }
+        if v.is_empty() {
+            eprintln!("no SIMD instruction set on this CPU: only the baseline path ran");
+        }
+        v
+    }
+
     #[test]
-    fn dispatched_kernel_matches_the_baseline_bit_for_bit() {
-        // The dispatched kernel runs AVX-512 or AVX2 code on CPUs that have it;
-        // without FMA contraction it must give exactly the baseline's bits.
+    fn every_simd_kernel_matches_the_baseline_bit_for_bit() {
+        // Each SIMD path this CPU has (AVX-512 and AVX2 both where it has
+        // AVX-512): without FMA contraction it must give exactly the
+        // baseline's bits.
         let ds = Dataset::from_json(include_str!("../../../../../fixtures/sato2023.json")).unwrap();
         let batch = Batch::new(&ds.problem(), &Model::HTM).expect("six-DoF is covered");
         let mut rng = ChaCha8Rng::seed_from_u64(11);
@@ -729,11 +753,20 @@ mod tests {
                 (b[0] + (b[1] - b[0]) * u) * wide
             })
             .collect();
-        let (mut fast, mut base) = (vec![0.0; n], vec![0.0; n]);
-        batch.eval(&xs, &mut fast);
+        let mut base = vec![0.0; n];
         batch.eval_portable(&xs, &mut base);
-        for (i, (a, b)) in fast.iter().zip(&base).enumerate() {
-            assert_eq!(a.to_bits(), b.to_bits(), "individual {i}: {a} vs {b}");
+        let mut batch = batch;
+        for (name, arch) in simd_arches() {
+            batch.arch = arch;
+            let mut fast = vec![0.0; n];
+            batch.eval(&xs, &mut fast);
+            for (i, (a, b)) in fast.iter().zip(&base).enumerate() {
+                assert_eq!(
+                    a.to_bits(),
+                    b.to_bits(),
+                    "{name}, individual {i}: {a} vs {b}"
+                );
+            }
         }
     }
 
@@ -820,26 +853,34 @@ mod tests {
             ),
         ];
         for (model, bounds) in models {
-            let batch = Batch::new(&problem, &model).expect("every model is covered");
+            let mut batch = Batch::new(&problem, &model).expect("every model is covered");
             let d = batch.dim();
             assert_eq!(d, model.dim());
             let n = 64 + 3;
             let xs = population(&bounds, n, 17);
-            let (mut fast, mut base) = (vec![0.0; n], vec![0.0; n]);
-            batch.eval(&xs, &mut fast);
+            let mut base = vec![0.0; n];
             batch.eval_portable(&xs, &mut base);
+            let want: Vec<f64> = (0..n)
+                .map(|i| problem.score(&model, &xs[i * d..(i + 1) * d]).total)
+                .collect();
             for i in 0..n {
-                let want = problem.score(&model, &xs[i * d..(i + 1) * d]).total;
-                assert_eq!(
-                    fast[i].to_bits(),
-                    want.to_bits(),
-                    "{model:?} individual {i}"
-                );
                 assert_eq!(
                     base[i].to_bits(),
-                    want.to_bits(),
+                    want[i].to_bits(),
                     "{model:?} individual {i}"
                 );
+            }
+            for (name, arch) in simd_arches() {
+                batch.arch = arch;
+                let mut fast = vec![0.0; n];
+                batch.eval(&xs, &mut fast);
+                for i in 0..n {
+                    assert_eq!(
+                        fast[i].to_bits(),
+                        want[i].to_bits(),
+                        "{model:?} {name}, individual {i}"
+                    );
+                }
             }
         }
     }
@@ -853,16 +894,28 @@ mod tests {
             31.627,
         ];
         let s2 = Stage2Problem::new(&problem, &Model::HTM, &theta);
-        let batch = Stage2Batch::new(&s2).expect("landmarks");
+        let mut batch = Stage2Batch::new(&s2).expect("landmarks");
         let n = 64 * 2 + 5;
         let xs = population(&crate::calibration::bounds::STAGE2, n, 23);
-        let (mut fast, mut base) = (vec![0.0; n], vec![0.0; n]);
-        batch.eval(&xs, &mut fast);
+        let want: Vec<f64> = (0..n)
+            .map(|i| s2.score(&xs[i * 10..(i + 1) * 10]).total)
+            .collect();
+        let mut base = vec![0.0; n];
         batch.eval_portable(&xs, &mut base);
         for i in 0..n {
-            let want = s2.score(&xs[i * 10..(i + 1) * 10]).total;
-            assert_eq!(fast[i].to_bits(), want.to_bits(), "individual {i}");
-            assert_eq!(base[i].to_bits(), want.to_bits(), "individual {i}");
+            assert_eq!(base[i].to_bits(), want[i].to_bits(), "individual {i}");
+        }
+        for (name, arch) in simd_arches() {
+            batch.arch = arch;
+            let mut fast = vec![0.0; n];
+            batch.eval(&xs, &mut fast);
+            for i in 0..n {
+                assert_eq!(
+                    fast[i].to_bits(),
+                    want[i].to_bits(),
+                    "{name}, individual {i}"
+                );
+            }
         }
     }
 
