@@ -388,6 +388,82 @@ async fn a_restarted_daemon_refreshes_the_console_and_the_header_is_red_meanwhil
     b.close().await.unwrap();
 }
 
+/// Issue 17: the camera check from the console, through its button and
+/// before any session exists: the verdict in words, the lines behind it and
+/// the frame with the detection drawn over it; the overlay is served only
+/// after a check. A daemon without a camera says so in a sentence.
+#[tokio::test]
+async fn the_camera_check_button_judges_one_frame_in_words_with_its_overlay() {
+    let rig = Rig::start(None).await;
+    let (s, v) = rig.get("/api/camera-check/overlay.png").await;
+    assert_eq!(s, 404, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("no camera check yet")),
+        "{v}"
+    );
+    let mut b = console_page(&rig).await;
+    b.call(
+        "Emulation.setDeviceMetricsOverride",
+        json!({ "width": 1440, "height": 900, "deviceScaleFactor": 1, "mobile": false }),
+    )
+    .await
+    .unwrap();
+    b.wait_for(
+        "document.getElementById('session-none').hidden === false && \
+         document.getElementById('dev-camera').className === 'ok' && \
+         !document.getElementById('camera-check-btn').disabled",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    click(&mut b, "camera-check-btn").await;
+    // The simulated cell's camera at the capture pose sees all nine.
+    b.wait_for(
+        "document.getElementById('camera-check-verdict').textContent === \
+           'Camera check: ready: all 9 landmarks found with depth and good contrast' && \
+         document.getElementById('camera-check-verdict').className === 'ok' && \
+         document.getElementById('camera-check-lines').textContent.includes('landmarks: 9 of 9 found with depth') && \
+         document.getElementById('camera-check-overlay').complete && \
+         document.getElementById('camera-check-overlay').naturalWidth === 640",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    b.eval(
+        "document.getElementById('capture').scrollIntoView(); \
+         window.scrollBy(0, -document.getElementById('top').getBoundingClientRect().height - 8); true",
+    )
+    .await
+    .unwrap();
+    let shot = b.screenshot().await.unwrap();
+    shot.save(crate::console_flow::screenshot_dir().join("console-camera-check-1440x900.png"))
+        .unwrap();
+    // Nothing was kept: still no session.
+    let (_, list) = rig.get("/api/sessions").await;
+    assert_eq!(list, json!([]), "{list}");
+    let (s, png) = rig.get_text("/api/camera-check/overlay.png").await;
+    assert_eq!(s, 200);
+    assert!(png.len() > 1000);
+    b.close().await.unwrap();
+
+    let d = TestDaemon::start(Config::default()).await.unwrap();
+    let (s, v) = crate::console::post(
+        &reqwest::Client::new(),
+        &d.http("/api/camera-check"),
+        json!({}),
+    )
+    .await;
+    assert_eq!(s, 503, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .is_some_and(|e| e.starts_with("camera not connected: start the daemon with --camera")),
+        "{v}"
+    );
+}
+
 /// A request the network drops (a daemon restarting, a kept-alive socket
 /// closed as it is reused: seen as "Failed to fetch" in 3 of about 110
 /// restarts on a loaded machine) costs a GET nothing, it is tried again; a

@@ -1,8 +1,32 @@
 // Step 2, the capture: capture at the capture pose (the overlay of the
-// session's current capture, or nothing), and "Go to capture pose", which
-// brings the arm back there (guarded, slow) after a jog or a check.
+// session's current capture, or nothing), "Go to capture pose", which
+// brings the arm back there (guarded, slow) after a jog or a check, and
+// "Check the camera": one frame judged in words, with its overlay, before
+// anything is kept.
 
-import { $, action, api, base, esc, fmt, note, onView, refresh, say, url } from "./api.js";
+import { $, action, api, base, esc, fmt, note, onDisabled, onView, refresh, say, state, url } from "./api.js";
+
+let cameraChecks = 0;
+
+action("camera-check-btn", "capture", async () => {
+  note("capture", "Checking the camera (one frame, nothing kept)…", "busy");
+  const r = await api("POST", "/api/camera-check");
+  const lines = r.lines.filter((l) => !l.startsWith("verdict:"));
+  $("camera-check-lines").innerHTML = lines.map((l) => `<li>${esc(l.trim())}</li>`).join("");
+  const verdict = $("camera-check-verdict");
+  verdict.textContent = r.verdict.replace(/^verdict: /, "Camera check: ");
+  verdict.className = r.check.ready ? "ok" : "bad";
+  const u = url("/api/camera-check/overlay.png");
+  $("camera-check-overlay").src = `${u}${u.includes("?") ? "&" : "?"}n=${++cameraChecks}`;
+  $("camera-check").hidden = false;
+  // The verdict is right below, in its colour: the status line has nothing to add.
+  note("capture", "");
+});
+
+onDisabled(() => {
+  const s = state.status;
+  $("camera-check-btn").disabled = !(s && s.camera) || !!(s && s.job);
+});
 
 onView((v) => {
   const overlay = $("capture-overlay");

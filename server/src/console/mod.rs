@@ -36,6 +36,7 @@
 
 pub mod autotouch;
 pub mod calibrate;
+pub mod camera_check;
 pub mod capture;
 pub mod check;
 pub mod drift;

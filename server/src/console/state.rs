@@ -3,6 +3,7 @@
 //! signal that stops it); and the status the console's header shows. Plain
 //! data: the console ([`super::Console`]) holds and reads it.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -63,6 +64,8 @@ pub(super) struct Live {
     pub(super) pose: Option<Result<DensoPose, String>>,
     pub(super) job: Option<Job>,
     pub(super) check_stop: Option<StopSignal>,
+    /// The last camera check's overlay, PNG.
+    pub(super) camera_check_png: Option<Arc<Vec<u8>>>,
 }
 
 /// Live status for the console's header.

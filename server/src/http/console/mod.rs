@@ -8,6 +8,8 @@
 //! | GET | `/` , `/console/*.js` (ES modules), `/console.css` | the console page |
 //! | GET | `/api/console/status` | devices, live hand pose, active landmark, job, tablet URL token |
 //! | GET | `/api/console/tablet-qr.svg` | the tablet page's URL (with its token in LAN mode) as a QR code |
+//! | POST | `/api/camera-check` | one frame, the landmarks detected, the verdict in words (no session needed) |
+//! | GET | `/api/camera-check/overlay.png` | the last camera check's detection drawn over its frame |
 //! | GET, POST | `/api/sessions` | list; new (`{"label": …}`) |
 //! | GET | `/api/sessions/{id}` | everything about a session |
 //! | POST | `/api/sessions/{id}/capture` | grab, detect, save frame + overlay |
@@ -77,6 +79,8 @@ pub fn routes() -> Router<AppState> {
         .route("/console.css", get(assets::console_css))
         .route("/api/console/status", get(status))
         .route("/api/console/tablet-qr.svg", get(tablet_qr))
+        .route("/api/camera-check", post(camera_check))
+        .route("/api/camera-check/overlay.png", get(camera_check_overlay))
         .route("/api/sessions", get(list_sessions).post(new_session))
         .route("/api/sessions/{id}", get(view))
         .route("/api/sessions/{id}/capture", post(capture))
@@ -294,6 +298,30 @@ async fn view(c: SessionCall) -> ApiResult {
 #[derive(Debug, Default, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct NoFields {}
+
+async fn camera_check(
+    _: RequireOperator,
+    State(console): State<Arc<Console>>,
+    b: Bytes,
+) -> ApiResult {
+    let NoFields {} = body(&b)?;
+    ok(console.camera_check().await?)
+}
+
+async fn camera_check_overlay(
+    _: RequireOperator,
+    State(console): State<Arc<Console>>,
+) -> ApiResult {
+    let png = console.camera_check_overlay()?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        (*png).clone(),
+    )
+        .into_response())
+}
 
 async fn capture(c: SessionCall, b: Bytes) -> ApiResult {
     let NoFields {} = body(&b)?;
