@@ -1,0 +1,169 @@
+//! Speed of the 3-D model's fit (`calibrate --model htm3d`), printed (no
+//! timed assertions): on the paper's cell, three captures of a 7×5 grid (35
+//! landmarks) and nine touches, over 100 noise seeds,
+//!
+//! - the whole default fit (the planar six-DoF start on the first capture,
+//!   then the maximum-likelihood fit, [`rigid::calibrate`]);
+//! - the maximum-likelihood fit alone from that start ([`rigid::fit`]);
+//! - the fit started from the touches alone (touches aimed at no landmark,
+//!   [`rigid::calibrate_any`]);
+//!
+//! each with its median and 90th percentile, and how many seeds reached the
+//! optimum: the same parameters (within 1 µm and 1 µrad) as the fit started
+//! from the true parameters. Target: ≤ 5 ms median, 100 of 100.
+//!
+//! `cargo bench -p tabletcal --bench rigid`
+
+use std::time::{Duration, Instant};
+
+use tabletcal::calibration::capture_set::CaptureSetPlan;
+use tabletcal::calibration::rigid::{self, Problem3d, RigidFit, RigidParams};
+use tabletcal::dataset::DatasetV2;
+use tabletcal::sim::cell::Cell;
+use tabletcal::sim::recording::{
+    Recorder, RecordingNoise, SURFACE_PRO_7_PAGE, dense_grid, with_layout, yaw_touches,
+};
+
+const SEEDS: u64 = 100;
+
+fn recorder(cell: &Cell) -> Recorder {
+    let plan = CaptureSetPlan {
+        extra: 2,
+        ..CaptureSetPlan::DEFAULT
+    };
+    let grid = dense_grid(cell, (7, 5), 0.7, 100, SURFACE_PRO_7_PAGE).expect("the grid is in view");
+    Recorder {
+        captures: plan.poses(&cell.capture_pose),
+        grid: with_layout(cell, &grid),
+        touches: yaw_touches(&cell.layout),
+        page: SURFACE_PRO_7_PAGE,
+        border_px: 8.0,
+    }
+}
+
+/// Largest difference of two fits' parameters: mm for positions, degrees
+/// turned into µrad-comparable mm over a 1 m lever for angles.
+fn distance(a: &RigidParams, b: &RigidParams) -> f64 {
+    let pose = |p: &tabletcal::geometry::DensoPose| [p.x, p.y, p.z, p.rx, p.ry, p.rz];
+    let (pa, pb) = (
+        [pose(&a.hand_to_camera), pose(&a.base_to_tablet)].concat(),
+        [pose(&b.hand_to_camera), pose(&b.base_to_tablet)].concat(),
+    );
+    let mut worst: f64 = 0.0;
+    for (i, (x, y)) in pa.iter().zip(&pb).enumerate() {
+        let d = if i % 6 < 3 {
+            (x - y).abs()
+        } else {
+            // Degrees to mm at 1 m (1 µrad ↔ 1 µm); angles wrap.
+            let mut e = (x - y).rem_euclid(360.0);
+            if e > 180.0 {
+                e = 360.0 - e;
+            }
+            e.to_radians() * 1000.0
+        };
+        worst = worst.max(d);
+    }
+    for (x, y) in a.pen_tip.iter().zip(&b.pen_tip) {
+        worst = worst.max((x - y).abs());
+    }
+    worst
+}
+
+struct Row {
+    name: &'static str,
+    times: Vec<Duration>,
+    optimum: usize,
+    failed: usize,
+}
+
+impl Row {
+    fn new(name: &'static str) -> Row {
+        Row {
+            name,
+            times: Vec::new(),
+            optimum: 0,
+            failed: 0,
+        }
+    }
+
+    fn add(&mut self, took: Duration, fit: Option<&RigidFit>, best: &RigidParams) {
+        self.times.push(took);
+        match fit {
+            Some(f) if distance(&f.params, best) < 1e-3 => self.optimum += 1,
+            Some(_) => {}
+            None => self.failed += 1,
+        }
+    }
+
+    fn print(&mut self) {
+        self.times.sort();
+        let at = |q: f64| self.times[((self.times.len() - 1) as f64 * q).round() as usize];
+        println!(
+            "{:<58} median {:>7.2} ms, p90 {:>7.2} ms; optimum on {} of {} seeds{}",
+            self.name,
+            at(0.5).as_secs_f64() * 1e3,
+            at(0.9).as_secs_f64() * 1e3,
+            self.optimum,
+            self.times.len(),
+            if self.failed > 0 {
+                format!(" ({} failed)", self.failed)
+            } else {
+                String::new()
+            }
+        );
+    }
+}
+
+fn main() {
+    let cell = Cell::paper();
+    let rec = recorder(&cell);
+    let truth = RigidParams {
+        hand_to_camera: cell.hand_to_camera,
+        pen_tip: cell.pen_tip,
+        base_to_tablet: cell.base_to_tablet,
+    };
+    let first: DatasetV2 = rec.record(&cell, &RecordingNoise::DEFAULT, 1).unwrap();
+    println!(
+        "3-D fit on the paper's cell: {} captures, {} camera points, {} touches; {SEEDS} noise seeds; {} threads",
+        first.captures.len(),
+        first
+            .captures
+            .iter()
+            .map(|c| c.landmarks.len())
+            .sum::<usize>(),
+        first.touches.len(),
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    let mut whole = Row::new("calibrate (planar start + 3-D fit, the default)");
+    let mut alone = Row::new("the 3-D fit alone, from the planar start");
+    let mut touches = Row::new("calibrate_any, touches aimed at no landmark");
+    for seed in 1..=SEEDS {
+        let ds = rec.record(&cell, &RecordingNoise::DEFAULT, seed).unwrap();
+        let problem = Problem3d::new(&ds);
+        let best = rigid::fit(&problem, &truth)
+            .expect("the fit from the truth")
+            .params;
+
+        let t = Instant::now();
+        let r = rigid::calibrate(&ds, 1);
+        whole.add(t.elapsed(), r.as_ref().ok().map(|(f, _)| f), &best);
+
+        if let Ok((_, v)) = &r {
+            let start = RigidParams::from_planar(v, &ds);
+            let t = Instant::now();
+            let f = rigid::fit(&problem, &start);
+            alone.add(t.elapsed(), f.as_ref().ok(), &best);
+        }
+
+        let mut auto = ds.clone();
+        for t in &mut auto.touches {
+            t.landmark = None;
+        }
+        let t = Instant::now();
+        let f = rigid::calibrate_any(&auto, 1);
+        touches.add(t.elapsed(), f.as_ref().ok().map(|(f, _)| f), &best);
+    }
+    whole.print();
+    alone.print();
+    touches.print();
+}
