@@ -407,6 +407,53 @@ async fn bodies_out_of_place_or_range_are_refused_and_stop_takes_any() {
     assert_eq!(v["halted"], true, "{v}");
 }
 
+/// Issue 18: with a tablet connected the console's capture is a coded one
+/// (blank page, every landmark, the coded groups; detection on the
+/// differences): its pages are kept beside the frame, and `tabletcal detect`
+/// on the capture folder finds every landmark where the capture did.
+#[tokio::test]
+async fn the_console_capture_is_coded_and_detects_offline_as_it_did() {
+    let rig = Rig::start(None).await;
+    let id = rig.session_with_capture().await;
+    let (s, view) = rig.get(&format!("/api/sessions/{id}")).await;
+    assert_eq!(s, 200, "{view}");
+    let cap = &view["captures"][0];
+    assert_eq!(cap["problems"], json!([]), "{cap}");
+    let dir = rig.data_dir.join(&id).join(cap["dir"].as_str().unwrap());
+    let list: Value =
+        serde_json::from_slice(&std::fs::read(dir.join("pages.json")).unwrap()).unwrap();
+    // "blank", "all", then {"bit": k} and "parity".
+    let roles: Vec<String> = list["pages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            p["role"]
+                .as_str()
+                .map_or_else(|| p["role"].to_string(), str::to_owned)
+        })
+        .collect();
+    assert!(
+        roles.iter().any(|r| r == "blank") && roles.iter().any(|r| r == "all") && roles.len() >= 4,
+        "blank, all and the code pages: {roles:?}"
+    );
+    let (code, out) = harness::cli(&["detect", dir.to_str().unwrap(), "--no-overlay", "--json"]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    let offline: Vec<Value> = serde_json::from_str(&out).unwrap();
+    let seen = cap["landmarks"].as_array().unwrap();
+    assert_eq!(offline.len(), seen.len(), "{out}");
+    for l in seen {
+        let o = offline
+            .iter()
+            .find(|o| o["id"] == l["id"])
+            .unwrap_or_else(|| panic!("landmark {} offline: {out}", l["id"]));
+        for k in ["u", "v"] {
+            let (a, b) = (o[k].as_f64().unwrap(), l[k].as_f64().unwrap());
+            assert!((a - b).abs() < 1e-9, "landmark {} {k}: {a} vs {b}", l["id"]);
+        }
+    }
+}
+
 /// The console's "robot: connected" follows the controller's answers, not
 /// the configuration: the controller gone, the status says so.
 #[tokio::test]

@@ -1,12 +1,20 @@
-//! The capture step: a frame at the capture pose, its landmarks detected,
-//! frame and overlay saved beside the session, the capture logged; and the
+//! The capture step: at the capture pose, a coded capture (the tablet shows
+//! the blank page, every landmark and the coded groups in turn while the
+//! camera sums its frames of each; detection on the differences, each
+//! landmark's id read from the codes), or one frame when no tablet is
+//! connected or the coded capture fails; its landmarks detected, frame,
+//! pages and overlay saved beside the session, the capture logged; and the
 //! files of a capture read back.
+
+use std::time::SystemTime;
 
 use protocol::tablet::Phase;
 
-use super::{Console, ConsoleError, Event, blocking, lock};
+use super::{Console, ConsoleError, Event, Job, blocking, lock};
+use crate::camera::pages::pages_frame;
 use crate::session::{CaptureRecord, Entry, SeenLandmark};
-use crate::vision;
+use crate::tablet::capture::{CaptureConfig, capture_pages};
+use crate::vision::{self, Pages};
 
 impl Console {
     /// Grabs a frame at the capture pose (read from the robot), detects the
@@ -21,21 +29,35 @@ impl Console {
         let camera = self.devices.camera.clone().ok_or_else(|| {
             ConsoleError::unavailable("camera not connected: start the daemon with --camera")
         })?;
-        self.busy()?;
+        // The arm must stand still while the pages are shown.
+        let _job = self.begin(Job::Capturing)?;
         let pose = self.read_pose().await?;
         self.hub.set_phase(Phase::Capture);
         lock(&self.live).active = None;
+        let layout = lock(&s).info().layout.clone();
+        let pages = self.coded_capture(&camera, &layout).await;
         let detector = self.detector.clone();
         let record = blocking(move || {
-            let frame = lock(&camera)
-                .capture()
-                .map_err(|e| ConsoleError::unavailable(format!("the camera failed: {e}")))?;
+            let (frame, analysis) = match &pages {
+                Some(p) => (
+                    pages_frame(p, SystemTime::now()),
+                    vision::analyse_pages(p, &layout, &detector),
+                ),
+                None => {
+                    let frame = lock(&camera).capture().map_err(|e| {
+                        ConsoleError::unavailable(format!("the camera failed: {e}"))
+                    })?;
+                    let analysis = vision::analyse(&frame, &layout, &detector);
+                    (frame, analysis)
+                }
+            };
             let mut session = lock(&s);
-            let layout = session.info().layout.clone();
-            let analysis = vision::analyse(&frame, &layout, &detector);
             let overlay = vision::overlay::overlay(&frame.colour, &analysis);
             let n = session.next_capture_no();
             let dir = session.save_frame(n, &frame, &overlay)?;
+            if let Some(p) = &pages {
+                session.save_pages(n, p)?;
+            }
             let problems: Vec<String> = match analysis.detection() {
                 Ok(_) => Vec::new(),
                 Err(vision::VisionError::Landmarks(ps)) => {
@@ -80,6 +102,26 @@ impl Console {
             capture: record.clone(),
         });
         Ok(record)
+    }
+
+    /// The coded capture's pages, or `None` (one frame then) when no tablet
+    /// is connected or it failed (said in the log).
+    async fn coded_capture(
+        &self,
+        camera: &crate::devices::SharedCamera,
+        layout: &protocol::layout::Layout,
+    ) -> Option<Pages> {
+        if *self.hub.watch_connected().borrow() == 0 {
+            return None;
+        }
+        let plan = vision::Plan::for_layout(layout);
+        match capture_pages(&self.hub, camera, &plan, &CaptureConfig::default()).await {
+            Ok(pages) => Some(pages),
+            Err(e) => {
+                tracing::warn!(error = %e, "the coded capture failed; one frame instead");
+                None
+            }
+        }
     }
 
     /// The bytes of a file of capture `n` (`colour.png`, `overlay.png`, `depth.png`, `camera.json`).

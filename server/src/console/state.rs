@@ -41,6 +41,8 @@ pub enum Job {
     Returning,
     /// The robot collects touches by itself.
     Collecting,
+    /// A coded capture: the tablet shows its pages while the camera grabs.
+    Capturing,
 }
 
 impl Job {
@@ -53,6 +55,7 @@ impl Job {
             Job::DriftChecking => "the drift check",
             Job::Returning => "the move to the capture pose",
             Job::Collecting => "the automatic touch collection",
+            Job::Capturing => "a capture",
         }
     }
 }

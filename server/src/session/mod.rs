@@ -743,6 +743,23 @@ impl Session {
         Ok(rel)
     }
 
+    /// Writes a coded capture's pages (one summed image each and the page
+    /// list, [`crate::camera::pages`]) beside capture `n`'s frame files,
+    /// durably: the capture then detects offline as it did.
+    ///
+    /// # Errors
+    /// [`SessionError::Frame`] naming the file that could not be written.
+    pub fn save_pages(&self, n: u32, pages: &crate::vision::Pages) -> Result<(), SessionError> {
+        let dir = self.dir.join(format!("captures/{n:03}"));
+        let written = crate::camera::pages::save_pages(&dir, pages)
+            .map_err(|e| SessionError::Frame(e.to_string()))?;
+        for f in &written {
+            log::sync_file(f)?;
+        }
+        log::sync_dir(&dir)?;
+        Ok(())
+    }
+
     /// Writes calibration `n` durably and returns its file name.
     ///
     /// # Errors
