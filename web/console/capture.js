@@ -34,6 +34,7 @@ onView((v) => {
   const last = v && v.captures[v.captures.length - 1];
   if (!last) {
     overlay.hidden = true;
+    $("capture-overlay-key").hidden = true;
     overlay.removeAttribute("src");
     result.textContent = v ? "No capture yet in this session." : "";
     return;
@@ -51,6 +52,7 @@ onView((v) => {
   // The overlay is the latest capture's, so a rejected capture's is what is seen.
   overlay.src = url(`${base()}/captures/${last.n}/overlay.png`);
   overlay.hidden = false;
+  $("capture-overlay-key").hidden = false;
 });
 
 action("capture-btn", "capture", async () => {
