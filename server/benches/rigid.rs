@@ -20,25 +20,17 @@ use tabletcal::calibration::capture_set::CaptureSetPlan;
 use tabletcal::calibration::rigid::{self, Problem3d, RigidFit, RigidParams};
 use tabletcal::dataset::DatasetV2;
 use tabletcal::sim::cell::Cell;
-use tabletcal::sim::recording::{
-    Recorder, RecordingNoise, SURFACE_PRO_7_PAGE, dense_grid, with_layout, yaw_touches,
-};
+use tabletcal::sim::recording::{Recorder, RecordingNoise};
 
 const SEEDS: u64 = 100;
 
+/// Three captures (the capture pose and two more), as `tests/it/rigid.rs`.
 fn recorder(cell: &Cell) -> Recorder {
     let plan = CaptureSetPlan {
         extra: 2,
         ..CaptureSetPlan::DEFAULT
     };
-    let grid = dense_grid(cell, (7, 5), 0.7, 100, SURFACE_PRO_7_PAGE).expect("the grid is in view");
-    Recorder {
-        captures: plan.poses(&cell.capture_pose),
-        grid: with_layout(cell, &grid),
-        touches: yaw_touches(&cell.layout),
-        page: SURFACE_PRO_7_PAGE,
-        border_px: 8.0,
-    }
+    Recorder::dense_grid_set(cell, &plan)
 }
 
 /// Largest difference of two fits' parameters: mm for positions, degrees

@@ -122,6 +122,20 @@ pub(crate) async fn wait_note(
     shown.as_str().unwrap().to_owned()
 }
 
+/// The console page on a rig with no session yet, once it shows that and the
+/// robot connected.
+async fn fresh_console(rig: &Rig) -> Browser {
+    let mut b = console_page(rig).await;
+    b.wait_for(
+        "document.getElementById('session-none').hidden === false && \
+         document.getElementById('dev-robot').textContent === 'robot: connected'",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    b
+}
+
 pub(crate) async fn click(b: &mut Browser, id: &str) {
     b.eval(&format!("document.getElementById('{id}').click()"))
         .await
@@ -471,14 +485,7 @@ async fn the_camera_check_button_judges_one_frame_in_words_with_its_overlay() {
 #[tokio::test]
 async fn a_dropped_request_is_retried_if_a_get_and_named_if_not() {
     let rig = Rig::start(None).await;
-    let mut b = console_page(&rig).await;
-    b.wait_for(
-        "document.getElementById('session-none').hidden === false && \
-         document.getElementById('dev-robot').textContent === 'robot: connected'",
-        WAIT,
-    )
-    .await
-    .unwrap();
+    let mut b = fresh_console(&rig).await;
     let (s, v) = rig.post("/api/sessions", json!({"label": "net"})).await;
     assert_eq!(s, 201, "{v}");
     // The next two fetches fail as a dropped connection does.
@@ -526,14 +533,7 @@ async fn a_dropped_request_is_retried_if_a_get_and_named_if_not() {
 #[tokio::test]
 async fn a_double_clicked_record_stores_one_sample_and_refusals_say_why() {
     let rig = Rig::start(None).await;
-    let mut b = console_page(&rig).await;
-    b.wait_for(
-        "document.getElementById('session-none').hidden === false && \
-         document.getElementById('dev-robot').textContent === 'robot: connected'",
-        WAIT,
-    )
-    .await
-    .unwrap();
+    let mut b = fresh_console(&rig).await;
     click(&mut b, "capture-btn").await;
     wait_note(
         &mut b,

@@ -11,9 +11,7 @@ use tabletcal::calibration::rigid::{self, Problem3d, RigidParams};
 use tabletcal::dataset::DatasetV2;
 use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
-use tabletcal::sim::recording::{
-    Recorder, RecordingNoise, SURFACE_PRO_7_PAGE, dense_grid, with_layout, yaw_touches,
-};
+use tabletcal::sim::recording::{Recorder, RecordingNoise};
 
 /// The true parameters of `cell` in the 3-D model's terms.
 pub(crate) fn truth(cell: &Cell) -> RigidParams {
@@ -33,14 +31,7 @@ pub(crate) fn recorder(cell: &Cell, four_axis: bool) -> Recorder {
         ..CaptureSetPlan::DEFAULT
     };
     let plan = if four_axis { plan.four_axis() } else { plan };
-    let grid = dense_grid(cell, (7, 5), 0.7, 100, SURFACE_PRO_7_PAGE).expect("the grid is in view");
-    Recorder {
-        captures: plan.poses(&cell.capture_pose),
-        grid: with_layout(cell, &grid),
-        touches: yaw_touches(&cell.layout),
-        page: SURFACE_PRO_7_PAGE,
-        border_px: 8.0,
-    }
+    Recorder::dense_grid_set(cell, &plan)
 }
 
 /// Two hand poses no fit here uses: higher and turned one way, lower and

@@ -126,6 +126,29 @@ pub const SURFACE_PRO_7_PAGE: Size = Size {
 };
 
 impl Recorder {
+    /// The recording the 3-D model's tests and bench use: `plan`'s capture
+    /// poses from the cell's capture pose, each seeing a 7×5 grid (with the
+    /// cell's layout) over 70 % of the page, and one touch per layout
+    /// landmark at the default yaws, on a Surface Pro 7 page.
+    ///
+    /// # Panics
+    /// When the grid is not in the cell's view (a cell the simulator made
+    /// always has it).
+    pub fn dense_grid_set(
+        cell: &Cell,
+        plan: &crate::calibration::capture_set::CaptureSetPlan,
+    ) -> Recorder {
+        let grid =
+            dense_grid(cell, (7, 5), 0.7, 100, SURFACE_PRO_7_PAGE).expect("the grid is in view");
+        Recorder {
+            captures: plan.poses(&cell.capture_pose),
+            grid: with_layout(cell, &grid),
+            touches: yaw_touches(&cell.layout),
+            page: SURFACE_PRO_7_PAGE,
+            border_px: 8.0,
+        }
+    }
+
     /// Records the plan on `cell` with noise from `seed`: each capture's view
     /// of the grid (landmarks out of view or near the border left out), each
     /// touch read where the pen met the screen.
@@ -330,14 +353,7 @@ mod tests {
     use crate::calibration::capture_set::CaptureSetPlan;
 
     fn recorder(cell: &Cell, plan: CaptureSetPlan) -> Recorder {
-        let grid = dense_grid(cell, (7, 5), 0.7, 100, SURFACE_PRO_7_PAGE).unwrap();
-        Recorder {
-            captures: plan.poses(&cell.capture_pose),
-            grid: with_layout(cell, &grid),
-            touches: yaw_touches(&cell.layout),
-            page: SURFACE_PRO_7_PAGE,
-            border_px: 8.0,
-        }
+        Recorder::dense_grid_set(cell, &plan)
     }
 
     #[test]

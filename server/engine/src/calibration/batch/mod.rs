@@ -735,6 +735,22 @@ mod tests {
         v
     }
 
+    /// `eval(arch, out)` with every SIMD path of [`simd_arches`] gives
+    /// exactly `want`'s bits (`what` names the case in a failure).
+    fn assert_every_simd_path(what: &str, want: &[f64], mut eval: impl FnMut(Arch, &mut [f64])) {
+        for (name, arch) in simd_arches() {
+            let mut fast = vec![0.0; want.len()];
+            eval(arch, &mut fast);
+            for (i, (a, b)) in fast.iter().zip(want).enumerate() {
+                assert_eq!(
+                    a.to_bits(),
+                    b.to_bits(),
+                    "{what} {name}, individual {i}: {a} vs {b}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn every_simd_kernel_matches_the_baseline_bit_for_bit() {
         // Each SIMD path this CPU has (AVX-512 and AVX2 both where it has
@@ -756,18 +772,10 @@ mod tests {
         let mut base = vec![0.0; n];
         batch.eval_portable(&xs, &mut base);
         let mut batch = batch;
-        for (name, arch) in simd_arches() {
+        assert_every_simd_path("six-DoF", &base, |arch, out| {
             batch.arch = arch;
-            let mut fast = vec![0.0; n];
-            batch.eval(&xs, &mut fast);
-            for (i, (a, b)) in fast.iter().zip(&base).enumerate() {
-                assert_eq!(
-                    a.to_bits(),
-                    b.to_bits(),
-                    "{name}, individual {i}: {a} vs {b}"
-                );
-            }
-        }
+            batch.eval(&xs, out);
+        });
     }
 
     /// Random parameter vectors of `n` individuals in `bounds`, some far
@@ -870,18 +878,10 @@ mod tests {
                     "{model:?} individual {i}"
                 );
             }
-            for (name, arch) in simd_arches() {
+            assert_every_simd_path(&format!("{model:?}"), &want, |arch, out| {
                 batch.arch = arch;
-                let mut fast = vec![0.0; n];
-                batch.eval(&xs, &mut fast);
-                for i in 0..n {
-                    assert_eq!(
-                        fast[i].to_bits(),
-                        want[i].to_bits(),
-                        "{model:?} {name}, individual {i}"
-                    );
-                }
-            }
+                batch.eval(&xs, out);
+            });
         }
     }
 
@@ -905,18 +905,10 @@ mod tests {
         for i in 0..n {
             assert_eq!(base[i].to_bits(), want[i].to_bits(), "individual {i}");
         }
-        for (name, arch) in simd_arches() {
+        assert_every_simd_path("stage 2", &want, |arch, out| {
             batch.arch = arch;
-            let mut fast = vec![0.0; n];
-            batch.eval(&xs, &mut fast);
-            for i in 0..n {
-                assert_eq!(
-                    fast[i].to_bits(),
-                    want[i].to_bits(),
-                    "{name}, individual {i}"
-                );
-            }
-        }
+            batch.eval(&xs, out);
+        });
     }
 
     #[test]
