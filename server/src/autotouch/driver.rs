@@ -284,13 +284,79 @@ pub fn prior(config: &RunConfig) -> Prior {
 }
 
 enum Outcome {
-    Contact {
-        hand: DensoPose,
-        contact: [f64; 2],
-        tablet_id: TabletId,
-        seq: u64,
-    },
+    Contact(Contact),
     Nothing,
+}
+
+/// A descent's pen contact: the hand pose read after the halt and what the
+/// tablet measured.
+#[derive(Debug, Clone, Copy)]
+struct Contact {
+    hand: DensoPose,
+    contact: [f64; 2],
+    tablet_id: TabletId,
+    seq: u64,
+}
+
+/// What the run has collected: the fit's samples with their touch numbers
+/// (in the fitter) and the touches, each told to the caller as it is kept.
+struct Collected {
+    samples: Vec<ContactSample>,
+    touches: Vec<Recorded>,
+    fitter: Fitter,
+    /// Touches planned in all.
+    of: usize,
+    started: Instant,
+}
+
+impl Collected {
+    /// Keeps `c`, aimed at `aim`, as the next touch: the fit's sample, the
+    /// run's list and the caller's record (durable before the arm moves on).
+    fn keep(
+        &mut self,
+        aim: Aim,
+        c: Contact,
+        bootstrap: bool,
+        on_event: &mut impl FnMut(&RunEvent) -> Result<(), String>,
+    ) -> Result<Recorded, RunError> {
+        let rec = Recorded {
+            n: self.touches.len() + 1,
+            bootstrap,
+            aim,
+            hand: c.hand,
+            contact: c.contact,
+            tablet_id: c.tablet_id,
+            touch_seq: c.seq,
+        };
+        self.samples.push(ContactSample {
+            hand: rec.hand,
+            contact: rec.contact,
+        });
+        self.fitter.numbers.push(rec.n);
+        self.touches.push(rec);
+        on_event(&RunEvent::Touch {
+            touch: rec,
+            done: self.touches.len(),
+            of: self.of,
+            eta_s: eta(self.started, self.touches.len(), self.of),
+        })
+        .map_err(RunError::Record)?;
+        Ok(rec)
+    }
+
+    /// The fit of every sample so far, a touch it newly leaves out told to
+    /// `on_event`.
+    async fn estimate(
+        &mut self,
+        on_event: &mut impl FnMut(&RunEvent) -> Result<(), String>,
+    ) -> Result<Estimate, RunError> {
+        self.fitter
+            .fit(&self.samples, |n, misfit_mm| {
+                on_event(&RunEvent::Dropped { n, misfit_mm })
+            })
+            .await
+            .map_err(RunError::Record)
+    }
 }
 
 /// Runs the collection: bootstrap, then the plan, recording each touch
@@ -307,12 +373,18 @@ pub async fn run(
     mut on_event: impl FnMut(&RunEvent) -> Result<(), String> + Send,
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
-    let prior = prior(config);
-    let mut samples: Vec<ContactSample> = Vec::new();
-    let mut fitter = Fitter::new(prior);
+    let collection = plan::collection(&config.plan);
+    let boot = plan::bootstrap_moves(config.bootstrap_spread_mm);
+    let mut got = Collected {
+        samples: Vec::new(),
+        touches: Vec::new(),
+        fitter: Fitter::new(prior(config)),
+        of: boot.len() + collection.len(),
+        started,
+    };
     if let Start::ManualTouch(s) = config.start {
-        samples.push(s);
-        fitter.numbers.push(0);
+        got.samples.push(s);
+        got.fitter.numbers.push(0);
     }
     let travel = config.speeds.travel;
     let search = config.speeds.percent(config.speeds.search_mm_s)?;
@@ -323,10 +395,6 @@ pub async fn run(
         stop,
         limit: config.motion_limit,
     };
-    let collection = plan::collection(&config.plan);
-    let boot = plan::bootstrap_moves(config.bootstrap_spread_mm);
-    let of = boot.len() + collection.len();
-    let mut touches: Vec<Recorded> = Vec::new();
     let mut missed = 0;
     let mut collection_started: Option<Instant> = None;
     let capture_phi = 180.0 - config.capture_pose.rz;
@@ -334,7 +402,7 @@ pub async fn run(
     // The bootstrap: from the capture pose, straight down over the screen's
     // middle at yaws far apart.
     for (i, (offset, dphi)) in boot.iter().enumerate() {
-        let estimate = fit(&mut fitter, &samples, &mut on_event).await?;
+        let estimate = got.estimate(&mut on_event).await?;
         let phi = wrap_deg(capture_phi + dphi);
         let down = DensoPose::downward(0.0, 0.0, 0.0, phi).rotation();
         let page = plan::page_under(
@@ -353,7 +421,7 @@ pub async fn run(
         // one that meets nothing is tried again with wider margins (the
         // screen's tilt is not known yet).
         let mut widen = 1.0;
-        let outcome = loop {
+        let contact = loop {
             let d = plan::descent(&estimate, &aim, &config.descent, widen);
             let approach = if d.approach.z > config.capture_pose.z {
                 DensoPose {
@@ -381,34 +449,14 @@ pub async fn run(
                     }
                     widen *= 3.0;
                 }
-                contact => break contact,
+                Outcome::Contact(c) => break c,
             }
         };
-        match outcome {
-            Outcome::Nothing => unreachable!("the loop breaks on a contact only"),
-            Outcome::Contact {
-                hand,
-                contact,
-                tablet_id,
-                seq,
-            } => {
-                let rec = Recorded {
-                    n: touches.len() + 1,
-                    bootstrap: true,
-                    aim,
-                    hand,
-                    contact,
-                    tablet_id,
-                    touch_seq: seq,
-                };
-                keep(rec, &mut samples, &mut touches, of, started, &mut on_event)?;
-                fitter.numbers.push(rec.n);
-                let est = fit(&mut fitter, &samples, &mut on_event).await?;
-                driver
-                    .lift(&est, &rec, config.travel_height_mm, travel)
-                    .await?;
-            }
-        }
+        let rec = got.keep(aim, contact, true, &mut on_event)?;
+        let est = got.estimate(&mut on_event).await?;
+        driver
+            .lift(&est, &rec, config.travel_height_mm, travel)
+            .await?;
     }
 
     // The collection: every aim with the latest estimate; a miss is retried
@@ -416,7 +464,7 @@ pub async fn run(
     let mut queue: std::collections::VecDeque<(Aim, u32)> =
         collection.into_iter().map(|a| (a, 0)).collect();
     while let Some((aim, tries)) = queue.pop_front() {
-        let estimate = fit(&mut fitter, &samples, &mut on_event).await?;
+        let estimate = got.estimate(&mut on_event).await?;
         let widen = if tries == 0 { 1.0 } else { 3.0 };
         let d = plan::descent(&estimate, &aim, &config.descent, widen);
         collection_started.get_or_insert_with(Instant::now);
@@ -448,82 +496,29 @@ pub async fn run(
                     queue.push_back((aim, tries + 1));
                 }
             }
-            Outcome::Contact {
-                hand,
-                contact,
-                tablet_id,
-                seq,
-            } => {
-                let rec = Recorded {
-                    n: touches.len() + 1,
-                    bootstrap: false,
-                    aim,
-                    hand,
-                    contact,
-                    tablet_id,
-                    touch_seq: seq,
-                };
-                keep(rec, &mut samples, &mut touches, of, started, &mut on_event)?;
-                fitter.numbers.push(rec.n);
-                let est = fit(&mut fitter, &samples, &mut on_event).await?;
+            Outcome::Contact(c) => {
+                let rec = got.keep(aim, c, false, &mut on_event)?;
+                let est = got.estimate(&mut on_event).await?;
                 driver
                     .lift(&est, &rec, config.travel_height_mm, travel)
                     .await?;
             }
         }
     }
-    let estimate = fit(&mut fitter, &samples, &mut on_event).await?;
-    let collected = touches.iter().filter(|t| !t.bootstrap).count();
+    let estimate = got.estimate(&mut on_event).await?;
+    let collected = got.touches.iter().filter(|t| !t.bootstrap).count();
     let per_touch_s = match collection_started {
         Some(t) if collected > 0 => t.elapsed().as_secs_f64() / collected as f64,
         _ => 0.0,
     };
     Ok(RunReport {
-        touches,
+        dropped: got.fitter.dropped(&estimate),
+        touches: got.touches,
         missed,
-        dropped: fitter.dropped(&estimate),
         estimate,
         elapsed_s: started.elapsed().as_secs_f64(),
         per_touch_s,
     })
-}
-
-/// Keeps a touch: the fit's sample, the run's list, the caller's record
-/// (durable before the arm moves on).
-fn keep(
-    rec: Recorded,
-    samples: &mut Vec<ContactSample>,
-    touches: &mut Vec<Recorded>,
-    of: usize,
-    started: Instant,
-    on_event: &mut impl FnMut(&RunEvent) -> Result<(), String>,
-) -> Result<(), RunError> {
-    samples.push(ContactSample {
-        hand: rec.hand,
-        contact: rec.contact,
-    });
-    touches.push(rec);
-    on_event(&RunEvent::Touch {
-        touch: rec,
-        done: touches.len(),
-        of,
-        eta_s: eta(started, touches.len(), of),
-    })
-    .map_err(RunError::Record)
-}
-
-/// The fit, a touch it newly leaves out told to `on_event`.
-async fn fit(
-    fitter: &mut Fitter,
-    samples: &[ContactSample],
-    on_event: &mut impl FnMut(&RunEvent) -> Result<(), String>,
-) -> Result<Estimate, RunError> {
-    fitter
-        .fit(samples, |n, misfit_mm| {
-            on_event(&RunEvent::Dropped { n, misfit_mm })
-        })
-        .await
-        .map_err(RunError::Record)
 }
 
 /// How long a contact may still arrive after a descent reached its depth
@@ -681,12 +676,12 @@ impl Driver<'_> {
                     self.halt().await;
                     self.robot.wait_idle().await?;
                     let hand = self.robot.current_pose().await?;
-                    return Ok(Outcome::Contact {
+                    return Ok(Outcome::Contact(Contact {
                         hand,
                         contact,
                         tablet_id,
                         seq,
-                    });
+                    }));
                 }
             }
         }
