@@ -307,6 +307,27 @@ fn bounds_section(b: &BoundsSection) -> Result<(), DatasetError> {
     Ok(())
 }
 
+/// The `format` and `version` fields of either version: the format must be
+/// [`FORMAT`], the version `expected` (else refused in `wrong_version`'s
+/// words).
+fn header(
+    format: &str,
+    version: u32,
+    expected: u32,
+    wrong_version: impl FnOnce() -> String,
+) -> Result<(), DatasetError> {
+    if format != FORMAT {
+        return Err(invalid(
+            "format",
+            format!("expected \"{FORMAT}\", got \"{format}\""),
+        ));
+    }
+    if version != expected {
+        return Err(invalid("version", wrong_version()));
+    }
+    Ok(())
+}
+
 impl Dataset {
     /// Parses and validates a dataset from JSON text.
     pub fn from_json(text: &str) -> Result<Dataset, DatasetError> {
@@ -324,21 +345,12 @@ impl Dataset {
     /// Checks everything serde cannot: format and version, finite numbers,
     /// positive depths and scales, unique ids, enough landmarks, sane bounds.
     pub fn validate(&self) -> Result<(), DatasetError> {
-        if self.format != FORMAT {
-            return Err(invalid(
-                "format",
-                format!("expected \"{FORMAT}\", got \"{}\"", self.format),
-            ));
-        }
-        if self.version != VERSION {
-            return Err(invalid(
-                "version",
-                format!(
-                    "a version-{VERSION} dataset was expected here, the file is version {}",
-                    self.version
-                ),
-            ));
-        }
+        header(&self.format, self.version, VERSION, || {
+            format!(
+                "a version-{VERSION} dataset was expected here, the file is version {}",
+                self.version
+            )
+        })?;
         screen_and_intrinsics(&self.screen, &self.intrinsics)?;
         let k = &self.intrinsics;
         pose("capture_pose", &self.capture_pose)?;

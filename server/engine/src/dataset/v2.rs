@@ -320,21 +320,12 @@ impl DatasetV2 {
     /// # Errors
     /// The first problem, naming its JSON path.
     pub fn validate(&self) -> Result<(), DatasetError> {
-        if self.format != FORMAT {
-            return Err(invalid(
-                "format",
-                format!("expected \"{FORMAT}\", got \"{}\"", self.format),
-            ));
-        }
-        if self.version != VERSION_2 {
-            return Err(invalid(
-                "version",
-                format!(
-                    "a version-2 dataset says version {VERSION_2}, this one says {}",
-                    self.version
-                ),
-            ));
-        }
+        super::header(&self.format, self.version, VERSION_2, || {
+            format!(
+                "a version-2 dataset says version {VERSION_2}, this one says {}",
+                self.version
+            )
+        })?;
         screen_and_intrinsics(&self.screen, &self.intrinsics)?;
         if let Some(p) = &self.page {
             positive("page.width", p.width)?;
