@@ -96,15 +96,19 @@ async fn the_robot_collects_touches_from_the_console_and_each_is_kept() {
     // The job slot is free again.
     let (_, status) = rig.get("/api/console/status").await;
     assert_eq!(status["job"], Value::Null, "{status}");
-    // The console's own fit is the planar model: it says where to go instead.
+    // The paper's planar model needs touches aimed at landmarks: asked for
+    // it, the console says which fit to ask for instead.
     let (s, v) = rig
-        .post(&format!("/api/sessions/{id}/calibrate"), json!({}))
+        .post(
+            &format!("/api/sessions/{id}/calibrate"),
+            json!({"fit": "planar"}),
+        )
         .await;
     assert_eq!(s, 409, "{v}");
     assert!(
         v["error"]
             .as_str()
-            .is_some_and(|e| e.contains("run `tabletcal calibrate dataset.json` for the 3-D model")),
+            .is_some_and(|e| e.contains("fit the 3-D model (\"fit\": \"3d\"")),
         "{v}"
     );
     // The session's export (no touch aims at a landmark) is fitted in 3-D by
@@ -222,23 +226,42 @@ async fn a_collection_that_cannot_start_says_why_and_moves_nothing() {
     );
 }
 
-/// Through the page's own buttons in Chromium: the operator types the pen's
-/// rough length and clicks "Collect touches automatically"; the progress
-/// counts up inline, the button waits, every touch lands on the map, and the
-/// result is said in words. Screenshots at both sizes.
+/// Issue 15's workflow through the page's own buttons in Chromium, five
+/// clicks from nothing: New session, Capture, then (the operator types the
+/// pen's rough length, 15 mm short) "Collect touches automatically": the
+/// progress counts up inline, the button waits, every touch lands on the map
+/// and the result is said in words; Calibrate fits the 3-D model and says
+/// so; Run check touches every landmark and the stepper shows the measured
+/// error. Screenshots of the three sections at both sizes.
 #[tokio::test]
-async fn the_console_page_collects_touches_through_its_button() {
+async fn the_console_page_calibrates_and_checks_in_five_clicks_with_automatic_touches() {
     use crate::console::console_page;
-    use crate::console_flow::{WAIT, click, screenshot_dir};
+    use crate::console_flow::{WAIT, click, wait_note};
 
     let rig = rig().await;
-    let id = rig.session_with_capture().await;
     let mut b = console_page(&rig).await;
     b.wait_for(
-        &format!(
-            "document.querySelector('#stepper li[data-step=sessions] span')?.textContent === 'session {id}'"
-        ),
+        "document.getElementById('dev-robot').textContent === 'robot: connected' && \
+         document.getElementById('dev-tablet').textContent === 'tablet: 1 connected'",
         WAIT,
+    )
+    .await
+    .unwrap();
+    // The operator's clicks, counted: settings typed into fields are not.
+    let mut clicks = 0;
+    clicks += 1;
+    click(&mut b, "session-new").await;
+    b.wait_for(
+        "document.querySelector('#stepper li[data-step=sessions] span')?.textContent === 'session 001'",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    clicks += 1;
+    click(&mut b, "capture-btn").await;
+    b.wait_for(
+        "document.querySelector('#stepper li[data-step=capture]').dataset.state === 'done'",
+        RUN_LIMIT,
     )
     .await
     .unwrap();
@@ -255,6 +278,7 @@ async fn the_console_page_collects_touches_through_its_button() {
     ))
     .await
     .unwrap();
+    clicks += 1;
     click(&mut b, "auto-btn").await;
     if let Err(e) = b
         .wait_for(
@@ -320,7 +344,7 @@ async fn the_console_page_collects_touches_through_its_button() {
     assert!(
         line.as_str()
             .unwrap()
-            .contains("Not yet possible: calibrate"),
+            .contains("the 3-D model fits the automatic touches"),
         "{line}"
     );
     assert_eq!(
@@ -329,6 +353,67 @@ async fn the_console_page_collects_touches_through_its_button() {
             .unwrap(),
         json!(false)
     );
+    shoot_section(&mut b, "autotouch", "console-autotouch").await;
+    // Calibrate: the 3-D model, said before and after.
+    assert_eq!(
+        b.eval("document.getElementById('fit-kind').hidden")
+            .await
+            .unwrap(),
+        json!(false)
+    );
+    clicks += 1;
+    click(&mut b, "calibrate-btn").await;
+    wait_note(
+        &mut b,
+        "calibrate",
+        "ok",
+        "3-D calibration 1 kept.",
+        RUN_LIMIT,
+    )
+    .await;
+    b.wait_for(
+        "document.getElementById('calibration-3d')?.textContent.includes('10 touches') && \
+         document.querySelector('#stepper li[data-step=calibrate]').dataset.state === 'done' && \
+         document.querySelector('#stepper li[data-step=calibrate] span').textContent.startsWith('3-D, touches') && \
+         document.getElementById('check-stage').parentElement.hidden",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    shoot_section(&mut b, "calibrate", "console-calibrate-3d").await;
+    // Check: one trial per landmark, every landmark of the capture.
+    b.eval("document.getElementById('trials').value = '1'")
+        .await
+        .unwrap();
+    clicks += 1;
+    click(&mut b, "check-btn").await;
+    wait_note(&mut b, "check", "ok", "Check finished.", RUN_LIMIT).await;
+    let n = rig.cell.layout.len();
+    let rows = b
+        .eval("document.querySelectorAll('#check-result tbody tr').length")
+        .await
+        .unwrap();
+    assert_eq!(rows, json!(n));
+    let step = b
+        .eval("document.querySelector('#stepper li[data-step=check] span').textContent")
+        .await
+        .unwrap();
+    let step = step.as_str().unwrap();
+    let mm: f64 = step
+        .strip_suffix(" mm measured")
+        .unwrap_or_else(|| panic!("the check step says {step:?}"))
+        .parse()
+        .unwrap();
+    assert!(mm < 0.5, "{step}");
+    assert_eq!(clicks, 5, "the operator's part is at most five clicks");
+    shoot_section(&mut b, "check", "console-check-3d").await;
+    b.close().await.unwrap();
+}
+
+/// Section `id` at 1440×900 and 1024×768, scrolled to just below the sticky
+/// header, saved as `{name}-{w}x{h}.png`.
+async fn shoot_section(b: &mut harness::browser::Browser, id: &str, name: &str) {
+    use crate::console_flow::screenshot_dir;
     for (w, h) in [(1440, 900), (1024, 768)] {
         b.call(
             "Emulation.setDeviceMetricsOverride",
@@ -336,16 +421,140 @@ async fn the_console_page_collects_touches_through_its_button() {
         )
         .await
         .unwrap();
-        b.eval(
-            "(() => { const top = document.getElementById('top').getBoundingClientRect().height;
-               const s = document.getElementById('autotouch');
-               window.scrollTo(0, s.getBoundingClientRect().top + window.scrollY - top - 8); })()",
-        )
+        b.eval(&format!(
+            "(() => {{ const top = document.getElementById('top').getBoundingClientRect().height;
+               const s = document.getElementById('{id}');
+               window.scrollTo(0, s.getBoundingClientRect().top + window.scrollY - top - 8); }})()"
+        ))
         .await
         .unwrap();
         let shot = b.screenshot().await.unwrap();
-        shot.save(screenshot_dir().join(format!("console-autotouch-{w}x{h}.png")))
+        shot.save(screenshot_dir().join(format!("{name}-{w}x{h}.png")))
             .unwrap();
     }
-    b.close().await.unwrap();
+}
+
+/// Issue 15's workflow through the console's API as its buttons send it:
+/// capture, collect touches automatically (pen length given 20 mm wrong),
+/// calibrate (the 3-D model, chosen because the touches are automatic),
+/// check. The check aims at every landmark the capture found, none of which
+/// any touch aimed at, at targets within 0.3 mm of the true parameters', and
+/// the tablet measures it touching them.
+#[tokio::test]
+async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() {
+    let rig = rig().await;
+    let mut console = rig.console().await;
+    let id = rig.session_with_capture().await;
+    let pen = rig.cell.pen_tip[2] + 20.0;
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/autotouch"),
+            json!({"pen_length_mm": pen, "touches": 8}),
+        )
+        .await;
+    assert_eq!(s, 202, "{v}");
+    let events = until_end(&mut console).await;
+    assert_eq!(events.last().unwrap()["progress"]["kind"], "done");
+    // Calibrate with the page's body: no `fit`, so the 3-D model.
+    let (s, fitted) = rig
+        .post(
+            &format!("/api/sessions/{id}/calibrate"),
+            json!({"model": "htm", "stage2": true, "seed": 1}),
+        )
+        .await;
+    assert_eq!(s, 200, "{fitted}");
+    assert_eq!(fitted["fit"], "3d", "{fitted}");
+    let record = &fitted["record"];
+    assert_eq!(record["n"], 1);
+    assert_eq!(record["start"], "touches", "{record}");
+    assert_eq!(record["counts"], json!([9, 12]), "{record}");
+    let tip = &record["params"]["pen_tip"];
+    for (k, truth) in rig.cell.pen_tip.iter().enumerate() {
+        let got = tip[k].as_f64().unwrap();
+        assert!((got - truth).abs() < 0.5, "pen tip {k}: {got} vs {truth}");
+    }
+    let (_, view) = rig.get(&format!("/api/sessions/{id}")).await;
+    assert_eq!(view["calibrations"], json!([]), "{view}");
+    assert_eq!(view["calibrations_3d"][0], *record);
+    let file = rig
+        .data_dir
+        .join(&id)
+        .join(record["file"].as_str().unwrap());
+    assert!(file.exists(), "{}", file.display());
+    // Step 8's calibration.json is now the 3-D calibration, which
+    // `tabletcal target` aims with from any pose.
+    let (s, text) = rig
+        .get_text(&format!("/api/sessions/{id}/calibration.json"))
+        .await;
+    assert_eq!(s, 200, "{text}");
+    let saved: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(saved["format"], "tabletcal-calibration-3d", "{text}");
+    let path = crate::console::temp_dir("console-3d").join("calibration.json");
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    std::fs::write(&path, &text).unwrap();
+    let (code, out) = harness::cli(&[
+        "target",
+        path.to_str().unwrap(),
+        "--uv",
+        "320,240",
+        "--depth",
+        "250",
+        "--json",
+    ]);
+    assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+
+    // The check aims at every landmark the capture found.
+    let (s, v) = rig
+        .post(
+            &format!("/api/sessions/{id}/check"),
+            json!({"settings": {"trials": 1, "safe_height_mm": 3.0, "descent_speed_percent": 0.5}}),
+        )
+        .await;
+    assert_eq!(s, 202, "{v}");
+    let targets = v["targets"].as_array().unwrap();
+    assert_eq!(targets.len(), rig.cell.layout.len(), "{v}");
+    let truth = crate::rigid::truth(&rig.cell);
+    let mut worst: f64 = 0.0;
+    for (t, l) in targets.iter().zip(&rig.cell.layout.landmarks) {
+        assert_eq!(t["landmark_id"], l.id);
+        let phi = t["phi_deg"].as_f64().unwrap();
+        let down = tabletcal::geometry::DensoPose::downward(0.0, 0.0, 0.0, phi);
+        let want = truth.hand_pose_for_tip(
+            &rig.cell.page_to_base(l.x, l.y),
+            [down.rx, down.ry, down.rz],
+        );
+        let got = [0, 1].map(|i| t["xy"][i].as_f64().unwrap());
+        let off = (got[0] - want.x).hypot(got[1] - want.y);
+        let dz = t["contact_z"].as_f64().unwrap() - want.z;
+        assert!(
+            off < 0.3 && dz.abs() < 0.5,
+            "landmark {}: aimed {off:.3} mm off the truth's target, {dz:.3} mm in height",
+            l.id
+        );
+        worst = worst.max(off);
+    }
+    let done = harness::within(
+        Duration::from_secs(90),
+        "the check",
+        console.until(|e| e["type"] == "check_done"),
+    )
+    .await;
+    let report = &done["report"];
+    assert_eq!(report["complete"], true, "{report}");
+    let touched: Vec<u64> = report["landmarks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["touched"].as_u64().unwrap())
+        .collect();
+    assert_eq!(touched, vec![1; rig.cell.layout.len()], "{report}");
+    let mean_mm = report["mean_mm"].as_f64().unwrap();
+    println!(
+        "3-D check from the console: {} landmarks, mean touching error {mean_mm:.3} mm; \
+         targets at most {worst:.3} mm from the true parameters'",
+        touched.len()
+    );
+    assert!(mean_mm < 0.5, "mean touching error {mean_mm} mm");
+    let (_, kept) = rig.get(&format!("/api/sessions/{id}/checks/latest")).await;
+    assert_eq!(&kept, report);
 }

@@ -127,6 +127,16 @@ export function on(type, fn) {
 
 export function emit(e) { for (const fn of handlers.get(e.type) || []) fn(e); }
 
+/// The latest calibration of view `v`, of either model (they share their
+/// numbers): `{ n, three_d, rec }`, or null when there is none.
+export function latestCalibration(v) {
+  if (!v) return null;
+  const last = (list) => (list && list.length ? list[list.length - 1] : null);
+  const p = last(v.calibrations), t = last(v.calibrations_3d);
+  if (t && (!p || t.n > p.n)) return { n: t.n, three_d: true, rec: t };
+  return p ? { n: p.n, three_d: false, rec: p } : null;
+}
+
 /// Re-reads the open session's view and re-renders every section.
 export async function refresh() {
   state.view = state.session ? await api("GET", `/api/sessions/${state.session}`) : null;

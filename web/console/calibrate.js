@@ -5,7 +5,7 @@
 // (held-out), and a warning when the fit is poor; in-sample figures are
 // labelled in-sample.
 
-import { $, action, api, base, esc, fmt, note, on, onDisabled, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
+import { $, action, api, base, esc, fmt, latestCalibration, note, on, onDisabled, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
 
 let assessing = null;
 
@@ -28,6 +28,26 @@ async function showCalibration(rec, session) {
   $("calibration-result").innerHTML = html;
   $("plots").innerHTML = ["camera-tablet", "hand-stage1", "hand-stage2"]
     .map((n) => `<img alt="${n}" src="${url(`${path}/plots/${n}.svg`)}">`).join("");
+}
+
+/// A 3-D calibration from its record: where the fit started, what it was
+/// fitted on, the three relations, the residuals and noise levels.
+function showCalibration3d(rec) {
+  const p = rec.params, c = p.hand_to_camera, t = p.base_to_tablet, r = rec.residuals, nz = rec.noise;
+  const pose = (x) => `${fmt(x.x, 2)}, ${fmt(x.y, 2)}, ${fmt(x.z, 2)} mm; ${fmt(x.rx, 3)}°, ${fmt(x.ry, 3)}°, ${fmt(x.rz, 3)}°`;
+  let html = `<p id="calibration-3d">Calibration ${rec.n} (the 3-D model, valid from any pose; ${rec.counts[0]} camera points, ${rec.counts[1]} touches; ` +
+    `started from ${rec.start === "touches" ? "the touches alone" : "the planar model"}): ` +
+    `in-sample RMS ${fmt(r.touch_rms_mm, 3)} mm at the touches (${fmt(r.touch_plane_rms_mm, 3)} mm in the screen), ${fmt(r.camera_rms_mm, 3)} mm at the camera points.</p>`;
+  html += "<table><thead><tr><th>relation</th><th>value</th></tr></thead><tbody>" +
+    `<tr><td>camera in the hand</td><td>${pose(c)}</td></tr>` +
+    `<tr><td>pen tip in the hand</td><td>${p.pen_tip.map((x) => fmt(x, 3)).join(", ")} mm</td></tr>` +
+    `<tr><td>tablet in the base</td><td>${pose(t)}</td></tr>` +
+    `<tr><td>noise (estimated)</td><td>pixel ${fmt(nz.pixel, 3)} px, depth ${fmt(nz.depth_mm, 3)} mm, touch ${fmt(nz.touch_plane_mm, 3)} mm in the screen, ${fmt(nz.touch_normal_mm, 3)} mm along its normal</td></tr>` +
+    "</tbody></table>";
+  if (rec.gauge) html += `<p class="key">${esc(rec.gauge)}</p>`;
+  html += "<p>The check (step 5) aims at every landmark of the current capture with it; capture again from another pose first to check it from a pose the fit never used.</p>";
+  $("calibration-result").innerHTML = html;
+  $("plots").innerHTML = "";
 }
 
 function showQuality(q, session) {
@@ -69,13 +89,18 @@ function showQuality(q, session) {
 }
 
 onView((v) => {
-  const cal = v && v.calibrations[v.calibrations.length - 1];
+  const latest = latestCalibration(v);
+  const cal = latest && !latest.three_d ? latest.rec : null;
   const session = state.session;
+  const auto = v && v.auto_touches && v.auto_touches.length;
+  $("fit-kind").hidden = !auto;
   $("calibrate-report-line").hidden = !cal;
   if (cal) $("calibrate-report").href = url(`/api/sessions/${session}/calibrations/${cal.n}/report.html`);
-  if (!cal) {
+  if (!latest) {
     $("calibration-result").textContent = v ? "Not calibrated yet." : "";
     $("plots").innerHTML = "";
+  } else if (latest.three_d) {
+    showCalibration3d(latest.rec);
   } else {
     showCalibration(cal, session).catch((e) => say(e.message));
   }
@@ -124,6 +149,7 @@ on("assessed", (e) => {
   if (e.session === state.session) refresh();
 });
 on("calibrated", (e) => { if (e.session === state.session) refresh(); });
+on("calibrated3d", (e) => { if (e.session === state.session) refresh(); });
 
 action("calibrate-btn", "calibrate", async () => {
   const session = state.session;
@@ -145,7 +171,7 @@ action("calibrate-btn", "calibrate", async () => {
     $("progress-text").textContent = "";
     assessing = null;
   }
-  note("calibrate", `Calibration ${r.record.n} kept.`, "ok");
+  note("calibrate", `${r.fit === "3d" ? "3-D calibration" : "Calibration"} ${r.record.n} kept.`, "ok");
   if (r.quality) showQuality(r.quality, session);
   else if (r.quality_error) say(r.quality_error);
   await refresh();

@@ -3,7 +3,7 @@
 // check (disabled while it runs), its progress (n of N trials, time left)
 // and the open session's latest report beside the figure to compare with.
 
-import { $, action, api, base, esc, fmt, note, on, onDisabled, onView, refresh, refreshDisabled, say, state } from "./api.js";
+import { $, action, api, base, esc, fmt, latestCalibration, note, on, onDisabled, onView, refresh, refreshDisabled, say, state } from "./api.js";
 
 /// The expected touching error over the area (held-out) of the latest fit,
 /// as a sentence to compare a check with ("" when not known).
@@ -14,9 +14,9 @@ function expected() {
 
 function showWarning() {
   const q = state.quality, v = state.view;
-  const cal = v && v.calibrations[v.calibrations.length - 1];
+  const cal = latestCalibration(v);
   const w = $("check-warning");
-  const poor = q && cal && q.record.calibration_n === cal.n && q.fit_warnings.length;
+  const poor = q && cal && !cal.three_d && q.record.calibration_n === cal.n && q.fit_warnings.length;
   w.hidden = !poor;
   w.innerHTML = poor
     ? `<b>Calibration ${cal.n} is a poor fit:</b><ul>${q.fit_warnings.map((x) => `<li>${esc(x)}</li>`).join("")}</ul>` +
@@ -47,6 +47,9 @@ function showCheck(r) {
 }
 
 onView((v) => {
+  // The 3-D model has one stage: no choice of targets.
+  const latest = latestCalibration(v);
+  $("check-stage").parentElement.hidden = !!(latest && latest.three_d);
   const chk = v && v.checks[v.checks.length - 1];
   if (chk) showCheck(chk);
   else $("check-result").innerHTML = "";

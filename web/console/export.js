@@ -2,7 +2,7 @@
 // calibration report (no links without a session, or without a
 // calibration for the report).
 
-import { $, onView, state, url } from "./api.js";
+import { $, latestCalibration, onView, state, url } from "./api.js";
 
 onView((v) => {
   for (const [id, file] of [["export-dataset", "dataset.json"], ["export-calibration", "calibration.json"]]) {
@@ -10,7 +10,9 @@ onView((v) => {
     if (v) a.href = url(`/api/sessions/${state.session}/${file}`);
     else a.removeAttribute("href");
   }
+  // The report is the planar model's: none for a 3-D calibration.
+  const latest = latestCalibration(v);
   const r = $("export-report");
-  if (v && v.calibrations.length) r.href = url(`/api/sessions/${state.session}/calibrations/latest/report.html`);
+  if (latest && !latest.three_d) r.href = url(`/api/sessions/${state.session}/calibrations/latest/report.html`);
   else r.removeAttribute("href");
 });

@@ -4,7 +4,7 @@
 // session's view, the daemon's status and the job this page runs; and the
 // sticky status line under it: what runs now, else what to do next.
 
-import { $, esc, fmt, on, onDisabled, onView, state } from "./api.js";
+import { $, esc, fmt, latestCalibration, on, onDisabled, onView, state } from "./api.js";
 
 /// The fewest touches a fit takes (the engine's MIN_LANDMARKS).
 const MIN_TOUCHES = 4;
@@ -43,15 +43,17 @@ function derive(v, s) {
   if (job === "collecting") out.record = running("collecting…", "the robot collects touches by itself");
   else if (!captured) out.record = blocked("needs a usable capture", "the touches need a capture that found the landmarks (step 2)");
   else if (n >= total) out.record = done(`${n} of ${total} recorded`, "every landmark is recorded; redo one from its row");
-  else if (auto && n < MIN_TOUCHES) out.record = done(`${auto} automatic`, "the robot collected touches (export the dataset and fit it with the 3-D model); record landmarks by hand for the console's fit");
+  else if (auto && n < MIN_TOUCHES) out.record = done(`${auto} automatic`, "the robot collected touches: Calibrate fits them with the 3-D model (step 4)");
   else out.record = todo(`${n} of ${total} recorded`, "select a landmark, jog the pen onto it with the yaw shown, record (step 3)");
 
-  const cal = v.calibrations[v.calibrations.length - 1];
-  const q = state.quality && cal && state.quality.record.calibration_n === cal.n ? state.quality : null;
+  const latest = latestCalibration(v);
+  const cal = latest && latest.rec;
+  const q = state.quality && latest && !latest.three_d && state.quality.record.calibration_n === cal.n ? state.quality : null;
   if (state.fitting) out.calibrate = running("fitting…", "the fit and its quality report");
   else if (job === "calibrating") out.calibrate = running("fitting…", "a fit started from another console");
-  else if (n < MIN_TOUCHES && !cal) out.calibrate = blocked(`needs ${MIN_TOUCHES} touches (${n} so far)`, `a fit needs at least ${MIN_TOUCHES} recorded touches (step 3)`);
-  else if (!cal) out.calibrate = todo("not calibrated yet", "press Calibrate (step 4)");
+  else if (n < MIN_TOUCHES && auto < MIN_TOUCHES && !cal) out.calibrate = blocked(`needs ${MIN_TOUCHES} touches (${n} so far)`, `a fit needs at least ${MIN_TOUCHES} recorded touches (step 3)`);
+  else if (!cal) out.calibrate = todo("not calibrated yet", auto ? "press Calibrate: the 3-D model fits the automatic touches (step 4)" : "press Calibrate (step 4)");
+  else if (latest.three_d) out.calibrate = done(`3-D, touches ${fmt(cal.residuals.touch_rms_mm, 3)} mm`, `calibration ${cal.n}, the 3-D model: valid from any pose (in-sample RMS at the touches)`);
   else if (q && q.fit_warnings.length) out.calibrate = { ...done(`poor fit: ${fmt(q.expected_mm, 2)} mm`, q.fit_warnings.join("; ")), warn: true };
   else out.calibrate = done(q ? `${fmt(q.expected_mm, 2)} mm expected` : `calibration ${cal.n}`,
     q ? "expected touching error over the area (held-out)" : "calibrated");

@@ -7,15 +7,17 @@
 //! above and at the depth limit, and the box they must stay in), the trial
 //! records and the [`CheckReport`]. The server's `check::run` moves the arm
 //! (async, over `dyn Robot` and the hub's touches, every target through the
-//! motion guard).
+//! motion guard). [`plan_3d`] plans the same check from a 3-D calibration
+//! ([`crate::calibration::rigid`]): any landmark seen from any pose, the
+//! screen from the fit rather than from the recorded touches.
 
 use protocol::tablet::Delta;
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::fit::rotation_block;
+use crate::calibration::rigid::RigidParams;
 use crate::calibration::{Calibration, HandOrientation};
-use crate::geometry::DensoPose;
-use crate::geometry::Workspace;
+use crate::geometry::{DensoPose, Intrinsics, Workspace};
 
 /// Which calibration stages give the targets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -285,6 +287,108 @@ pub fn plan(
     })
 }
 
+/// A landmark the check of a 3-D calibration aims at: seen at (u, v) with
+/// its depth in an image taken with the hand at `image_pose`, any pose (the
+/// 3-D model holds from all of them), touched straight down at one of
+/// `yaws_deg`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeenAim {
+    /// The landmark.
+    pub landmark_id: u32,
+    /// Blob centre, px.
+    pub uv: [f64; 2],
+    /// Depth, mm.
+    pub depth_mm: f64,
+    /// The hand pose of the image it was seen in.
+    pub image_pose: DensoPose,
+    /// The hand yaws it may be touched with, degrees, the one to prefer
+    /// first (at least one).
+    pub yaws_deg: Vec<f64>,
+}
+
+/// Plans the check of a 3-D calibration, targets in the order of `aims`:
+/// for each, the hand pose straight down that puts the pen tip on the point
+/// seen (the contact: the seen point is on the screen), the descent along the
+/// base's z from `safe_height_mm` above it to `depth_limit_mm` below. The
+/// box: `outer` within the hands of the `recorded` touches (x, y, plus the
+/// margin) and the targets' heights. Each aim takes the first of its yaws
+/// whose hand lies in the box (x, y), else its first (which the guard then
+/// refuses in words). [`CheckSettings::stage`] does not apply (the 3-D model
+/// has one stage).
+///
+/// # Errors
+/// [`CheckError::NothingToCheck`] (no aim, or no recorded touch to bound the
+/// box) or [`CheckError::Setting`].
+pub fn plan_3d(
+    params: &RigidParams,
+    intrinsics: &Intrinsics,
+    aims: &[SeenAim],
+    recorded: &[DensoPose],
+    settings: &CheckSettings,
+    outer: &Workspace,
+) -> Result<Plan, CheckError> {
+    validate(settings)?;
+    if aims.is_empty() || recorded.is_empty() || aims.iter().any(|a| a.yaws_deg.is_empty()) {
+        return Err(CheckError::NothingToCheck);
+    }
+    let m = settings.margin_mm;
+    let lo = |f: fn(&DensoPose) -> f64| recorded.iter().map(f).fold(f64::INFINITY, f64::min);
+    let hi = |f: fn(&DensoPose) -> f64| recorded.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+    let (min, max) = (
+        [lo(|h| h.x) - m, lo(|h| h.y) - m],
+        [hi(|h| h.x) + m, hi(|h| h.y) + m],
+    );
+    let inside = |h: &DensoPose| (0..2).all(|i| (min[i]..=max[i]).contains(&[h.x, h.y][i]));
+    let mut tips = Vec::with_capacity(aims.len());
+    let targets: Vec<PlannedTarget> = aims
+        .iter()
+        .map(|a| {
+            let hand_at = |phi: f64| {
+                let down = DensoPose::downward(0.0, 0.0, 0.0, phi);
+                let o = [down.rx, down.ry, down.rz];
+                (
+                    phi,
+                    params.target(intrinsics, &a.image_pose, a.uv, a.depth_mm, o),
+                )
+            };
+            let (phi_deg, hand) = a
+                .yaws_deg
+                .iter()
+                .map(|&phi| hand_at(phi))
+                .find(|(_, h)| inside(h))
+                .unwrap_or_else(|| hand_at(a.yaws_deg[0]));
+            let tip = params.seen_point(intrinsics, &a.image_pose, a.uv, a.depth_mm);
+            tips.push([tip.x, tip.y, hand.z]);
+            let at = |z: f64| DensoPose { z, ..hand };
+            PlannedTarget {
+                landmark_id: a.landmark_id,
+                phi_deg,
+                xy: [hand.x, hand.y],
+                contact_z: hand.z,
+                above: at(hand.z + settings.safe_height_mm),
+                bottom: at(hand.z - settings.depth_limit_mm),
+            }
+        })
+        .collect();
+    let zmin = targets
+        .iter()
+        .map(|t| t.bottom.z)
+        .fold(f64::INFINITY, f64::min);
+    let zmax = targets
+        .iter()
+        .map(|t| t.above.z)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let recorded_box = Workspace {
+        min: [min[0], min[1], zmin - 1.0],
+        max: [max[0], max[1], zmax + 1.0],
+    };
+    Ok(Plan {
+        targets,
+        workspace: intersect(outer, &recorded_box),
+        plane: contact_plane(&tips),
+    })
+}
+
 fn validate(s: &CheckSettings) -> Result<(), CheckError> {
     let bad = |name, message: String| Err(CheckError::Setting { name, message });
     if s.trials == 0 || s.trials > 100 {
@@ -523,6 +627,134 @@ mod tests {
         // A plane through the hand positions would be off by up to
         // |pen| · |∇z| ≈ 32 · 0.22 ≈ 7 mm here.
         assert!(worst < 1e-9, "contact height off by {worst} mm");
+    }
+
+    #[test]
+    fn a_3d_plan_puts_the_pen_tip_on_the_point_seen_from_any_pose() {
+        // A tablet tilted 8° about x, a camera off the flange axis and
+        // turned, a pen 150 mm long and 20 mm off the axis; landmarks seen
+        // from a pose turned and leaning 10°, touched at other yaws.
+        let params = RigidParams {
+            hand_to_camera: DensoPose::new(40.0, -60.0, 30.0, 2.0, -3.0, 91.0),
+            pen_tip: [20.0, -5.0, 150.0],
+            base_to_tablet: DensoPose::new(300.0, -80.0, 20.0, 188.0, 0.0, 90.0),
+        };
+        let intrinsics = Intrinsics {
+            fx: 615.0,
+            fy: 615.0,
+            cx: 320.0,
+            cy: 240.0,
+            width: 640,
+            height: 480,
+        };
+        let image_pose = DensoPose::new(330.0, 10.0, 420.0, 190.0, -4.0, 150.0);
+        let tablet = params.base_to_tablet.to_isometry();
+        let camera = params.base_to_camera(&image_pose);
+        let page = [(10.0, 20.0), (60.0, 20.0), (35.0, 90.0), (80.0, 120.0)];
+        let aims: Vec<SeenAim> = page
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| {
+                let on_screen = tablet * nalgebra::Point3::new(x, y, 0.0);
+                let (u, v, depth) = intrinsics
+                    .project(&camera.inverse_transform_point(&on_screen))
+                    .unwrap();
+                SeenAim {
+                    landmark_id: i as u32,
+                    uv: [u, v],
+                    depth_mm: depth,
+                    image_pose,
+                    yaws_deg: vec![[0.0, 45.0, 90.0, -30.0][i]],
+                }
+            })
+            .collect();
+        let recorded: Vec<DensoPose> = aims
+            .iter()
+            .map(|a| DensoPose::downward(300.0 + 5.0 * a.landmark_id as f64, -40.0, 175.0, 0.0))
+            .collect();
+        let everywhere = Workspace {
+            min: [-1e4; 3],
+            max: [1e4; 3],
+        };
+        let settings = CheckSettings::default();
+        let plan = plan_3d(
+            &params,
+            &intrinsics,
+            &aims,
+            &recorded,
+            &settings,
+            &everywhere,
+        )
+        .unwrap();
+        for (t, &(x, y)) in plan.targets.iter().zip(&page) {
+            let want = tablet * nalgebra::Point3::new(x, y, 0.0);
+            let tip =
+                |hand: &DensoPose| hand.to_isometry() * nalgebra::Point3::from(params.pen_tip);
+            let contact = DensoPose {
+                z: t.contact_z,
+                ..t.above
+            };
+            assert!(
+                (tip(&contact) - want).norm() < 1e-9,
+                "landmark {}",
+                t.landmark_id
+            );
+            assert!((t.above.z - t.contact_z - settings.safe_height_mm).abs() < 1e-12);
+            assert!((t.contact_z - t.bottom.z - settings.depth_limit_mm).abs() < 1e-12);
+            let down = DensoPose::downward(0.0, 0.0, 0.0, t.phi_deg);
+            assert_eq!(
+                [t.above.rx, t.above.ry, t.above.rz],
+                [down.rx, down.ry, down.rz]
+            );
+        }
+        // The box: the recorded hands' x, y plus the margin, the targets' heights.
+        let w = plan.workspace;
+        assert_eq!([w.min[0], w.max[0]], [300.0 - 15.0, 315.0 + 15.0]);
+        assert_eq!([w.min[1], w.max[1]], [-40.0 - 15.0, -40.0 + 15.0]);
+        assert!(
+            plan.targets
+                .iter()
+                .all(|t| w.min[2] < t.bottom.z && t.above.z < w.max[2])
+        );
+        assert_eq!(
+            plan_3d(&params, &intrinsics, &aims, &[], &settings, &everywhere),
+            Err(CheckError::NothingToCheck)
+        );
+        // A yaw whose hand would leave the recorded touches' box is passed
+        // over for the next one; with none inside, the first is kept.
+        let first = &plan.targets[0];
+        let mut tight = aims[..1].to_vec();
+        tight[0].yaws_deg = vec![180.0, 0.0];
+        let hands = [DensoPose {
+            x: first.xy[0],
+            y: first.xy[1],
+            ..first.above
+        }];
+        let tight_settings = CheckSettings {
+            margin_mm: 1.0,
+            ..settings
+        };
+        let p = plan_3d(
+            &params,
+            &intrinsics,
+            &tight,
+            &hands,
+            &tight_settings,
+            &everywhere,
+        )
+        .unwrap();
+        assert_eq!(p.targets[0].phi_deg, 0.0);
+        tight[0].yaws_deg = vec![180.0, 90.0];
+        let p = plan_3d(
+            &params,
+            &intrinsics,
+            &tight,
+            &hands,
+            &tight_settings,
+            &everywhere,
+        )
+        .unwrap();
+        assert_eq!(p.targets[0].phi_deg, 180.0);
     }
 
     fn trial(id: u32, n: u32, outcome: TrialOutcome) -> Trial {

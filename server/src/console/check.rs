@@ -1,4 +1,5 @@
-//! The check step: the robot touches every recorded landmark by itself at the
+//! The check step: the robot touches every recorded landmark (a 3-D
+//! calibration: every landmark the current capture found) by itself at the
 //! calibration's targets, every pose through the motion guard, while the
 //! tablet measures the error; the trials run in a tracked task and arrive as
 //! events, and the stop button, a lost console or tablet, or the daemon
@@ -9,10 +10,12 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
-use super::{Console, ConsoleError, Event, Job, blocking, lock, now_unix_ms};
+use super::{AnyCalibration, Console, ConsoleError, Event, Job, blocking, lock, now_unix_ms};
 use crate::check::{
-    self, CheckError, CheckJob, CheckLandmark, CheckReport, CheckSettings, Plan, StopSignal, Trial,
+    self, CheckError, CheckJob, CheckLandmark, CheckReport, CheckSettings, Plan, SeenAim,
+    StopSignal, Trial,
 };
+use crate::geometry::DensoPose;
 use crate::robot::{BoxFuture, MotionGuard, Robot};
 use crate::session::{CheckStart, Entry, Session};
 
@@ -48,40 +51,32 @@ impl Console {
             ));
         }
         let s = self.session(session)?;
-        let (_, calibration) = self.calibration(session, req.calibration).await?;
-        let (aims, check_no, calibration_n) = {
+        let calibration = self.any_calibration(session, req.calibration).await?;
+        let calibration_n = calibration.n();
+        let (plan, check_no) = {
             let session = lock(&s);
-            let capture = session
-                .current_capture()
-                .ok_or_else(|| ConsoleError::conflict("no usable capture: take one first"))?;
-            let touches = session.current_touches();
-            let aims: Vec<CheckLandmark> = session
-                .info()
-                .layout
-                .landmarks
-                .iter()
-                .filter_map(|l| {
-                    let seen = capture.get(l.id)?;
-                    let t = touches.get(&l.id)?;
-                    Some(CheckLandmark {
-                        landmark_id: l.id,
-                        u: seen.u,
-                        v: seen.v,
-                        depth_mm: seen.depth_mm,
-                        phi_deg: t.phi_deg,
-                        touched_hand: t.hand,
-                    })
-                })
-                .collect();
-            let calibration_n = session
-                .calibrations()
-                .filter(|c| req.calibration.is_none_or(|n| c.n == n))
-                .last()
-                .map_or(0, |c| c.n);
-            (aims, session.next_check_no(), calibration_n)
-        };
-        let plan = check::plan(&calibration, &aims, &req.settings, &self.devices.workspace)
+            let plan = match &calibration {
+                AnyCalibration::Planar(_, c) => check::plan(
+                    c,
+                    &landmark_aims(&session)?,
+                    &req.settings,
+                    &self.devices.workspace,
+                ),
+                AnyCalibration::ThreeD(_, c) => {
+                    let (aims, recorded) = seen_aims(&session)?;
+                    check::plan_3d(
+                        &c.fit.params,
+                        &c.intrinsics,
+                        &aims,
+                        &recorded,
+                        &req.settings,
+                        &self.devices.workspace,
+                    )
+                }
+            }
             .map_err(|e| ConsoleError::conflict(e.to_string()))?;
+            (plan, session.next_check_no())
+        };
         let stop = self
             .claim_touches(&robot, &plan, &req.settings, Job::Checking)
             .await?;
@@ -89,6 +84,7 @@ impl Console {
             check_no,
             calibration_n,
             settings: req.settings,
+            targets: Some(plan.targets.len() as u32),
             started_at_unix_ms: now_unix_ms(),
         };
         let logged = {
@@ -297,17 +293,91 @@ impl Console {
     }
 }
 
+/// The landmarks a check of a planar calibration aims at: those of the
+/// current capture that have a recorded touch, at its yaw.
+fn landmark_aims(session: &Session) -> Result<Vec<CheckLandmark>, ConsoleError> {
+    let capture = current_capture(session)?;
+    let touches = session.current_touches();
+    Ok(session
+        .info()
+        .layout
+        .landmarks
+        .iter()
+        .filter_map(|l| {
+            let seen = capture.get(l.id)?;
+            let t = touches.get(&l.id)?;
+            Some(CheckLandmark {
+                landmark_id: l.id,
+                u: seen.u,
+                v: seen.v,
+                depth_mm: seen.depth_mm,
+                phi_deg: t.phi_deg,
+                touched_hand: t.hand,
+            })
+        })
+        .collect())
+}
+
+/// What a check of a 3-D calibration aims at: every landmark of the current
+/// capture (taken from any pose), each touched at the yaws of the recorded
+/// touches, the one that landed nearest to it first (yaws the arm reached
+/// there); and the hands of every recorded touch, which bound where the
+/// check may go.
+fn seen_aims(session: &Session) -> Result<(Vec<SeenAim>, Vec<DensoPose>), ConsoleError> {
+    let capture = current_capture(session)?;
+    let touches = session.current_touches();
+    // (page point, yaw, hand) of every touch in force, manual or automatic.
+    let layout = &session.info().layout.landmarks;
+    let recorded: Vec<([f64; 2], f64, DensoPose)> = layout
+        .iter()
+        .filter_map(|l| touches.get(&l.id).map(|t| ([l.x, l.y], t.phi_deg, t.hand)))
+        .chain(
+            session
+                .auto_touches()
+                .map(|t| ([t.contact.x, t.contact.y], t.phi_deg, t.hand)),
+        )
+        .collect();
+    let aims = layout
+        .iter()
+        .filter_map(|l| {
+            let seen = capture.get(l.id)?;
+            let mut by_distance: Vec<&([f64; 2], f64, DensoPose)> = recorded.iter().collect();
+            let d = |p: &[f64; 2]| (p[0] - l.x).hypot(p[1] - l.y);
+            by_distance.sort_by(|a, b| d(&a.0).total_cmp(&d(&b.0)));
+            Some(SeenAim {
+                landmark_id: l.id,
+                uv: [seen.u, seen.v],
+                depth_mm: seen.depth_mm,
+                image_pose: capture.capture_pose,
+                yaws_deg: by_distance.iter().map(|r| r.1).collect(),
+            })
+        })
+        .collect();
+    Ok((aims, recorded.into_iter().map(|r| r.2).collect()))
+}
+
+fn current_capture(session: &Session) -> Result<&crate::session::CaptureRecord, ConsoleError> {
+    session
+        .current_capture()
+        .ok_or_else(|| ConsoleError::conflict("no usable capture: take one first"))
+}
+
 pub(super) fn report_of(session: &Session, start: &CheckStart) -> CheckReport {
     let trials: Vec<Trial> = session.check_trials().cloned().collect();
-    let landmarks = session
-        .current_touches()
-        .keys()
-        .filter(|id| {
+    let landmarks = start.targets.map_or_else(
+        || {
             session
-                .current_capture()
-                .is_some_and(|c| c.get(**id).is_some())
-        })
-        .count();
+                .current_touches()
+                .keys()
+                .filter(|id| {
+                    session
+                        .current_capture()
+                        .is_some_and(|c| c.get(**id).is_some())
+                })
+                .count()
+        },
+        |n| n as usize,
+    );
     check::report(
         start.check_no,
         &trials,

@@ -9,8 +9,8 @@ use super::state::{ActiveLandmark, Job};
 use crate::check::{CheckReport, Trial};
 use crate::geometry::DensoPose;
 use crate::session::{
-    CalibrationRecord, CaptureRecord, DriftRecord, PenFitRecord, PenStart, PenTouchRecord,
-    QualityRecord, TouchRecord,
+    Calibration3dRecord, CalibrationRecord, CaptureRecord, DriftRecord, PenFitRecord, PenStart,
+    PenTouchRecord, QualityRecord, TouchRecord,
 };
 use crate::tablet::Touch;
 
@@ -117,6 +117,13 @@ pub enum Event {
         session: String,
         /// What was kept.
         calibration: CalibrationRecord,
+    },
+    /// A 3-D fit finished.
+    Calibrated3d {
+        /// The session.
+        session: String,
+        /// What was kept.
+        calibration: Calibration3dRecord,
     },
     /// A check trial ended (and was kept).
     CheckTrial {

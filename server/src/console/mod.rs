@@ -66,7 +66,7 @@ use crate::tablet::TabletHub;
 use crate::vision::DetectorConfig;
 use state::Live;
 
-pub use calibrate::{CalibrateRequest, Calibrated};
+pub use calibrate::{AnyCalibration, CalibrateRequest, Calibrated, Calibrated3d, FitKind, Fitted};
 pub use check::CheckRequest;
 pub use error::{ConsoleError, ErrorKind};
 pub use events::Event;

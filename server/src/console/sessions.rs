@@ -10,8 +10,8 @@ use super::{ActiveLandmark, Console, ConsoleError, blocking, lock, now_unix_ms};
 use crate::check::CheckReport;
 use crate::devices::default_phi_deg;
 use crate::session::{
-    AutoTouchRecord, CalibrationRecord, CaptureRecord, DriftRecord, PenFitRecord, PenStart,
-    PenTouchRecord, QualityRecord, Session, SessionInfo, TouchRecord,
+    AutoTouchRecord, Calibration3dRecord, CalibrationRecord, CaptureRecord, DriftRecord,
+    PenFitRecord, PenStart, PenTouchRecord, QualityRecord, Session, SessionInfo, TouchRecord,
 };
 
 /// Request body of a new session.
@@ -38,8 +38,10 @@ pub struct SessionView {
     pub touches: Vec<TouchRecord>,
     /// Per landmark of the layout: its index, yaw and whether it is recorded.
     pub landmarks: Vec<LandmarkRow>,
-    /// Every calibration.
+    /// Every calibration of the paper's planar model.
     pub calibrations: Vec<CalibrationRecord>,
+    /// Every 3-D calibration (numbered with the planar ones).
+    pub calibrations_3d: Vec<Calibration3dRecord>,
     /// Every check's report.
     pub checks: Vec<CheckReport>,
     /// Every quality report's summary.
@@ -143,6 +145,7 @@ fn view_of(session: &Session) -> SessionView {
         touches,
         landmarks,
         calibrations: session.calibrations().cloned().collect(),
+        calibrations_3d: session.calibrations_3d().cloned().collect(),
         checks: session
             .checks()
             .map(|start| report_of(session, start))

@@ -7,6 +7,7 @@
 //! | `log.jsonl` | every [`Entry`] (captures, touches, automatic touches, calibrations, quality reports, check trials, pen re-calibrations, drift checks), one JSON line each, fsynced before it is acknowledged ([`log`]) |
 //! | `captures/NNN/` | each capture's frame in the `camera::file` layout (`colour.png`, `depth.png`, `camera.json`) plus `overlay.png` |
 //! | `calibration-NNN.json` | each [`Calibration`]: fitted, pen re-calibrated or imported |
+//! | `calibration-NNN-3d.json` | each [`Calibration3d`] (the 3-D model, fitted on automatic touches; numbered with the others) |
 //! | `quality-NNN.json`, `quality-NNN-map.svg` | calibration NNN's quality report (held-out error, standard errors, warnings) and its predicted touching-error map |
 //! | `dataset.json` | the export: the `dataset` format `tabletcal calibrate` reads (version 2 once the session has automatic touches) |
 //!
@@ -33,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibration::Calibration;
 use crate::calibration::model::ModelKind;
+use crate::calibration::rigid::{Calibration3d, NoiseLevels, Residuals3d, RigidParams};
 use crate::camera::Frame;
 use crate::check::{CheckSettings, Trial};
 use crate::dataset::{self, Dataset, ImagePoint, LandmarkRecord, PagePoint};
@@ -192,6 +194,32 @@ pub struct CalibrationRecord {
     pub origin: Option<CalibrationOrigin>,
 }
 
+/// A 3-D calibration kept in the session, with what the console shows of
+/// it (the whole fit is in its file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration3dRecord {
+    /// 1, 2, … in the session, numbered with the planar calibrations.
+    pub n: u32,
+    /// The file with the whole [`Calibration3d`], relative to the session
+    /// directory.
+    pub file: String,
+    /// Where the fit started: `planar` (the paper's model on the landmark
+    /// touches) or `touches` (the automatic touches alone).
+    pub start: String,
+    /// Camera points and touches it was fitted on.
+    pub counts: [usize; 2],
+    /// The fitted parameters.
+    pub params: RigidParams,
+    /// RMS residuals (in-sample).
+    pub residuals: Residuals3d,
+    /// The noise levels estimated from the data.
+    pub noise: NoiseLevels,
+    /// When the height gauge was open and how it was fixed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gauge: Option<String>,
+}
+
 /// How a calibration that was not fitted on the session's samples came about.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -330,6 +358,10 @@ pub struct CheckStart {
     pub calibration_n: u32,
     /// How it runs.
     pub settings: CheckSettings,
+    /// The landmarks it aims at (`None` in logs from before it was kept:
+    /// then the touched landmarks of the current capture).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub targets: Option<u32>,
     /// When it started, ms since the Unix epoch.
     pub started_at_unix_ms: u64,
 }
@@ -360,6 +392,8 @@ pub enum Entry {
     Drift(DriftRecord),
     /// A touch the robot collected by itself.
     AutoTouch(AutoTouchRecord),
+    /// A fitted 3-D calibration.
+    Calibration3d(Calibration3dRecord),
 }
 
 /// Why a session operation failed.
@@ -590,6 +624,14 @@ impl Session {
         })
     }
 
+    /// Every 3-D calibration, oldest first.
+    pub fn calibrations_3d(&self) -> impl Iterator<Item = &Calibration3dRecord> {
+        self.entries.iter().filter_map(|e| match e {
+            Entry::Calibration3d(c) => Some(c),
+            _ => None,
+        })
+    }
+
     /// Every check trial, oldest first.
     pub fn check_trials(&self) -> impl Iterator<Item = &Trial> {
         self.entries.iter().filter_map(|e| match e {
@@ -707,7 +749,12 @@ impl Session {
 
     /// The number the next calibration gets.
     pub fn next_calibration_no(&self) -> u32 {
-        self.calibrations().map(|c| c.n).max().unwrap_or(0) + 1
+        let planar = self.calibrations().map(|c| c.n);
+        planar
+            .chain(self.calibrations_3d().map(|c| c.n))
+            .max()
+            .unwrap_or(0)
+            + 1
     }
 
     /// The number the next check gets.
@@ -769,6 +816,33 @@ impl Session {
         let bytes = serde_json::to_vec_pretty(c).expect("a calibration serialises");
         log::write_atomic(&self.dir.join(&name), &bytes)?;
         Ok(name)
+    }
+
+    /// Writes 3-D calibration `n` durably; returns its file name.
+    ///
+    /// # Errors
+    /// The file cannot be written.
+    pub fn save_calibration_3d(&self, n: u32, c: &Calibration3d) -> Result<String, SessionError> {
+        let name = format!("calibration-{n:03}-3d.json");
+        let bytes = serde_json::to_vec_pretty(c).expect("a 3-D calibration serialises");
+        log::write_atomic(&self.dir.join(&name), &bytes)?;
+        Ok(name)
+    }
+
+    /// Reads a saved 3-D calibration.
+    ///
+    /// # Errors
+    /// The file is missing or not a 3-D calibration.
+    pub fn load_calibration_3d(
+        &self,
+        rec: &Calibration3dRecord,
+    ) -> Result<Calibration3d, SessionError> {
+        let path = self.dir.join(&rec.file);
+        let text = std::fs::read(&path).map_err(io(&path))?;
+        serde_json::from_slice(&text).map_err(|e| SessionError::Bad {
+            path,
+            message: e.to_string(),
+        })
     }
 
     /// Reads a saved calibration.
@@ -1130,5 +1204,41 @@ mod tests {
             store.open_session("../etc"),
             Err(SessionError::NoSuchSession(_))
         ));
+    }
+
+    #[test]
+    fn a_3d_calibration_is_kept_and_numbered_with_the_planar_ones() {
+        use crate::calibration::rigid::{NoiseLevels, Residuals3d, RigidParams};
+        let root = tmp("three-d");
+        let store = SessionStore::open(&root).unwrap();
+        let mut s = store
+            .create(None, Layout::paper(), Screen::SURFACE_PRO_7, 5)
+            .unwrap();
+        assert_eq!(s.next_calibration_no(), 1);
+        let pose = DensoPose::new(1.0, 2.0, 3.0, 180.0, 0.0, 90.0);
+        let record = Calibration3dRecord {
+            n: 1,
+            file: "calibration-001-3d.json".into(),
+            start: "touches".into(),
+            counts: [9, 12],
+            params: RigidParams {
+                hand_to_camera: pose,
+                pen_tip: [0.0, -22.0, 150.0],
+                base_to_tablet: pose,
+            },
+            residuals: Residuals3d {
+                camera_rms_mm: 0.04,
+                touch_rms_mm: 0.004,
+                touch_plane_rms_mm: 0.001,
+            },
+            noise: NoiseLevels::START,
+            gauge: None,
+        };
+        s.append(Entry::Calibration3d(record.clone())).unwrap();
+        drop(s);
+        let s = store.open_session("001").unwrap();
+        assert_eq!(s.calibrations_3d().collect::<Vec<_>>(), [&record]);
+        assert_eq!(s.calibrations().count(), 0);
+        assert_eq!(s.next_calibration_no(), 2, "one numbering for both models");
     }
 }

@@ -18,7 +18,7 @@
 //! | POST | `/api/sessions/{id}/record` | `{"landmark_id": m}`: hand pose + last Δ, durable |
 //! | POST | `/api/sessions/{id}/jog` | `{"landmark_id": m}`: the simulated operator jogs (sim only) |
 //! | POST | `/api/sessions/{id}/capture-pose` | the arm back to the current capture's pose (guarded, slow: straight up, then over) |
-//! | POST | `/api/sessions/{id}/calibrate` | `{"model": "htm"/"dh", "stage2": true, "seed": 1}` |
+//! | POST | `/api/sessions/{id}/calibrate` | `{"fit": "planar"/"3d", "model": "htm"/"dh", "stage2": true, "seed": 1}` (`fit` unset: `3d` with automatic touches) |
 //! | GET | `/api/sessions/{id}/calibrations/{n}` (or `latest`) | a calibration |
 //! | GET | `/api/sessions/{id}/calibrations/{n}/plots/{name}.svg` | `camera-tablet`, `hand-stage1`, `hand-stage2` |
 //! | GET | `/api/sessions/{id}/calibrations/{n}/quality` | its quality report: held-out error, standard errors, warnings, advice |
@@ -34,7 +34,7 @@
 //! | POST | `/api/sessions/{id}/check` | `{"calibration": n, "settings": {…}}`: start the touch-error check |
 //! | GET | `/api/sessions/{id}/checks/{n}` (or `latest`) | a check's report |
 //! | GET | `/api/sessions/{id}/dataset.json` | export (also written beside the captures) |
-//! | GET | `/api/sessions/{id}/calibration.json` | the latest calibration, as a file |
+//! | GET | `/api/sessions/{id}/calibration.json` | the latest calibration (planar or 3-D), as a file |
 //! | GET | `/api/sessions/{id}/calibrations/{n}/report.html` (or `latest`) | the calibration report to keep: one self-contained HTML file |
 //! | POST | `/api/stop` | halt the arm at once, stop a running check |
 //! | GET | `/ws/console` | [`crate::console::Event`]s as JSON text messages |
@@ -67,7 +67,8 @@ use crate::console::autotouch::AutoTouchRequest;
 use crate::console::drift::DriftRequest;
 use crate::console::pen::{PenStartRequest, PenStepRequest};
 use crate::console::{
-    CalibrateRequest, CheckRequest, Console, ConsoleError, ErrorKind, NewSession,
+    AnyCalibration, CalibrateRequest, CheckRequest, Console, ConsoleError, ErrorKind, Fitted,
+    NewSession,
 };
 use crate::plots::residuals::{PlotKind, plot};
 
@@ -363,7 +364,9 @@ async fn capture_pose(c: SessionCall, b: Bytes) -> ApiResult {
 async fn calibrate(c: SessionCall, b: Bytes) -> ApiResult {
     let req: CalibrateRequest = body(&b)?;
     let fitted = c.console.calibrate(&c.id, req).await?;
-    aim_with(&c, &fitted.calibration);
+    if let Fitted::Planar(p) = &fitted {
+        aim_with(&c, &p.calibration);
+    }
     ok(fitted)
 }
 
@@ -509,10 +512,14 @@ async fn export(c: SessionCall) -> ApiResult {
         .into_response())
 }
 
+/// The latest calibration of either model as a file (`tabletcal target`
+/// and `tabletcal export` read both).
 async fn calibration_file(c: SessionCall) -> ApiResult {
-    let (record, calibration) = c.console.calibration(&c.id, None).await?;
-    let text = serde_json::to_string_pretty(&calibration)
-        .map_err(|e| ConsoleError::internal(e.to_string()))?;
+    let (text, n, suffix) = match c.console.any_calibration(&c.id, None).await? {
+        AnyCalibration::Planar(r, cal) => (serde_json::to_string_pretty(&cal), r.n, ""),
+        AnyCalibration::ThreeD(r, cal) => (serde_json::to_string_pretty(&cal), r.n, "-3d"),
+    };
+    let text = text.map_err(|e| ConsoleError::internal(e.to_string()))?;
     let id = &c.id;
     Ok((
         [
@@ -520,8 +527,7 @@ async fn calibration_file(c: SessionCall) -> ApiResult {
             (
                 header::CONTENT_DISPOSITION,
                 format!(
-                    "attachment; filename=\"tabletcal-session-{id}-calibration-{:03}.json\"",
-                    record.n
+                    "attachment; filename=\"tabletcal-session-{id}-calibration-{n:03}{suffix}.json\""
                 ),
             ),
         ],
