@@ -212,3 +212,149 @@ fn a_python_without_opencv_is_named_with_what_to_install() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The study as `compare-classical … --json` prints it, one entry per column.
+fn study_json(extra: &[&str]) -> Vec<serde_json::Value> {
+    let mut args = vec!["tabletcal", "compare-classical", "--json"];
+    args.extend_from_slice(extra);
+    let cli = tabletcal::cli::Cli::try_parse_from(args).unwrap();
+    let mut out = Vec::new();
+    assert_eq!(
+        tabletcal::cli::run(cli, &mut out),
+        std::process::ExitCode::SUCCESS
+    );
+    serde_json::from_slice(&out).unwrap()
+}
+
+/// The README's comparison table: each row's label and its cells.
+fn readme_table() -> Vec<(String, Vec<String>)> {
+    let readme = include_str!("../../README.md");
+    let section = readme
+        .split("## Beside classical hand–eye calibration")
+        .nth(1)
+        .expect("the README has the comparison section");
+    section
+        .lines()
+        .skip_while(|l| !l.starts_with("| method |"))
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<String> = l
+                .trim_matches('|')
+                .split('|')
+                .map(|c| c.trim().to_owned())
+                .collect();
+            (cells[0].clone(), cells[3..].to_vec())
+        })
+        .collect()
+}
+
+/// A mean / 95th-percentile cell as printed (`None`: "no answer").
+fn figures(cell: &str) -> Option<[f64; 2]> {
+    if cell == "no answer" {
+        return None;
+    }
+    let (m, p) = cell.split_once(" / ").unwrap_or_else(|| panic!("{cell:?}"));
+    Some([m.parse().unwrap(), p.parse().unwrap()])
+}
+
+/// Mean and 95th percentile of a study row (`None`: no answer).
+fn of_row(row: &serde_json::Value) -> Option<[f64; 2]> {
+    let e = row.get("error").filter(|e| !e.is_null())?;
+    Some([e["mean"].as_f64().unwrap(), e["p95"].as_f64().unwrap()])
+}
+
+/// Issue 21: the README's table and the sentences under it are what the
+/// study computes now. Each figure is compared to the printed digits (±0.0011
+/// mm: a rounding edge may move the third decimal between CPUs, whose SIMD
+/// paths differ in the last bits), and each claim in words is asserted as
+/// stated: the joint fit wins on 10 of 10 random cells (9 of 10 with the
+/// pivot touches alone under the classical protocol's ideal), within 2 % of
+/// the floor, the best classical method 2.1× its mean, the diagnostics.
+#[test]
+fn the_readme_comparison_table_is_what_the_study_computes() {
+    let default = study_json(&[]);
+    let ideal = study_json(&["--tilt", "20", "--pivot-jog", "0"]);
+    assert_eq!(
+        default.len(),
+        5,
+        "paper, alternative, both four-axis, random"
+    );
+    // The README's columns: the five default columns, then the random cells
+    // under the classical protocol's ideal.
+    let columns: Vec<&serde_json::Value> = default.iter().chain(ideal.last()).collect();
+    let table = readme_table();
+    let rows = |c: &serde_json::Value| -> Vec<serde_json::Value> {
+        c["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| !r["method"].as_str().unwrap().starts_with("(diagnostic)"))
+            .cloned()
+            .collect()
+    };
+    assert_eq!(table.len(), rows(columns[0]).len(), "{table:?}");
+    for (k, column) in columns.iter().enumerate() {
+        for ((label, cells), row) in table.iter().zip(rows(column)) {
+            let method = row["method"].as_str().unwrap();
+            let head: String = method
+                .split_whitespace()
+                .take(2)
+                .collect::<Vec<_>>()
+                .join(" ");
+            assert!(
+                label.starts_with(&head),
+                "README row {label:?} vs {method:?}"
+            );
+            let (readme, now) = (figures(&cells[k]), of_row(&row));
+            match (readme, now) {
+                (None, None) => {}
+                (Some(r), Some(n)) => assert!(
+                    (r[0] - n[0]).abs() <= 0.0011 && (r[1] - n[1]).abs() <= 0.0011,
+                    "{} / {label}: README {r:?}, the study now {n:?}",
+                    column["cells"]
+                ),
+                _ => panic!(
+                    "{} / {label}: README {readme:?}, the study now {now:?}",
+                    column["cells"]
+                ),
+            }
+        }
+    }
+    let find = |c: &serde_json::Value, label: &str| -> [f64; 2] {
+        let row = c["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"] == label)
+            .unwrap_or_else(|| panic!("no row {label}"));
+        of_row(row).unwrap()
+    };
+    let random = &default[4];
+    assert_eq!(random["cells"], "10 random cells");
+    assert_eq!(random["joint_all_wins"], serde_json::json!([10, 10]));
+    assert_eq!(random["joint_same_wins"], serde_json::json!([10, 10]));
+    let ideal_random = ideal.last().unwrap();
+    assert_eq!(ideal_random["joint_all_wins"], serde_json::json!([10, 10]));
+    assert_eq!(ideal_random["joint_same_wins"], serde_json::json!([9, 10]));
+    for c in &columns {
+        let ratio = find(c, JOINT_ALL)[0] / find(c, TRUTH)[0];
+        assert!(
+            ratio < 1.02,
+            "{}: joint fit {ratio:.4} × the floor",
+            c["cells"]
+        );
+    }
+    let joint = find(random, JOINT_ALL)[0];
+    let best = HandEyeMethod::ALL
+        .iter()
+        .map(|&m| find(random, &classical_label(m))[0])
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(format!("{:.1}", best / joint), "2.1", "{best} / {joint}");
+    assert_eq!(format!("{:.3}", find(random, DIAG_CAMERA)[0]), "0.670");
+    assert_eq!(format!("{:.3}", find(random, DIAG_PEN)[0]), "0.789");
+    let park = find(ideal_random, &classical_label(HandEyeMethod::Park))[0];
+    let ideal_joint = find(ideal_random, JOINT_ALL)[0];
+    assert_eq!(format!("{park:.3}"), "0.500");
+    assert_eq!(format!("{:.0}", 100.0 * (park / ideal_joint - 1.0)), "12");
+}
