@@ -330,6 +330,32 @@ fn the_readme_comparison_table_is_what_the_study_computes() {
             .unwrap_or_else(|| panic!("no row {label}"));
         of_row(row).unwrap()
     };
+    // "13 / 20 / ≤ 24" touches: the layouts' 9, 16 or 20 landmarks and the
+    // four pivot touches; "about 160–180 targets per cell".
+    let touches: Vec<u64> = default
+        .iter()
+        .map(|c| {
+            let mut rows = c["rows"].as_array().unwrap().iter();
+            rows.find(|r| r["method"] == JOINT_ALL).unwrap()["touches"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(touches[..4], [13, 20, 13, 20]);
+    assert!(touches[4] <= 24, "{touches:?}");
+    for c in &columns {
+        let cells = if c["cells"] == "10 random cells" {
+            10
+        } else {
+            1
+        };
+        let per_cell = find_n(c, TRUTH) / cells;
+        assert!(
+            (155..=185).contains(&per_cell),
+            "{}: {per_cell} targets per cell",
+            c["cells"]
+        );
+    }
     let random = &default[4];
     assert_eq!(random["cells"], "10 random cells");
     assert_eq!(random["joint_all_wins"], serde_json::json!([10, 10]));
@@ -357,4 +383,15 @@ fn the_readme_comparison_table_is_what_the_study_computes() {
     let ideal_joint = find(ideal_random, JOINT_ALL)[0];
     assert_eq!(format!("{park:.3}"), "0.500");
     assert_eq!(format!("{:.0}", 100.0 * (park / ideal_joint - 1.0)), "12");
+}
+
+/// How many held-out targets the row `label` of a study column measured.
+fn find_n(column: &serde_json::Value, label: &str) -> u64 {
+    column["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["method"] == label)
+        .and_then(|r| r["error"]["n"].as_u64())
+        .unwrap_or_else(|| panic!("no row {label} with a count"))
 }
