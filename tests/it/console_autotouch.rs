@@ -502,6 +502,59 @@ async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() 
         "--json",
     ]);
     assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    // The fit is the one `/api/target` aims with, from any image pose: a
+    // landmark seen from a pose 40 mm aside and turned 15° is aimed at where
+    // the true parameters aim.
+    let (s, loaded) = rig.get("/api/target/calibration").await;
+    assert_eq!(s, 200, "{loaded}");
+    assert_eq!(loaded["model"], "htm3d", "{loaded}");
+    assert_eq!(loaded["any_pose"], true, "{loaded}");
+    let capture_pose: tabletcal::geometry::DensoPose =
+        serde_json::from_value(view["captures"][0]["capture_pose"].clone()).unwrap();
+    let elsewhere = tabletcal::geometry::DensoPose {
+        x: capture_pose.x + 40.0,
+        rz: capture_pose.rz + 15.0,
+        ..capture_pose
+    };
+    let truth = crate::rigid::truth(&rig.cell);
+    let l = rig.cell.layout.landmarks[4];
+    let seen = truth
+        .base_to_camera(&elsewhere)
+        .inverse_transform_point(&rig.cell.page_to_base(l.x, l.y));
+    let (s, aimed) = rig
+        .post(
+            "/api/target",
+            json!({"camera_point": [seen.x, seen.y, seen.z], "yaw": 30.0,
+                   "image_pose": elsewhere.to_array()}),
+        )
+        .await;
+    assert_eq!(s, 200, "{aimed}");
+    let down = tabletcal::geometry::DensoPose::downward(0.0, 0.0, 0.0, 30.0);
+    let want = truth.hand_pose_for_tip(
+        &rig.cell.page_to_base(l.x, l.y),
+        [down.rx, down.ry, down.rz],
+    );
+    let got: tabletcal::geometry::DensoPose =
+        serde_json::from_value(aimed["pose"].clone()).unwrap();
+    let off = (got.position() - want.position()).norm();
+    assert!(
+        off < 0.3,
+        "aimed {off:.3} mm from the truth's target: {aimed}"
+    );
+    let (s, refused) = rig
+        .post(
+            "/api/target",
+            json!({"uv": [320.0, 240.0], "depth": 250.0, "hand_z": 100.0}),
+        )
+        .await;
+    assert_eq!(s, 400, "{refused}");
+    assert!(
+        refused["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("hand_z: a 3-D calibration"),
+        "{refused}"
+    );
 
     // The check aims at every landmark the capture found.
     let (s, v) = rig

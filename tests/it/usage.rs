@@ -853,6 +853,22 @@ async fn the_target_endpoint_answers_operators_and_refuses_outside_the_area() {
     assert_eq!(res.status(), StatusCode::OK);
     let got: serde_json::Value = res.json().await.unwrap();
     assert_eq!(got["extrapolated"], true);
+    // The planar model holds at its capture pose only: an image pose is
+    // refused in words.
+    let mut elsewhere = json!({"uv": [u, v], "depth": z});
+    elsewhere["image_pose"] = json!([300.0, 0.0, 400.0, 180.0, 0.0, 180.0]);
+    let res = within(t, "target from elsewhere", post(elsewhere, "op-token"))
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::BAD_REQUEST);
+    let err: serde_json::Value = res.json().await.unwrap();
+    assert!(
+        err["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("image_pose: the loaded calibration is the paper's planar model"),
+        "{err}"
+    );
     // Malformed requests name what is wrong.
     let res = within(
         t,

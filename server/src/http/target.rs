@@ -1,7 +1,8 @@
 //! The run-time target endpoint, operator token only:
 //!
 //! - `PUT /api/target/calibration`: load the calibration to aim with (the JSON
-//!   `tabletcal calibrate` saves, or a `tabletcal export` transforms file);
+//!   `tabletcal calibrate` saves, a `tabletcal export` transforms file, or a
+//!   3-D calibration);
 //! - `GET /api/target/calibration`: what is loaded;
 //! - `POST /api/target`: `{"uv": [u, v], "depth": z}` or `{"camera_point":
 //!   [x, y, z]}`, with `"yaw"` (degrees, default 0) or `"rotation"` ([RX, RY,
@@ -9,7 +10,11 @@
 //!   [`HandTarget`] with its uncertainty (the propagated 1σ per axis and 95 %
 //!   radius at that point, see [`crate::usage::TargetUncertainty`]). A point outside the
 //!   calibrated tablet area is refused with 422 and `"kind":
-//!   "outside_calibrated_area"` unless `"allow_extrapolation": true`.
+//!   "outside_calibrated_area"` unless `"allow_extrapolation": true`. With a
+//!   3-D calibration the image may have been taken anywhere: `"image_pose":
+//!   [x, y, z, rx, ry, rz]` (default: the calibration's capture pose) → the
+//!   full hand pose ([`Target3d`]); `hand_z` and `stage1` do not apply and are
+//!   refused in words.
 //!
 //! Errors are JSON `{"error": message, "kind": …}`. The mapping itself is
 //! [`crate::usage`]'s; this module only parses, locks and answers.
@@ -27,22 +32,36 @@ use serde::{Deserialize, Serialize};
 use super::auth::RequireOperator;
 use super::plausible;
 use crate::calibration::HandOrientation;
-use crate::usage::{Aim, HandTarget, Stages, TargetError, TargetMap, TargetRequest, map_from_json};
+use crate::calibration::rigid::Calibration3d;
+use crate::geometry::DensoPose;
+use crate::usage::anywhere::{self, Target3d};
+use crate::usage::file::{Loaded, any_from_json};
+use crate::usage::{Aim, HandTarget, Stages, TargetError, TargetMap, TargetRequest};
 
 /// The calibration the daemon aims with: empty until one is loaded. Cheap to
 /// clone (shared).
 #[derive(Debug, Clone, Default)]
-pub struct ActiveCalibration(Arc<RwLock<Option<Arc<TargetMap>>>>);
+pub struct ActiveCalibration(Arc<RwLock<Option<Arc<Loaded>>>>);
 
 impl ActiveCalibration {
     /// Makes `map` the one to aim with (the console calls this after a fit or a
     /// pen re-calibration).
     pub fn set(&self, map: TargetMap) {
-        *self.0.write().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(map));
+        self.load(Loaded::Planar(Box::new(map)));
     }
 
-    /// The loaded map, if any.
-    pub fn get(&self) -> Option<Arc<TargetMap>> {
+    /// Makes the 3-D calibration `cal` the one to aim with (the console calls
+    /// this after a 3-D fit).
+    pub fn set_3d(&self, cal: Calibration3d) {
+        self.load(Loaded::Rigid(Box::new(cal)));
+    }
+
+    fn load(&self, loaded: Loaded) {
+        *self.0.write().unwrap_or_else(|p| p.into_inner()) = Some(Arc::new(loaded));
+    }
+
+    /// The loaded calibration, if any.
+    pub fn get(&self) -> Option<Arc<Loaded>> {
         self.0.read().unwrap_or_else(|p| p.into_inner()).clone()
     }
 }
@@ -82,23 +101,41 @@ fn error(status: StatusCode, kind: &'static str, message: impl Into<String>) -> 
 /// What is loaded.
 #[derive(Debug, Serialize)]
 struct Summary {
+    /// `htm`, `dh`, `htm-depth` or `htm3d`.
     model: &'static str,
+    /// Landmarks fitted (a 3-D calibration: camera points).
     landmarks: usize,
     stage2: bool,
-    pen_mm: [f64; 2],
+    /// The pen tip in the hand: x, y (planar), or x, y, z (3-D), mm.
+    pen_mm: Vec<f64>,
+    /// The in-sample touching error (planar: the final stage's mean; 3-D:
+    /// the touches' RMS), mm.
     touch_error_mm: f64,
+    /// True when an image taken at any pose can be aimed from (3-D).
+    any_pose: bool,
 }
 
-fn summary(m: &TargetMap) -> Summary {
-    Summary {
-        model: m.model.name(),
-        landmarks: m.landmarks.len(),
-        stage2: m.stage2.is_some(),
-        pen_mm: m.pen,
-        touch_error_mm: m
-            .touch_errors
-            .stage2_mean
-            .unwrap_or(m.touch_errors.stage1_mean),
+fn summary(loaded: &Loaded) -> Summary {
+    match loaded {
+        Loaded::Planar(m) => Summary {
+            model: m.model.name(),
+            landmarks: m.landmarks.len(),
+            stage2: m.stage2.is_some(),
+            pen_mm: m.pen.to_vec(),
+            touch_error_mm: m
+                .touch_errors
+                .stage2_mean
+                .unwrap_or(m.touch_errors.stage1_mean),
+            any_pose: false,
+        },
+        Loaded::Rigid(c) => Summary {
+            model: "htm3d",
+            landmarks: c.fit.counts[0],
+            stage2: false,
+            pen_mm: c.fit.params.pen_tip.to_vec(),
+            touch_error_mm: c.fit.residuals.touch_rms_mm,
+            any_pose: true,
+        },
     }
 }
 
@@ -114,10 +151,10 @@ async fn load(
             "the body is not UTF-8 text",
         );
     };
-    match map_from_json(text) {
-        Ok(map) => {
-            let s = summary(&map);
-            active.set(map);
+    match any_from_json(text) {
+        Ok(loaded) => {
+            let s = summary(&loaded);
+            active.load(loaded);
             tracing::info!(
                 model = s.model,
                 landmarks = s.landmarks,
@@ -154,6 +191,7 @@ struct TargetBody {
     yaw: Option<f64>,
     rotation: Option<[f64; 3]>,
     hand_z: Option<f64>,
+    image_pose: Option<[f64; 6]>,
     #[serde(default)]
     stage1: bool,
     #[serde(default)]
@@ -193,6 +231,14 @@ fn check_ranges(b: &TargetBody) -> Result<(), String> {
     }
     if let Some(z) = b.hand_z {
         plausible("hand_z", z, -MAX_DISTANCE_MM, MAX_DISTANCE_MM)?;
+    }
+    if let Some(p) = b.image_pose {
+        for v in &p[..3] {
+            plausible("image_pose", *v, -MAX_DISTANCE_MM, MAX_DISTANCE_MM)?;
+        }
+        for v in &p[3..] {
+            plausible("image_pose", *v, -MAX_ANGLE_DEG, MAX_ANGLE_DEG)?;
+        }
     }
     Ok(())
 }
@@ -235,9 +281,26 @@ async fn target(
         Ok(r) => r,
         Err(e) => return error(StatusCode::BAD_REQUEST, "bad_request", e),
     };
-    let Some(map) = active.get() else {
+    let Some(loaded) = active.get() else {
         return no_calibration();
     };
+    let map = match &*loaded {
+        Loaded::Planar(map) => map,
+        Loaded::Rigid(cal) => {
+            return match aim_3d(cal, &body, &req) {
+                Ok(t) => Json::<Target3d>(t).into_response(),
+                Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e),
+            };
+        }
+    };
+    if body.image_pose.is_some() {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            "image_pose: the loaded calibration is the paper's planar model, which holds at its \
+             capture pose only; load a 3-D calibration to aim from an image taken elsewhere",
+        );
+    }
     match map.target(&req) {
         Ok(t) => Json::<HandTarget>(t).into_response(),
         Err(e @ TargetError::OutsideArea { distance_mm, .. }) => (
@@ -251,4 +314,23 @@ async fn target(
             .into_response(),
         Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e.to_string()),
     }
+}
+
+/// The 3-D calibration's target for `req`; the planar-only fields refused.
+fn aim_3d(cal: &Calibration3d, body: &TargetBody, req: &TargetRequest) -> Result<Target3d, String> {
+    if body.hand_z.is_some() {
+        return Err(
+            "hand_z: a 3-D calibration knows the hand's z at the target; leave it out".into(),
+        );
+    }
+    if body.stage1 {
+        return Err("stage1: a 3-D calibration has one stage; leave it out".into());
+    }
+    let image_pose = body.image_pose.map(DensoPose::from_array);
+    Ok(anywhere::target(
+        cal,
+        &req.aim,
+        image_pose,
+        &req.orientation,
+    ))
 }

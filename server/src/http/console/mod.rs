@@ -360,12 +360,13 @@ async fn capture_pose(c: SessionCall, b: Bytes) -> ApiResult {
 }
 
 /// Fits the session, keeps the calibration and makes it the one the target
-/// endpoint aims with (as after a pen fit).
+/// endpoint aims with (as after a pen fit), planar or 3-D.
 async fn calibrate(c: SessionCall, b: Bytes) -> ApiResult {
     let req: CalibrateRequest = body(&b)?;
     let fitted = c.console.calibrate(&c.id, req).await?;
-    if let Fitted::Planar(p) = &fitted {
-        aim_with(&c, &p.calibration);
+    match &fitted {
+        Fitted::Planar(p) => aim_with(&c, &p.calibration),
+        Fitted::ThreeD(t) => c.target.set_3d(t.calibration.clone()),
     }
     ok(fitted)
 }
