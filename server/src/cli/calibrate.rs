@@ -76,6 +76,16 @@ pub struct Args {
     /// Fit stage 1 only (`target --stage1-only` applies stage 1 only).
     #[arg(long)]
     pub stage1_only: bool,
+    /// The planar models' stage-1 objective: `paper` (F¹, mean distances with
+    /// the camera and touch terms weighted equally; reproduces the paper's
+    /// tables) or `weighted` (from the paper's optimum, weighted least squares
+    /// with each group's noise estimated from the data: the camera point
+    /// against the page point, the page point against the touch; on simulated
+    /// nine-landmark cells its targets miss fresh points by 1.32× the true
+    /// parameters' error where the paper's miss by 1.56×). `htm3d` always
+    /// weights by the estimated noise.
+    #[arg(long, value_enum, default_value = "paper")]
+    pub objective: ObjectiveArg,
     /// Worker threads for the parallel evaluation (default: all cores). The
     /// result does not depend on it.
     #[arg(long)]
@@ -88,6 +98,15 @@ pub struct Args {
     /// the same as `tabletcal quality --compare` (uses the first seed).
     #[arg(long)]
     pub compare: bool,
+}
+
+/// The `--objective` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ObjectiveArg {
+    /// The paper's F¹.
+    Paper,
+    /// Weighted least squares, noise estimated from the data.
+    Weighted,
 }
 
 /// The `--model` values.
@@ -196,6 +215,10 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
         s.bounds = Some(bounds.clone());
         s.stage2_bounds = ds.stage2_bounds();
         s.run_stage2 = !args.stage1_only;
+        s.objective = match args.objective {
+            ObjectiveArg::Paper => crate::calibration::Objective::Paper,
+            ObjectiveArg::Weighted => crate::calibration::Objective::Weighted,
+        };
         let start = Instant::now();
         let mut last = Instant::now();
         let mut bar = |p: &Progress| {
@@ -254,6 +277,11 @@ struct Output3d<'a> {
 fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     if args.dh_compat {
         return bad_input("--dh-compat applies to --model dh only");
+    }
+    if args.objective != ObjectiveArg::Paper {
+        return bad_input(
+            "--objective applies to the planar models: htm3d always weights by the estimated noise",
+        );
     }
     let Some(&seed) = args.seeds.first() else {
         return bad_input("--seed needs at least one seed");
@@ -350,13 +378,20 @@ fn print_tables(
     };
     writeln!(
         out,
-        "{}: {} landmarks, {title}, {}",
+        "{}: {} landmarks, {title}, {}{}",
         args.dataset.display(),
         ds.landmarks.len(),
         if args.paper {
             "paper setting N = G = 10000"
         } else {
             "fast setting (DE + polish)"
+        },
+        match args.objective {
+            ObjectiveArg::Paper => "",
+            ObjectiveArg::Weighted => {
+                ", weighted objective (stage 1 refined by weighted least squares; F1st is \
+                 the paper's measure of it, not what it minimises)"
+            }
         }
     )?;
     let header = |out: &mut dyn Write, what: &str| -> std::io::Result<()> {

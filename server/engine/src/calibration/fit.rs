@@ -57,6 +57,26 @@ pub enum FitError {
 /// 4 leaves some redundancy. Fewer is refused.
 pub const MIN_LANDMARKS: usize = 4;
 
+/// Stage 1's objective.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// The paper's F¹: mean distances, camera and touch terms weighted
+    /// equally (reproduces the paper's tables).
+    #[default]
+    Paper,
+    /// Weighted least squares from the paper's optimum: each residual group
+    /// by its noise as estimated from the data ([`super::weighted`]).
+    Weighted,
+}
+
+impl Objective {
+    /// True for the paper's (the default, left out of saved settings).
+    pub fn is_paper(&self) -> bool {
+        *self == Objective::Paper
+    }
+}
+
 /// How to fit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FitSettings {
@@ -75,6 +95,9 @@ pub struct FitSettings {
     /// Put the coarse closed-form estimate of the cell (six-DoF) into DE's
     /// initial population. Off: DE alone, from a uniform random population.
     pub start_from_estimate: bool,
+    /// Stage 1's objective (default: the paper's).
+    #[serde(default, skip_serializing_if = "Objective::is_paper")]
+    pub objective: Objective,
 }
 
 impl FitSettings {
@@ -113,6 +136,7 @@ impl FitSettings {
             stage2_bounds: bounds::STAGE2.to_vec(),
             run_stage2: true,
             start_from_estimate: true,
+            objective: Objective::Paper,
         }
     }
 
@@ -126,6 +150,7 @@ impl FitSettings {
             stage2_bounds: bounds::STAGE2.to_vec(),
             run_stage2: true,
             start_from_estimate: true,
+            objective: Objective::Paper,
         }
     }
 }
@@ -438,6 +463,11 @@ fn fit_seeded(
         stage: "stage 1",
         source,
     })?;
+    let mut out1 = out1;
+    if settings.objective == Objective::Weighted {
+        out1.best = super::weighted::refine(problem, &model, &out1.best, &b1).params;
+        out1.value = problem.score(&model, &out1.best).total;
+    }
     let stage1 = stage1_of(problem, &model, b1, &out1);
     let stage2 = if settings.run_stage2 && !cancelled {
         check_bounds("stage-2", &settings.stage2_bounds, STAGE2_PARAMS.len())?;

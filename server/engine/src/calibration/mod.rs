@@ -24,6 +24,9 @@
 //! - [`fit`]: [`calibrate`], [`Calibration`] and the hand-target mapping.
 //! - [`quality`]: held-out error, uncertainty, identifiability warnings and
 //!   model selection.
+//! - [`weighted`]: the planar models by weighted least squares (maximum
+//!   likelihood, noise estimated from the data), an option beside the
+//!   paper's objective.
 
 use std::ops::ControlFlow;
 
@@ -43,8 +46,9 @@ pub mod rigid;
 pub mod stage2;
 pub mod touch_start;
 mod trig;
+pub mod weighted;
 
-pub use fit::{Calibration, FitError, FitSettings, HandOrientation, Progress};
+pub use fit::{Calibration, FitError, FitSettings, HandOrientation, Objective, Progress};
 pub use model::{Kinematics, Model, ModelKind, Problem, Score};
 pub use trig::sincos_deg;
 

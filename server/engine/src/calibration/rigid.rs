@@ -493,7 +493,7 @@ impl Weights {
 }
 
 /// 1.4826 × the median absolute value (a zero-mean group's σ), floored.
-fn robust_sigma(v: &mut [f64]) -> f64 {
+pub(crate) fn robust_sigma(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return NOISE_FLOOR;
     }
