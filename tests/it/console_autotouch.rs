@@ -607,7 +607,11 @@ async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() 
          targets at most {worst:.3} mm from the true parameters'",
         touched.len()
     );
-    assert!(mean_mm < 0.5, "mean touching error {mean_mm} mm");
+    // Measured 0.011 mm (targets 0.031 mm off the truth's). The bounds here
+    // and on the targets allow for the halt's latency on a loaded machine:
+    // 0.1 s at the 4 mm/s touch-down leaves each automatic touch's hand
+    // 0.4 mm low, ≈ 0.06 mm in x, y through this cell's 8.8° tablet tilt.
+    assert!(mean_mm < 0.1, "mean touching error {mean_mm} mm");
     let (_, kept) = rig.get(&format!("/api/sessions/{id}/checks/latest")).await;
     assert_eq!(&kept, report);
 }

@@ -14,6 +14,8 @@
 //! - [`capture_set`]: the hand poses of a capture set (several views).
 //! - [`rigid`]: the 3-D model (camera and tablet six-DoF, pen x, y, z) and
 //!   its maximum-likelihood fit over every capture and touch.
+//! - [`robust`]: the noise estimate and the Huber threshold the weighted fits
+//!   share.
 //! - [`classical`]: the classical baseline beside the joint fit (OpenCV's
 //!   PnP and AX = XB, the four-point pen fit).
 //! - [`touch_start`]: the 3-D fit's start from touches that aim at no
@@ -43,6 +45,7 @@ pub mod model;
 pub mod polish;
 pub mod quality;
 pub mod rigid;
+pub mod robust;
 pub mod stage2;
 pub mod touch_start;
 mod trig;

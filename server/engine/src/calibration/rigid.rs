@@ -42,6 +42,7 @@ use nalgebra::{
 };
 use serde::{Deserialize, Serialize};
 
+use super::robust::robust_sigma;
 use super::touch_start;
 use crate::dataset::v2::DatasetV2;
 use crate::geometry::{DensoPose, Intrinsics};
@@ -50,13 +51,7 @@ use crate::geometry::{DensoPose, Intrinsics};
 /// the height gauge open, degrees.
 pub const GAUGE_TILT_DEG: f64 = 0.5;
 
-/// Whitened residual norm (per sample) beyond which a sample's weight falls
-/// as k/|r| (Huber).
-pub const HUBER_K: f64 = 3.0;
-
-/// Smallest noise level an estimate may reach (exact data would otherwise
-/// give infinite weights): px, mm.
-const NOISE_FLOOR: f64 = 1e-4;
+pub use super::robust::HUBER_K;
 
 /// Rounds of (LM solve, re-estimate the noise and the weights).
 const ROUNDS: usize = 5;
@@ -492,24 +487,6 @@ impl Weights {
     }
 }
 
-/// 1.4826 × the median absolute value (a zero-mean group's σ), floored.
-pub(crate) fn robust_sigma(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return NOISE_FLOOR;
-    }
-    for x in v.iter_mut() {
-        *x = x.abs();
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    let median = if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    };
-    (1.4826 * median).max(NOISE_FLOOR)
-}
-
 impl RigidParams {
     /// The 3-D start from a planar six-DoF fit of the first capture (the
     /// HTM model's vector: xc, yc, αc, βc, γc, xp, yp, αt, βt, γt, xt, yt),
@@ -809,26 +786,5 @@ impl Calibration3d {
             seed,
             fit,
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn robust_sigma_is_a_gaussian_sigma_and_ignores_one_outlier() {
-        let mut g = crate::numeric::Gaussian::new(3);
-        let mut v: Vec<f64> = (0..2001).map(|_| 0.7 * g.normal()).collect();
-        let clean = robust_sigma(&mut v.clone());
-        assert!((clean - 0.7).abs() < 0.05, "{clean}");
-        v[0] = 1e6;
-        let with_outlier = robust_sigma(&mut v);
-        assert!(
-            (with_outlier - clean).abs() < 0.01,
-            "{with_outlier} vs {clean}"
-        );
-        assert_eq!(robust_sigma(&mut [0.0, 0.0]), NOISE_FLOOR);
-        assert_eq!(robust_sigma(&mut []), NOISE_FLOOR);
     }
 }

@@ -21,7 +21,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::model::{Model, Problem};
-use super::rigid::{HUBER_K, robust_sigma};
+use super::robust::{HUBER_K, robust_sigma};
 
 /// Rounds of (LM solve, re-estimate the noise and the weights).
 const ROUNDS: usize = 5;
