@@ -45,21 +45,33 @@ async fn until_end(console: &mut ConsoleClient) -> Vec<Value> {
     seen
 }
 
-#[tokio::test]
-async fn the_robot_collects_touches_from_the_console_and_each_is_kept() {
-    let rig = rig().await;
-    let mut console = rig.console().await;
+/// A new session with a capture, then an automatic collection of `touches`
+/// (after the four that find the screen) from a pen length given 20 mm too
+/// long, to its end: the session, the run's answer and its events.
+async fn collect(
+    rig: &Rig,
+    console: &mut ConsoleClient,
+    touches: u32,
+) -> (String, Value, Vec<Value>) {
     let id = rig.session_with_capture().await;
     let pen = rig.cell.pen_tip[2] + 20.0;
     let (s, v) = rig
         .post(
             &format!("/api/sessions/{id}/autotouch"),
-            json!({"pen_length_mm": pen, "touches": 4}),
+            json!({"pen_length_mm": pen, "touches": touches}),
         )
         .await;
     assert_eq!(s, 202, "{v}");
+    let events = until_end(console).await;
+    (id, v, events)
+}
+
+#[tokio::test]
+async fn the_robot_collects_touches_from_the_console_and_each_is_kept() {
+    let rig = rig().await;
+    let mut console = rig.console().await;
+    let (id, v, events) = collect(&rig, &mut console, 4).await;
     assert_eq!(v["planned"], json!(8), "{v}");
-    let events = until_end(&mut console).await;
     let touches: Vec<&Value> = events
         .iter()
         .filter(|e| e["progress"]["kind"] == "touch")
@@ -444,16 +456,7 @@ async fn shoot_section(b: &mut harness::browser::Browser, id: &str, name: &str) 
 async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() {
     let rig = rig().await;
     let mut console = rig.console().await;
-    let id = rig.session_with_capture().await;
-    let pen = rig.cell.pen_tip[2] + 20.0;
-    let (s, v) = rig
-        .post(
-            &format!("/api/sessions/{id}/autotouch"),
-            json!({"pen_length_mm": pen, "touches": 8}),
-        )
-        .await;
-    assert_eq!(s, 202, "{v}");
-    let events = until_end(&mut console).await;
+    let (id, _, events) = collect(&rig, &mut console, 8).await;
     assert_eq!(events.last().unwrap()["progress"]["kind"], "done");
     // Calibrate with the page's body: no `fit`, so the 3-D model.
     let (s, fitted) = rig

@@ -724,7 +724,6 @@ mod tests {
         // over for the next one; with none inside, the first is kept.
         let first = &plan.targets[0];
         let mut tight = aims[..1].to_vec();
-        tight[0].yaws_deg = vec![180.0, 0.0];
         let hands = [DensoPose {
             x: first.xy[0],
             y: first.xy[1],
@@ -734,27 +733,22 @@ mod tests {
             margin_mm: 1.0,
             ..settings
         };
-        let p = plan_3d(
-            &params,
-            &intrinsics,
-            &tight,
-            &hands,
-            &tight_settings,
-            &everywhere,
-        )
-        .unwrap();
-        assert_eq!(p.targets[0].phi_deg, 0.0);
-        tight[0].yaws_deg = vec![180.0, 90.0];
-        let p = plan_3d(
-            &params,
-            &intrinsics,
-            &tight,
-            &hands,
-            &tight_settings,
-            &everywhere,
-        )
-        .unwrap();
-        assert_eq!(p.targets[0].phi_deg, 180.0);
+        let mut chosen = |yaws: Vec<f64>| {
+            tight[0].yaws_deg = yaws;
+            plan_3d(
+                &params,
+                &intrinsics,
+                &tight,
+                &hands,
+                &tight_settings,
+                &everywhere,
+            )
+            .unwrap()
+            .targets[0]
+                .phi_deg
+        };
+        assert_eq!(chosen(vec![180.0, 0.0]), 0.0);
+        assert_eq!(chosen(vec![180.0, 90.0]), 180.0);
     }
 
     fn trial(id: u32, n: u32, outcome: TrialOutcome) -> Trial {
