@@ -343,12 +343,12 @@ pub fn plan_3d(
     let targets: Vec<PlannedTarget> = aims
         .iter()
         .map(|a| {
+            let tip = params.seen_point(intrinsics, &a.image_pose, a.uv, a.depth_mm);
             let hand_at = |phi: f64| {
                 let down = DensoPose::downward(0.0, 0.0, 0.0, phi);
-                let o = [down.rx, down.ry, down.rz];
                 (
                     phi,
-                    params.target(intrinsics, &a.image_pose, a.uv, a.depth_mm, o),
+                    params.hand_pose_for_tip(&tip, [down.rx, down.ry, down.rz]),
                 )
             };
             let (phi_deg, hand) = a
@@ -357,7 +357,6 @@ pub fn plan_3d(
                 .map(|&phi| hand_at(phi))
                 .find(|(_, h)| inside(h))
                 .unwrap_or_else(|| hand_at(a.yaws_deg[0]));
-            let tip = params.seen_point(intrinsics, &a.image_pose, a.uv, a.depth_mm);
             tips.push([tip.x, tip.y, hand.z]);
             let at = |z: f64| DensoPose { z, ..hand };
             PlannedTarget {

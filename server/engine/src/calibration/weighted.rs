@@ -90,19 +90,19 @@ fn clamp(x: &mut [f64], bounds: &[[f64; 2]]) {
     }
 }
 
-/// One weighted Levenberg–Marquardt solve from `x` with fixed weights `w`
-/// (forward-difference Jacobian, steps clamped into `bounds`); the
-/// iterations spent.
+/// One weighted Levenberg–Marquardt solve from `x`, whose residuals are
+/// `r`, with fixed weights `w` (forward-difference Jacobian, steps clamped
+/// into `bounds`); `x` and `r` end at the solution. The iterations spent.
 fn solve(
     problem: &Problem,
     model: &Model,
     x: &mut Vec<f64>,
+    r: &mut Vec<f64>,
     w: &[f64],
     bounds: &[[f64; 2]],
 ) -> usize {
     let d = x.len();
-    let mut r = residuals(problem, model, x);
-    let mut c = cost(&r, w);
+    let mut c = cost(r, w);
     let mut lambda = 1e-3;
     let mut iterations = 0;
     while iterations < MAX_ITERATIONS {
@@ -119,7 +119,7 @@ fn solve(
             }
         }
         let wv = DVector::from_column_slice(w);
-        let rv = DVector::from_column_slice(&r);
+        let rv = DVector::from_column_slice(r);
         let jw = DMatrix::from_fn(m, d, |i, j| jac[(i, j)] * wv[i]);
         let a = jac.transpose() * &jw;
         let g = jw.transpose() * &rv;
@@ -140,7 +140,7 @@ fn solve(
             if ct.is_finite() && ct < c {
                 let converged = (c - ct) <= 1e-12 * c.max(1e-300);
                 *x = xt;
-                r = rt;
+                *r = rt;
                 c = ct;
                 lambda = (lambda / 10.0).max(1e-12);
                 improved = !converged;
@@ -162,11 +162,10 @@ pub fn refine(problem: &Problem, model: &Model, start: &[f64], bounds: &[[f64; 2
     clamp(&mut x, bounds);
     let mut sigma = START_SIGMA;
     let mut iterations = 0;
+    let mut r = residuals(problem, model, &x);
     for _ in 0..ROUNDS {
-        let r = residuals(problem, model, &x);
         let w = weights(&r, sigma);
-        iterations += solve(problem, model, &mut x, &w, bounds);
-        let r = residuals(problem, model, &x);
+        iterations += solve(problem, model, &mut x, &mut r, &w, bounds);
         for (g, s) in sigma.iter_mut().enumerate() {
             let mut v: Vec<f64> = r
                 .chunks(2)
