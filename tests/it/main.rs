@@ -22,6 +22,8 @@ mod calibration;
 mod dataset;
 // The 3-D model: exact recovery, the gauge, a bad sample, targets from unseen poses.
 mod rigid;
+// The 3-D model's quality report: expected error against the real one, warnings.
+mod rigid_quality;
 // The planar model by weighted least squares against the paper's objective.
 mod weighted;
 // The classical baseline: OpenCV's PnP and AX = XB, the four-point pen, the study.

@@ -549,7 +549,7 @@ fn print_tables(
 fn compare_args(a: &Args) -> super::quality::Args {
     super::quality::Args {
         dataset: a.dataset.clone(),
-        model: ModelKind::Htm,
+        model: None,
         compare: true,
         dh_compat: a.dh_compat,
         seed: a.seeds.first().copied().unwrap_or(1),

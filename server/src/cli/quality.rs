@@ -4,6 +4,8 @@
 //! errors and correlations, the predicted touching-error map and
 //! identifiability warnings; `--compare` fits every model and recommends one by
 //! held-out error. The same comparison is `tabletcal calibrate --compare`.
+//! On a version-2 dataset the default is the 3-D model's report
+//! (`calibration::quality::rigid`): captures and touches held out together.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -14,8 +16,11 @@ use anyhow::Context;
 use super::EXIT_BAD_INPUT;
 use crate::calibration::quality::compare::{self, Comparison};
 use crate::calibration::quality::holdout::Scheme;
+use crate::calibration::quality::rigid::{self as quality3d, CameraFolds, Quality3d};
 use crate::calibration::quality::{self, DEFAULT_RESTARTS, Options, QualityReport};
+use crate::calibration::rigid::Calibration3d;
 use crate::calibration::{FitSettings, Model, ModelKind};
+use crate::dataset::AnyDataset;
 
 /// Arguments of `tabletcal quality`.
 #[derive(Debug, Clone, clap::Args)]
@@ -23,10 +28,11 @@ pub struct Args {
     /// The dataset file (tabletcal-dataset JSON, version 1 or 2, e.g.
     /// fixtures/sato2023.json).
     pub dataset: PathBuf,
-    /// The stage-1 model: htm (six-DoF, the paper's default), dh, or htm-depth
-    /// (six-DoF with a depth scale factor).
-    #[arg(long, default_value = "htm", value_parser = parse_model)]
-    pub model: ModelKind,
+    /// The model: htm (six-DoF, the paper's default), dh, htm-depth (six-DoF
+    /// with a depth scale factor), or htm3d (the 3-D model on every capture
+    /// and touch; the default for a version-2 dataset, htm for version 1).
+    #[arg(long, value_parser = parse_model)]
+    pub model: Option<QualityModel>,
     /// Fit every model (htm, dh, htm-depth, each with and without stage 2) and
     /// rank them by held-out touching error, with a recommendation.
     #[arg(long)]
@@ -59,12 +65,24 @@ pub struct Args {
     pub json: bool,
 }
 
-fn parse_model(s: &str) -> Result<ModelKind, String> {
+/// Which model's report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QualityModel {
+    /// One of the paper's planar models (the first capture only).
+    Planar(ModelKind),
+    /// The 3-D model.
+    Htm3d,
+}
+
+fn parse_model(s: &str) -> Result<QualityModel, String> {
     match s {
-        "htm" => Ok(ModelKind::Htm),
-        "dh" => Ok(ModelKind::Dh),
-        "htm-depth" => Ok(ModelKind::HtmDepth),
-        _ => Err(format!("unknown model {s:?}: use htm, dh or htm-depth")),
+        "htm" => Ok(QualityModel::Planar(ModelKind::Htm)),
+        "dh" => Ok(QualityModel::Planar(ModelKind::Dh)),
+        "htm-depth" => Ok(QualityModel::Planar(ModelKind::HtmDepth)),
+        "htm3d" => Ok(QualityModel::Htm3d),
+        _ => Err(format!(
+            "unknown model {s:?}: use htm, dh, htm-depth or htm3d"
+        )),
     }
 }
 
@@ -88,7 +106,25 @@ fn options(args: &Args) -> Result<Options, String> {
 
 /// Runs `tabletcal quality` (and `calibrate --compare`).
 pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
-    let ds = match crate::dataset::load_any(&args.dataset).and_then(|d| d.planar()) {
+    let any = match crate::dataset::load_any(&args.dataset) {
+        Ok(d) => d,
+        Err(err) => {
+            eprintln!("tabletcal: error: {}: {err}", args.dataset.display());
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    };
+    let choice = args
+        .model
+        .unwrap_or(if any.version() >= 2 && !args.compare {
+            QualityModel::Htm3d
+        } else {
+            QualityModel::Planar(ModelKind::Htm)
+        });
+    let kind = match choice {
+        QualityModel::Htm3d => return run_3d(args, &any, out),
+        QualityModel::Planar(kind) => kind,
+    };
+    let ds = match any.planar() {
         Ok(ds) => ds,
         Err(err) => {
             eprintln!("tabletcal: error: {}: {err}", args.dataset.display());
@@ -104,7 +140,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     };
     let problem = ds.problem();
     let model = Model {
-        kind: args.model,
+        kind,
         dh_compat: args.dh_compat,
     };
     let mut base = FitSettings::fast(model, args.seed);
@@ -161,6 +197,126 @@ pub fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
     }
     writeln!(out)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The 3-D model's report (`--model htm3d`, the default on version 2).
+fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<ExitCode> {
+    let refused = [
+        (args.compare, "--compare ranks the planar models"),
+        (args.dh_compat, "--dh-compat applies to --model dh"),
+        (
+            args.warm_refits,
+            "--warm-refits applies to the planar models",
+        ),
+        (
+            args.k_fold.is_some(),
+            "--k-fold applies to the planar models",
+        ),
+        (
+            args.map.is_some(),
+            "--map draws the planar models' error map",
+        ),
+    ];
+    if let Some((_, why)) = refused.iter().find(|(on, _)| *on) {
+        eprintln!(
+            "tabletcal: error: {why}; the 3-D model (htm3d) holds captures and touches out by \
+             itself (give --model htm for the paper's)"
+        );
+        return Ok(ExitCode::from(EXIT_BAD_INPUT));
+    }
+    let ds = any.to_v2();
+    let started = std::time::Instant::now();
+    let report = Calibration3d::of(&ds, args.seed)
+        .map_err(|e| e.to_string())
+        .and_then(|cal| {
+            quality3d::assess(&ds, &cal.fit)
+                .map(|q| (cal, q))
+                .map_err(|e| e.to_string())
+        });
+    let (cal, q) = match report {
+        Ok(r) => r,
+        Err(err) => {
+            eprintln!("tabletcal: error: {}: {err}", args.dataset.display());
+            return Ok(ExitCode::from(EXIT_BAD_INPUT));
+        }
+    };
+    let took = started.elapsed();
+    if args.json {
+        serde_json::to_writer_pretty(&mut *out, &q)?;
+        writeln!(out)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    write_report_3d(out, &cal, &q)?;
+    writeln!(out, "(fit and report {:.0} ms)", took.as_secs_f64() * 1e3)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The text report of the 3-D model.
+pub fn write_report_3d(
+    out: &mut dyn Write,
+    cal: &Calibration3d,
+    q: &Quality3d,
+) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "calibration quality: model htm3d, {} captures, {} camera points, {} touches",
+        q.captures, q.camera_points, q.touches
+    )?;
+    let folds = match q.camera_folds {
+        CameraFolds::Captures { k } => format!("each of the {k} captures"),
+        CameraFolds::Landmarks { k } => format!("landmarks in {k} folds (fewer than 3 captures)"),
+    };
+    writeln!(
+        out,
+        "held out: {folds}, with touches in {} folds; {} refits",
+        q.touch_folds, q.refits
+    )?;
+    writeln!(
+        out,
+        "expected touching error (seen and touched from poses the fit did not use): {:.3} mm \
+         (in-sample {:.3} mm)",
+        q.expected_touch_error_mm, q.in_sample_touch_error_mm
+    )?;
+    writeln!(
+        out,
+        "held-out RMS: camera points {:.3} mm, touches {:.3} mm (touch noise {:.3} mm per axis \
+         taken out)",
+        q.held_out_camera_rms_mm, q.held_out_touch_rms_mm, q.touch_noise_mm
+    )?;
+    for c in &q.per_capture {
+        writeln!(
+            out,
+            "  captures[{}]: {} landmarks, held out {:.3} mm",
+            c.capture, c.landmarks, c.camera_mean_mm
+        )?;
+    }
+    let n = &cal.fit.noise;
+    writeln!(
+        out,
+        "noise (estimated): pixel {:.3} px, depth {:.3} mm, touch {:.3} mm in the screen, \
+         {:.3} mm along its normal",
+        n.pixel, n.depth_mm, n.touch_plane_mm, n.touch_normal_mm
+    )?;
+    if !q.uncertainty.is_empty() {
+        writeln!(out, "standard errors (1σ):")?;
+        for s in &q.uncertainty {
+            writeln!(out, "  {:<26} {:.4} {}", s.parameter, s.stderr, s.unit)?;
+        }
+    }
+    for c in &q.correlations {
+        writeln!(
+            out,
+            "correlation {} – {}: {:+.3}",
+            c.between[0], c.between[1], c.r
+        )?;
+    }
+    if q.warnings.is_empty() {
+        writeln!(out, "warnings: none")?;
+    }
+    for w in &q.warnings {
+        writeln!(out, "warning ({}): {}", w.code, w.message)?;
+    }
+    Ok(())
 }
 
 enum Output {

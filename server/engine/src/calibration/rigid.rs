@@ -197,7 +197,26 @@ struct State {
 }
 
 /// Parameter count: camera (3 translation, 3 rotation), pen (3), tablet (3, 3).
-const N_PARAMS: usize = 15;
+pub const N_PARAMS: usize = 15;
+
+/// The parameters in the solve's (and [`Problem3d::covariance`]'s) order.
+pub const PARAMETER_NAMES: [&str; N_PARAMS] = [
+    "camera x",
+    "camera y",
+    "camera z",
+    "camera rotation about x",
+    "camera rotation about y",
+    "camera rotation about z",
+    "pen x",
+    "pen y",
+    "pen z",
+    "tablet x",
+    "tablet y",
+    "tablet z",
+    "tablet rotation about x",
+    "tablet rotation about y",
+    "tablet rotation about z",
+];
 /// Index of the camera's z on the hand (the gauge).
 const CAMERA_Z: usize = 2;
 
@@ -348,23 +367,12 @@ impl Problem3d {
         self.residuals(&s, noise, w, &mut r);
         let mut cost: f64 = r.iter().map(|v| v * v).sum();
         let mut lambda = 1e-3;
-        let m = r.len();
         let n = free.len();
         let mut iterations = 0;
-        let mut rh = Vec::with_capacity(m);
+        let mut rh = Vec::with_capacity(r.len());
         for _ in 0..MAX_ITERATIONS {
             iterations += 1;
-            // Forward-difference Jacobian.
-            let mut j = DMatrix::<f64>::zeros(m, n);
-            for (col, &p) in free.iter().enumerate() {
-                let h = 1e-6;
-                let mut d = [0.0; N_PARAMS];
-                d[p] = h;
-                self.residuals(&s.moved(&d), noise, w, &mut rh);
-                for row in 0..m {
-                    j[(row, col)] = (rh[row] - r[row]) / h;
-                }
-            }
+            let j = self.jacobian(&s, &r, noise, w, free, &mut rh);
             let rv = DVector::from_column_slice(&r);
             let jtj = j.transpose() * &j;
             let g = j.transpose() * rv;
@@ -403,6 +411,121 @@ impl Problem3d {
             }
         }
         (s, cost, iterations)
+    }
+
+    /// The forward-difference Jacobian of the whitened residuals `r` at `s`
+    /// by the `free` parameters (`scratch`: a buffer for the moved
+    /// residuals).
+    fn jacobian(
+        &self,
+        s: &State,
+        r: &[f64],
+        noise: &NoiseLevels,
+        w: &Weights,
+        free: &[usize],
+        scratch: &mut Vec<f64>,
+    ) -> DMatrix<f64> {
+        let mut j = DMatrix::<f64>::zeros(r.len(), free.len());
+        for (col, &p) in free.iter().enumerate() {
+            let h = 1e-6;
+            let mut d = [0.0; N_PARAMS];
+            d[p] = h;
+            self.residuals(&s.moved(&d), noise, w, scratch);
+            for (row, (a, b)) in scratch.iter().zip(r).enumerate() {
+                j[(row, col)] = (a - b) / h;
+            }
+        }
+        j
+    }
+
+    /// The parameters' covariance at `fit` (Gauss–Newton: (JᵀJ)⁻¹ of the
+    /// whitened residuals with the fit's robust weights, which carry the
+    /// estimated noise), in the solve's coordinates, [`PARAMETER_NAMES`]
+    /// order: translations mm, rotations as rotation vectors applied on the
+    /// left, radians. The gauge's row and column are zero when the fit held
+    /// it. `None` when JᵀJ is singular (the data leave a direction unseen).
+    pub fn covariance(&self, fit: &RigidFit) -> Option<DMatrix<f64>> {
+        let (j, free) = self.jacobian_at(fit);
+        let inv = (j.transpose() * &j).try_inverse()?;
+        let mut cov = DMatrix::<f64>::zeros(N_PARAMS, N_PARAMS);
+        for (a, &pa) in free.iter().enumerate() {
+            for (b, &pb) in free.iter().enumerate() {
+                cov[(pa, pb)] = inv[(a, b)];
+            }
+        }
+        cov.iter().all(|v| v.is_finite()).then_some(cov)
+    }
+
+    /// The Jacobian of the whitened, robustly weighted residuals at `fit`
+    /// and the parameters it is taken by (the gauge left out when held).
+    fn jacobian_at(&self, fit: &RigidFit) -> (DMatrix<f64>, Vec<usize>) {
+        let s = State::of(&fit.params);
+        let weights = Weights::huber(&self.whitened_norms(&s, &fit.noise));
+        let free: Vec<usize> = (0..N_PARAMS)
+            .filter(|&i| !(fit.gauge.is_some() && i == CAMERA_Z))
+            .collect();
+        let mut r = Vec::new();
+        self.residuals(&s, &fit.noise, &weights, &mut r);
+        let j = self.jacobian(&s, &r, &fit.noise, &weights, &free, &mut Vec::new());
+        (j, free)
+    }
+
+    /// The mean leverage of the touches' in-plane residuals at `fit` (the
+    /// diagonal of J (JᵀJ)⁻¹ Jᵀ over those rows): the share of their noise
+    /// the fit absorbs, so that the in-sample noise estimate is √(1 − h) of
+    /// the true one. `None` when JᵀJ is singular or there is no touch.
+    pub fn touch_plane_leverage(&self, fit: &RigidFit) -> Option<f64> {
+        let (j, _) = self.jacobian_at(fit);
+        let inv = (j.transpose() * &j).try_inverse()?;
+        let first = 3 * self.cameras.len();
+        let rows: Vec<usize> = (0..self.touches.len())
+            .flat_map(|t| [first + 3 * t, first + 3 * t + 1])
+            .collect();
+        if rows.is_empty() {
+            return None;
+        }
+        let h: f64 = rows
+            .iter()
+            .map(|&row| {
+                let g = j.row(row);
+                (g * &inv * g.transpose())[(0, 0)]
+            })
+            .sum();
+        Some(h / rows.len() as f64).filter(|h| h.is_finite())
+    }
+
+    /// In-plane errors at `params` in its tablet's page frame, mm (x, y):
+    /// for each camera point, where the camera chain puts the landmark minus
+    /// where the page drew it; for each touch, where the pen chain puts the
+    /// tip minus the contact the tablet measured. A target aimed at a seen
+    /// landmark lands off by the camera point's error minus the touch's at
+    /// the hand pose it is touched from.
+    pub fn plane_errors(&self, params: &RigidParams) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+        let s = State::of(params);
+        let cam = self
+            .cameras
+            .iter()
+            .map(|o| {
+                let seen = s
+                    .tablet
+                    .inverse_transform_point(&(o.hand * s.camera * o.point));
+                [seen.x - o.page_mm.x, seen.y - o.page_mm.y]
+            })
+            .collect();
+        let touch = self
+            .touches
+            .iter()
+            .map(|o| {
+                let [x, y, _] = Self::touch_residual(o, &s);
+                [x, y]
+            })
+            .collect();
+        (cam, touch)
+    }
+
+    /// Camera points and touches.
+    pub fn counts(&self) -> [usize; 2] {
+        [self.cameras.len(), self.touches.len()]
     }
 
     /// Per-sample whitened norms at `s` (camera points, then touches).
@@ -586,6 +709,23 @@ impl RigidParams {
 /// # Errors
 /// [`RigidError::Diverged`] when the solve leaves finite numbers.
 pub fn fit(problem: &Problem3d, start: &RigidParams) -> Result<RigidFit, RigidError> {
+    fit_from(problem, start, true)
+}
+
+/// [`fit`] from a start already near the optimum (a hold-out refit from the
+/// full fit): the tablet's tilt is not tried the other way.
+///
+/// # Errors
+/// As [`fit`].
+pub fn refit(problem: &Problem3d, start: &RigidParams) -> Result<RigidFit, RigidError> {
+    fit_from(problem, start, false)
+}
+
+fn fit_from(
+    problem: &Problem3d,
+    start: &RigidParams,
+    both_tilts: bool,
+) -> Result<RigidFit, RigidError> {
     let mut free: Vec<usize> = (0..N_PARAMS).collect();
     let mut start = *start;
     let gauge = if problem.gauge_open {
@@ -610,7 +750,12 @@ pub fn fit(problem: &Problem3d, start: &RigidParams) -> Result<RigidFit, RigidEr
     let mut weights = Weights::ones(problem);
     let mut iterations = 0;
     let mut best: Option<(State, f64)> = None;
-    for s in [start, flipped] {
+    let starts = if both_tilts {
+        &[start, flipped][..]
+    } else {
+        &[start][..]
+    };
+    for &s in starts {
         let (s, c, it) = problem.solve(State::of(&s), &noise, &weights, &free);
         iterations += it;
         if s.is_finite() && best.as_ref().is_none_or(|b| c < b.1) {

@@ -13,6 +13,8 @@
 //! - [`map`]: the predicted touching-error map over the tablet, as data and SVG.
 //! - [`warnings`]: identifiability warnings in words.
 //! - [`compare`]: model selection by held-out error.
+//! - [`rigid`]: the same questions for the 3-D model (captures and touches
+//!   held out together, standard errors, pose-variety and gauge warnings).
 //!
 //! The synthetic datasets that check all of the above against a known cell
 //! live with the simulators (the server's `sim::synth`).
@@ -23,6 +25,7 @@ pub mod compare;
 pub mod expected;
 pub mod holdout;
 pub mod map;
+pub mod rigid;
 pub mod uncertainty;
 pub mod warnings;
 

@@ -1,0 +1,220 @@
+//! The 3-D model's quality report on simulated cells of known truth: its
+//! expected touching error tracks the error targets from unseen poses really
+//! make, and its warnings name one capture, too little pose variety, the
+//! gauge and a bad sample.
+
+use tabletcal::calibration::quality::rigid::{self as quality3d, CameraFolds, Quality3d};
+use tabletcal::calibration::rigid;
+use tabletcal::dataset::DatasetV2;
+use tabletcal::geometry::DensoPose;
+use tabletcal::sim::cell::Cell;
+use tabletcal::sim::recording::RecordingNoise;
+
+use crate::rigid::{held_out, recorder, target_errors};
+
+fn report(ds: &DatasetV2) -> (rigid::RigidFit, Quality3d) {
+    let f = rigid::calibrate(ds, 1).expect("the 3-D fit runs").0;
+    let q = quality3d::assess(ds, &f).expect("the report runs");
+    (f, q)
+}
+
+/// The 30 random cells and both built-in ones of the any-pose study, each:
+/// the report's expected touching error against the in-plane error targets
+/// seen from two unseen poses really make (the tablet's measure of it).
+#[test]
+fn the_expected_touching_error_tracks_the_real_one_from_unseen_poses() {
+    let mut cells: Vec<(String, Cell, bool)> = (0..30)
+        .map(|s| (format!("random {s}"), Cell::random(1000 + s), s % 2 == 0))
+        .collect();
+    cells.push(("paper".into(), Cell::paper(), false));
+    cells.push(("alternative".into(), Cell::alternative(), true));
+    let mut ratios = Vec::new();
+    for (i, (name, cell, four_axis)) in cells.iter().enumerate() {
+        let seed = 50 + i as u64;
+        let ds = recorder(cell, *four_axis)
+            .record(cell, &RecordingNoise::DEFAULT, seed)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let held = held_out(cell, *four_axis)
+            .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let (f, q) = report(&ds);
+        assert_eq!(q.camera_folds, CameraFolds::Captures { k: 3 });
+        let real = target_errors(cell, &held, &f.params)[1];
+        let r = q.expected_touch_error_mm / real;
+        eprintln!(
+            "{name:12} four_axis {four_axis:5}: expected {:.3} mm (in-sample {:.3}), real {real:.3} \
+             mm, ratio {r:.3}; {} refits, camera {:.3} touch {:.3} mm rms, touch noise {:.3} h {:.2} fit {:.3}",
+            q.expected_touch_error_mm,
+            q.in_sample_touch_error_mm,
+            q.refits,
+            q.held_out_camera_rms_mm,
+            q.held_out_touch_rms_mm,
+            q.touch_noise_mm,
+            q.touch_leverage,
+            f.noise.touch_plane_mm
+        );
+        ratios.push(r);
+    }
+    let within = ratios.iter().filter(|r| (0.8..=1.2).contains(*r)).count();
+    let (lo, hi) = ratios
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(*r), b.max(*r)));
+    eprintln!(
+        "{} cells: expected/real within 20 % on {within}, from {lo:.3} to {hi:.3}",
+        ratios.len()
+    );
+    assert!(
+        within * 5 >= ratios.len() * 4,
+        "within 20 % on {within} of {} cells",
+        ratios.len()
+    );
+}
+
+fn codes(q: &Quality3d) -> Vec<&str> {
+    q.warnings.iter().map(|w| w.code.as_str()).collect()
+}
+
+#[test]
+fn a_tilted_three_capture_set_gets_no_warning_and_every_sample_held_out() {
+    let cell = Cell::paper();
+    let ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 7)
+        .unwrap();
+    let (_, q) = report(&ds);
+    assert!(q.warnings.is_empty(), "{:?}", q.warnings);
+    assert_eq!(q.touch_folds, ds.touches.len(), "one touch per fold");
+    assert_eq!(q.refits, ds.touches.len().max(3));
+    let seen: usize = ds.captures.iter().map(|c| c.landmarks.len()).sum();
+    assert_eq!(
+        q.per_capture.iter().map(|c| c.landmarks).sum::<usize>(),
+        seen,
+        "every camera point held out once"
+    );
+    assert_eq!(q.uncertainty.len(), 15, "no gauge: all 15 parameters");
+    assert!(
+        q.uncertainty
+            .iter()
+            .all(|s| s.stderr > 0.0 && s.stderr < 1.0)
+    );
+    // The held-out figure is the larger: the in-sample one flatters.
+    assert!(q.held_out_camera_rms_mm > 0.0 && q.expected_touch_error_mm > 0.05);
+}
+
+#[test]
+fn one_capture_is_held_out_by_landmark_and_warned_about() {
+    let cell = Cell::paper();
+    let mut r = recorder(&cell, false);
+    r.captures.truncate(1);
+    let ds = r.record(&cell, &RecordingNoise::DEFAULT, 8).unwrap();
+    let (_, q) = report(&ds);
+    assert_eq!(q.camera_folds, CameraFolds::Landmarks { k: 8 });
+    assert!(codes(&q).contains(&"one_capture"), "{:?}", q.warnings);
+    // A single straight-down capture also leaves the gauge open.
+    assert!(codes(&q).contains(&"gauge"), "{:?}", q.warnings);
+    assert_eq!(q.uncertainty.len(), 14, "the held camera z has no error");
+}
+
+#[test]
+fn captures_from_nearly_one_pose_and_touches_at_one_yaw_are_warned_about() {
+    let cell = Cell::paper();
+    let mut r = recorder(&cell, false);
+    let p = r.captures[0];
+    r.captures = vec![
+        p,
+        DensoPose::new(p.x + 5.0, p.y, p.z, p.rx, p.ry, p.rz + 3.0),
+        DensoPose::new(p.x, p.y - 5.0, p.z + 5.0, p.rx, p.ry, p.rz - 3.0),
+    ];
+    for t in &mut r.touches {
+        t.orientation = [180.0, 0.0, 180.0];
+    }
+    let ds = r.record(&cell, &RecordingNoise::DEFAULT, 9).unwrap();
+    let (_, q) = report(&ds);
+    let w = codes(&q);
+    assert!(w.contains(&"little_pose_variety"), "{:?}", q.warnings);
+    assert!(w.contains(&"touches_one_orientation"), "{:?}", q.warnings);
+    let variety = &q.warnings[w.iter().position(|c| *c == "little_pose_variety").unwrap()];
+    assert!(
+        variety.message.contains("3 captures"),
+        "{}",
+        variety.message
+    );
+}
+
+#[test]
+fn a_bad_sample_is_named_in_the_warnings() {
+    let cell = Cell::paper();
+    let mut ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 3)
+        .unwrap();
+    ds.captures[1].landmarks[5].depth_mm += 15.0;
+    let (_, q) = report(&ds);
+    let bad = q
+        .warnings
+        .iter()
+        .find(|w| w.code == "downweighted")
+        .expect("the bad sample is warned about");
+    assert!(
+        bad.message.contains("captures[1].landmarks[5]"),
+        "{}",
+        bad.message
+    );
+}
+
+#[test]
+fn too_few_touches_to_hold_out_is_refused_in_words() {
+    let cell = Cell::paper();
+    let mut ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 3)
+        .unwrap();
+    let f = rigid::calibrate(&ds, 1).unwrap().0;
+    ds.touches.truncate(1);
+    let err = quality3d::assess(&ds, &f).unwrap_err().to_string();
+    assert!(err.contains("at least 2") && err.contains("has 1"), "{err}");
+}
+
+#[test]
+fn the_quality_command_reports_a_version_2_dataset_in_3_d() {
+    use harness::cli;
+    use std::process::ExitCode;
+    let cell = Cell::paper();
+    let ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 12)
+        .unwrap();
+    let dir = std::env::temp_dir().join(format!("tabletcal-quality3d-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("v2.json");
+    std::fs::write(&data, ds.to_json()).unwrap();
+    let path = data.to_str().unwrap();
+    // The default model for a version-2 dataset is the 3-D one, as in calibrate.
+    let (code, text) = cli(&["quality", path, "--json"]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    let q: Quality3d = serde_json::from_str(&text).expect("the JSON is a 3-D report");
+    // The same as the library's report of the same fit (seed 1).
+    let cal = rigid::Calibration3d::of(&ds, 1).unwrap();
+    assert_eq!(q, quality3d::assess(&ds, &cal.fit).unwrap());
+    let (code, text) = cli(&["quality", path]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    eprintln!("{text}");
+    for want in [
+        "model htm3d, 3 captures",
+        "held out: each of the 3 captures",
+        "expected touching error",
+        "standard errors (1σ):",
+        "pen z",
+        "warnings: none",
+    ] {
+        assert!(text.contains(want), "{want:?} missing in\n{text}");
+    }
+    // The planar report is still there for the same file.
+    let (code, text) = cli(&["quality", path, "--model", "htm", "--json"]);
+    assert_eq!(code, ExitCode::SUCCESS, "{text}");
+    assert!(text.contains("\"model\": \"htm\""), "{text}");
+    // Options of the planar report are refused with the 3-D one.
+    for extra in [&["--k-fold", "3"][..], &["--map", "x.svg"], &["--warm-refits"]] {
+        let mut a = vec!["quality", path, "--model", "htm3d"];
+        a.extend_from_slice(extra);
+        let (code, _) = cli(&a);
+        assert_eq!(code, ExitCode::from(2), "{extra:?}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
