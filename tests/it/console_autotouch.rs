@@ -386,12 +386,33 @@ async fn the_console_page_calibrates_and_checks_in_five_clicks_with_automatic_to
     b.wait_for(
         "document.getElementById('calibration-3d')?.textContent.includes('10 touches') && \
          document.querySelector('#stepper li[data-step=calibrate]').dataset.state === 'done' && \
-         document.querySelector('#stepper li[data-step=calibrate] span').textContent.startsWith('3-D, touches') && \
+         /^3-D, [0-9.]+ mm expected$/.test(document.querySelector('#stepper li[data-step=calibrate] span').textContent) && \
+         !document.getElementById('expected-headline').hidden && \
          document.getElementById('check-stage').parentElement.hidden",
         WAIT,
     )
     .await
     .unwrap();
+    // The quality report's figure is the record's, shown where the planar
+    // one is.
+    let shown = b
+        .eval("document.getElementById('expected-error').textContent")
+        .await
+        .unwrap();
+    let shown = shown.as_str().unwrap().to_owned();
+    let view = b
+        .eval(
+            "fetch('/api/sessions/' + document.getElementById('session-list').value + (window.TABLETCAL_QUERY || ''))\
+             .then((r) => r.json()).then((v) => v.calibrations_3d[0].quality)",
+        )
+        .await
+        .unwrap();
+    let expected = view["expected_touch_error_mm"].as_f64().unwrap();
+    assert!(expected > 0.0 && expected < 0.5, "{view}");
+    assert!(
+        shown.contains(&format!("{expected:.3} mm")),
+        "{shown} vs {expected}"
+    );
     shoot_section(&mut b, "calibrate", "console-calibrate-3d").await;
     // Check: one trial per landmark, every landmark of the capture.
     b.eval("document.getElementById('trials').value = '1'")

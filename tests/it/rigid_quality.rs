@@ -210,7 +210,11 @@ fn the_quality_command_reports_a_version_2_dataset_in_3_d() {
     assert_eq!(code, ExitCode::SUCCESS, "{text}");
     assert!(text.contains("\"model\": \"htm\""), "{text}");
     // Options of the planar report are refused with the 3-D one.
-    for extra in [&["--k-fold", "3"][..], &["--map", "x.svg"], &["--warm-refits"]] {
+    for extra in [
+        &["--k-fold", "3"][..],
+        &["--map", "x.svg"],
+        &["--warm-refits"],
+    ] {
         let mut a = vec!["quality", path, "--model", "htm3d"];
         a.extend_from_slice(extra);
         let (code, _) = cli(&a);

@@ -48,6 +48,41 @@ function showCalibration3d(rec) {
   html += "<p>The check (step 5) aims at every landmark of the current capture with it; capture again from another pose first to check it from a pose the fit never used.</p>";
   $("calibration-result").innerHTML = html;
   $("plots").innerHTML = "";
+  showQuality3d(rec);
+}
+
+/// A 3-D calibration's quality report (kept in its record): the one figure
+/// to trust first, the held-out touching error from poses the fit did not
+/// use, then the warnings, the captures one by one and the standard errors.
+function showQuality3d(rec) {
+  const q = rec.quality, head = $("expected-headline");
+  state.quality = null;
+  if (!q) {
+    head.hidden = true;
+    $("quality-result").innerHTML = rec.quality_error ? `<p class="warn">No quality report: ${esc(rec.quality_error)}</p>` : "";
+    return;
+  }
+  const e = fmt(q.expected_touch_error_mm, 3);
+  head.hidden = false;
+  head.innerHTML = `Calibration ${rec.n}: expected touching error (held-out, from poses the fit did not use) <b>${e} mm</b>` +
+    (q.warnings.length ? ' <span class="verdict-bad">see the warnings in its quality report</span>' : "");
+  const f = q.camera_folds;
+  const folds = f.by === "captures" ? `each of the ${f.k} captures in turn` : `the landmarks in ${f.k} folds (fewer than 3 captures)`;
+  let html = `<h3>Quality of calibration ${rec.n}</h3>` +
+    `<p id="expected-error" class="figure">Expected touching error on points seen and touched from poses the fit did not use (held-out): <b>${e} mm</b> (in-sample ${fmt(q.in_sample_touch_error_mm, 3)} mm).</p>` +
+    `<p class="key">Held out: ${folds}, with the touches in ${q.touch_folds} folds (${q.refits} refits). RMS at the held-out camera points ${fmt(q.held_out_camera_rms_mm, 3)} mm, at the held-out touches ${fmt(q.held_out_touch_rms_mm, 3)} mm; the touches' own noise (${fmt(q.touch_noise_mm, 3)} mm per axis) is taken out of the expected error.</p>`;
+  html += q.warnings.length
+    ? `<ul id="quality3d-warnings" class="problems">${q.warnings.map((w) => `<li>${esc(w.message)}</li>`).join("")}</ul>`
+    : "<p>No warnings: the poses vary enough and no sample was set aside.</p>";
+  html += `<table class="quality-errors"><thead><tr><th>capture</th><th>landmarks</th><th>held-out mean, mm</th></tr></thead><tbody>` +
+    q.per_capture.map((c) => `<tr><td>${c.capture + 1}</td><td>${c.landmarks}</td><td>${fmt(c.camera_mean_mm, 3)}</td></tr>`).join("") +
+    "</tbody></table>";
+  if (q.uncertainty.length) {
+    html += `<table class="quality-se"><thead><tr><th>parameter</th><th>1σ</th></tr></thead><tbody>` +
+      q.uncertainty.map((s) => `<tr><td>${esc(s.parameter)}</td><td>± ${fmt(s.stderr, 4)} ${esc(s.unit)}</td></tr>`).join("") +
+      "</tbody></table>";
+  }
+  $("quality-result").innerHTML = html;
 }
 
 function showQuality(q, session) {
@@ -106,7 +141,9 @@ onView((v) => {
   }
   const fitted = v ? v.calibrations.filter((c) => !c.origin) : [];
   const lastFit = fitted[fitted.length - 1];
-  if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
+  if (latest && latest.three_d) {
+    // Its quality report came with its record (showCalibration3d).
+  } else if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
     api("GET", `/api/sessions/${session}/calibrations/${lastFit.n}/quality`)
       .then((q) => showQuality(q, session), (e) => say(e.message));
   } else {

@@ -53,7 +53,11 @@ function derive(v, s) {
   else if (job === "calibrating") out.calibrate = running("fitting…", "a fit started from another console");
   else if (n < MIN_TOUCHES && auto < MIN_TOUCHES && !cal) out.calibrate = blocked(`needs ${MIN_TOUCHES} touches (${n} so far)`, `a fit needs at least ${MIN_TOUCHES} recorded touches (step 3)`);
   else if (!cal) out.calibrate = todo("not calibrated yet", auto ? "press Calibrate: the 3-D model fits the automatic touches (step 4)" : "press Calibrate (step 4)");
-  else if (latest.three_d) out.calibrate = done(`3-D, touches ${fmt(cal.residuals.touch_rms_mm, 3)} mm`, `calibration ${cal.n}, the 3-D model: valid from any pose (in-sample RMS at the touches)`);
+  else if (latest.three_d && cal.quality) {
+    const w = cal.quality.warnings;
+    out.calibrate = { ...done(`3-D, ${fmt(cal.quality.expected_touch_error_mm, 2)} mm expected`,
+      `calibration ${cal.n}, the 3-D model, valid from any pose: expected touching error (held-out, from poses the fit did not use)` + (w.length ? "; " + w.map((x) => x.message).join("; ") : "")), warn: w.length > 0 };
+  } else if (latest.three_d) out.calibrate = done(`3-D, touches ${fmt(cal.residuals.touch_rms_mm, 3)} mm`, `calibration ${cal.n}, the 3-D model: valid from any pose (in-sample RMS at the touches)`);
   else if (q && q.fit_warnings.length) out.calibrate = { ...done(`poor fit: ${fmt(q.expected_mm, 2)} mm`, q.fit_warnings.join("; ")), warn: true };
   else out.calibrate = done(q ? `${fmt(q.expected_mm, 2)} mm expected` : `calibration ${cal.n}`,
     q ? "expected touching error over the area (held-out)" : "calibrated");

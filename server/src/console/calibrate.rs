@@ -3,7 +3,9 @@
 //! off) its quality report ([`super::quality`]); and kept calibrations read
 //! back. A session with automatic touches is fitted with the 3-D model
 //! ([`crate::calibration::rigid`]), which needs no touch aimed at a landmark
-//! and holds from any pose; the paper's planar model otherwise.
+//! and holds from any pose, its quality report
+//! ([`crate::calibration::quality::rigid`]) kept in its record; the paper's
+//! planar model otherwise.
 
 use std::ops::ControlFlow;
 use std::sync::Arc;
@@ -14,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::quality::{self, QualityView};
 use super::{Console, ConsoleError, Event, Job, blocking, lock};
 use crate::calibration::quality::StopWhen;
+use crate::calibration::quality::rigid::{self as quality3d, Quality3d, Quality3dError};
 use crate::calibration::rigid::Calibration3d;
 use crate::calibration::{self, Calibration, FitSettings, Model, ModelKind};
 use crate::session::{Calibration3dRecord, CalibrationRecord, Entry, Session};
@@ -110,7 +113,7 @@ pub enum AnyCalibration {
     /// The paper's planar model.
     Planar(CalibrationRecord, Box<Calibration>),
     /// The 3-D model.
-    ThreeD(Calibration3dRecord, Box<Calibration3d>),
+    ThreeD(Box<Calibration3dRecord>, Box<Calibration3d>),
 }
 
 impl AnyCalibration {
@@ -171,7 +174,8 @@ impl Console {
             let dataset = lock(&s).dataset_v2()?;
             let calibration = Calibration3d::of(&dataset, seed)
                 .map_err(|e| ConsoleError::conflict(format!("the 3-D fit failed: {e}")))?;
-            let record = keep_3d(&mut lock(&s), &calibration)?;
+            let quality = quality3d::assess(&dataset, &calibration.fit);
+            let record = keep_3d(&mut lock(&s), &calibration, quality)?;
             console.emit(Event::Calibrated3d {
                 session: sid,
                 calibration: record.clone(),
@@ -338,7 +342,7 @@ impl Console {
             let three_d = session.calibrations_3d().filter(|c| wanted(c.n)).last();
             match (planar, three_d) {
                 (_, Some(r)) if planar.is_none_or(|p| p.n < r.n) => Ok(AnyCalibration::ThreeD(
-                    r.clone(),
+                    Box::new(r.clone()),
                     Box::new(session.load_calibration_3d(r)?),
                 )),
                 (Some(r), _) => Ok(AnyCalibration::Planar(
@@ -395,6 +399,7 @@ fn no_calibration(n: Option<u32>) -> ConsoleError {
 fn keep_3d(
     session: &mut Session,
     calibration: &Calibration3d,
+    quality: Result<Quality3d, Quality3dError>,
 ) -> Result<Calibration3dRecord, ConsoleError> {
     let n = session.next_calibration_no();
     let file = session.save_calibration_3d(n, calibration)?;
@@ -413,6 +418,8 @@ fn keep_3d(
         residuals: fit.residuals,
         noise: fit.noise,
         gauge: fit.gauge.clone(),
+        quality_error: quality.as_ref().err().map(|e| e.to_string()),
+        quality: quality.ok().map(Box::new),
     };
     session.append(Entry::Calibration3d(record.clone()))?;
     Ok(record)

@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibration::Calibration;
 use crate::calibration::model::ModelKind;
+use crate::calibration::quality::rigid::Quality3d;
 use crate::calibration::rigid::{Calibration3d, NoiseLevels, Residuals3d, RigidParams};
 use crate::camera::Frame;
 use crate::check::{CheckSettings, Trial};
@@ -218,6 +219,13 @@ pub struct Calibration3dRecord {
     /// When the height gauge was open and how it was fixed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gauge: Option<String>,
+    /// Its quality report (held-out touching error, standard errors,
+    /// warnings); absent in logs written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quality: Option<Box<Quality3d>>,
+    /// Why the quality report could not be made, when it could not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quality_error: Option<String>,
 }
 
 /// How a calibration that was not fitted on the session's samples came about.
@@ -1233,6 +1241,8 @@ mod tests {
             },
             noise: NoiseLevels::START,
             gauge: None,
+            quality: None,
+            quality_error: Some("the quality report holds touches out".into()),
         };
         s.append(Entry::Calibration3d(record.clone())).unwrap();
         drop(s);
