@@ -12,11 +12,17 @@
 //! optimum: the same parameters (within 1 µm and 1 µrad) as the fit started
 //! from the true parameters. Target: ≤ 5 ms median, 100 of 100.
 //!
+//! Then the 3-D quality report ([`quality3d::assess`], the fit given) on the
+//! same datasets and on the same captures with 30 touches (the nine at four
+//! hand yaws, the first 30), median and p90. Target: ≤ 200 ms for the
+//! latter.
+//!
 //! `cargo bench -p tabletcal --bench rigid`
 
 use std::time::{Duration, Instant};
 
 use tabletcal::calibration::capture_set::CaptureSetPlan;
+use tabletcal::calibration::quality::rigid as quality3d;
 use tabletcal::calibration::rigid::{self, Problem3d, RigidFit, RigidParams};
 use tabletcal::dataset::DatasetV2;
 use tabletcal::sim::cell::Cell;
@@ -87,6 +93,23 @@ impl Row {
         }
     }
 
+    fn print_times(&mut self) {
+        self.times.sort();
+        let at = |q: f64| self.times[((self.times.len() - 1) as f64 * q).round() as usize];
+        println!(
+            "{:<58} median {:>7.2} ms, p90 {:>7.2} ms over {} seeds{}",
+            self.name,
+            at(0.5).as_secs_f64() * 1e3,
+            at(0.9).as_secs_f64() * 1e3,
+            self.times.len(),
+            if self.failed > 0 {
+                format!(" ({} failed)", self.failed)
+            } else {
+                String::new()
+            }
+        );
+    }
+
     fn print(&mut self) {
         self.times.sort();
         let at = |q: f64| self.times[((self.times.len() - 1) as f64 * q).round() as usize];
@@ -129,6 +152,16 @@ fn main() {
     let mut whole = Row::new("calibrate (planar start + 3-D fit, the default)");
     let mut alone = Row::new("the 3-D fit alone, from the planar start");
     let mut touches = Row::new("calibrate_any, touches aimed at no landmark");
+    let mut report9 = Row::new("quality report (3-D), nine touches");
+    let mut report30 = Row::new("quality report (3-D), 30 touches");
+    let mut rec30 = rec.clone();
+    rec30.touches = (0..30)
+        .map(|i| {
+            let mut t = rec.touches[i % rec.touches.len()].clone();
+            t.orientation[2] += [0.0, 60.0, -60.0, 30.0][i / rec.touches.len()];
+            t
+        })
+        .collect();
     for seed in 1..=SEEDS {
         let ds = rec.record(&cell, &RecordingNoise::DEFAULT, seed).unwrap();
         let problem = Problem3d::new(&ds);
@@ -154,8 +187,29 @@ fn main() {
         let t = Instant::now();
         let f = rigid::calibrate_any(&auto, 1);
         touches.add(t.elapsed(), f.as_ref().ok().map(|(f, _)| f), &best);
+
+        for (row, ds) in [
+            (&mut report9, ds.clone()),
+            (
+                &mut report30,
+                rec30.record(&cell, &RecordingNoise::DEFAULT, seed).unwrap(),
+            ),
+        ] {
+            let Ok((fit, _)) = rigid::calibrate(&ds, 1) else {
+                row.failed += 1;
+                continue;
+            };
+            let t = Instant::now();
+            let q = quality3d::assess(&ds, &fit);
+            row.times.push(t.elapsed());
+            if q.is_err() {
+                row.failed += 1;
+            }
+        }
     }
     whole.print();
     alone.print();
     touches.print();
+    report9.print_times();
+    report30.print_times();
 }
