@@ -157,7 +157,7 @@ fn main() {
     let mut rec30 = rec.clone();
     rec30.touches = (0..30)
         .map(|i| {
-            let mut t = rec.touches[i % rec.touches.len()].clone();
+            let mut t = rec.touches[i % rec.touches.len()];
             t.orientation[2] += [0.0, 60.0, -60.0, 30.0][i / rec.touches.len()];
             t
         })

@@ -516,7 +516,9 @@ async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() 
     let path = crate::console::temp_dir("console-3d").join("calibration.json");
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
     std::fs::write(&path, &text).unwrap();
-    let (code, out) = harness::cli(&[
+    // A point 250 mm in front of the camera is off the screen's plane:
+    // refused, then aimed at when extrapolation is allowed.
+    let args = [
         "target",
         path.to_str().unwrap(),
         "--uv",
@@ -524,8 +526,17 @@ async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() 
         "--depth",
         "250",
         "--json",
-    ]);
+    ];
+    let (code, _) = harness::cli(&args);
+    assert_eq!(code, std::process::ExitCode::from(2));
+    let (code, out) = harness::cli(&[&args[..], &["--allow-extrapolation"]].concat());
     assert_eq!(code, std::process::ExitCode::SUCCESS, "{out}");
+    let t: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(t["area"]["inside"], false, "{out}");
+    assert!(
+        t["uncertainty"]["with_sighting_mm"].as_f64().unwrap() > 0.0,
+        "{out}"
+    );
     // The fit is the one `/api/target` aims with, from any image pose: a
     // landmark seen from a pose 40 mm aside and turned 15° is aimed at where
     // the true parameters aim.

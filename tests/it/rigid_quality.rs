@@ -222,3 +222,114 @@ fn the_quality_command_reports_a_version_2_dataset_in_3_d() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Per cell: the RMS in-plane distance of the pen tip from the true point
+/// over every target aimed from the two unseen poses, against the RMS of
+/// the uncertainty the calibration predicts for each.
+fn predicted_against_real(cell: &Cell, four_axis: bool, seed: u64) -> (f64, f64) {
+    use tabletcal::calibration::HandOrientation;
+    use tabletcal::usage::anywhere;
+    use tabletcal::usage::map::Aim;
+    let ds = recorder(cell, four_axis)
+        .record(cell, &RecordingNoise::DEFAULT, seed)
+        .unwrap();
+    let held = held_out(cell, four_axis)
+        .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
+        .unwrap();
+    let cal = rigid::Calibration3d::of(&ds, 1).unwrap();
+    let k = cell.screen.mm_per_css_px();
+    let (mut real, mut predicted, mut n) = (0.0, 0.0, 0.0);
+    for c in &held.captures {
+        for (j, l) in c.landmarks.iter().enumerate() {
+            let aim = Aim::Pixel {
+                u: l.image.u,
+                v: l.image.v,
+                depth: l.depth_mm,
+            };
+            let yaw = HandOrientation::Yaw([-60.0, 0.0, 60.0][j % 3]);
+            // The unseen poses see a little beyond what the fit's captures
+            // saw: those targets are extrapolations, and counted too.
+            let t = anywhere::target(&cal, &aim, Some(c.hand), &yaw, true).unwrap();
+            let area = t.area.expect("a new calibration keeps its area");
+            assert!(area.height_mm < 2.0, "{area:?}");
+            let tip = cell.pen_tip_in_base(&t.pose);
+            let s = cell.base_to_page(&tip);
+            let e = k * (s.x - l.page.x).hypot(s.y - l.page.y);
+            let u = t
+                .uncertainty
+                .expect("a new calibration keeps its covariance");
+            assert!(u.parameters_mm < u.with_sighting_mm);
+            real += e * e;
+            predicted += u.with_sighting_mm.powi(2);
+            n += 1.0;
+        }
+    }
+    ((real / n).sqrt(), (predicted / n).sqrt())
+}
+
+/// The target's predicted uncertainty (the parameters' covariance and the
+/// sighting's estimated noise) against the real in-plane error of targets
+/// from unseen poses, over 12 of the study's cells.
+#[test]
+fn a_3d_targets_uncertainty_is_the_size_of_its_real_error() {
+    let mut ratios = Vec::new();
+    for s in 0..12u64 {
+        let cell = Cell::random(1000 + s);
+        let (real, predicted) = predicted_against_real(&cell, s % 2 == 0, 50 + s);
+        let r = real / predicted;
+        eprintln!("random {s:2}: real {real:.3} mm RMS, predicted {predicted:.3} mm, ratio {r:.3}");
+        ratios.push(r);
+    }
+    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+    eprintln!("mean ratio {mean:.3}");
+    assert!((0.8..=1.25).contains(&mean), "mean real/predicted {mean}");
+    assert!(ratios.iter().all(|r| (0.6..=1.6).contains(r)), "{ratios:?}");
+}
+
+/// A point beside the recorded area, or well off the screen, is refused in
+/// words unless extrapolation is allowed; a calibration saved before the
+/// area was kept is not checked.
+#[test]
+fn a_3d_target_outside_the_calibrated_area_is_refused_unless_allowed() {
+    use tabletcal::calibration::HandOrientation;
+    use tabletcal::usage::anywhere;
+    use tabletcal::usage::map::Aim;
+    let cell = Cell::paper();
+    let ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 5)
+        .unwrap();
+    let mut cal = rigid::Calibration3d::of(&ds, 1).unwrap();
+    let c = &ds.captures[0];
+    let l = &c.landmarks[0];
+    let yaw = HandOrientation::Yaw(0.0);
+    let at = |u: f64, v: f64, depth: f64| Aim::Pixel { u, v, depth };
+    let inside = anywhere::target(
+        &cal,
+        &at(l.image.u, l.image.v, l.depth_mm),
+        None,
+        &yaw,
+        false,
+    );
+    assert!(inside.is_ok(), "{inside:?}");
+    // 60 mm nearer the camera: off the screen's plane.
+    let high = at(l.image.u, l.image.v, l.depth_mm - 60.0);
+    let err = anywhere::target(&cal, &high, None, &yaw, false).unwrap_err();
+    assert!(err.height_mm > 50.0 && err.height_mm < 70.0, "{err:?}");
+    let text = err.to_string();
+    assert!(
+        text.contains("off the screen's plane") && text.contains("allow extrapolation"),
+        "{text}"
+    );
+    let allowed = anywhere::target(&cal, &high, None, &yaw, true).unwrap();
+    assert!(!allowed.area.unwrap().inside);
+    // Beside the page: the image's corner is off the recorded area's hull
+    // when the depth puts it on the screen's plane extended.
+    let corner = at(2.0, 2.0, l.depth_mm);
+    let err = anywhere::target(&cal, &corner, None, &yaw, false).unwrap_err();
+    assert!(err.beside_mm > 1.0, "{err:?}");
+    // An older calibration file (no area, no covariance) aims as before.
+    cal.area.clear();
+    cal.covariance.clear();
+    let old = anywhere::target(&cal, &corner, None, &yaw, false).unwrap();
+    assert!(old.area.is_none() && old.uncertainty.is_none());
+}

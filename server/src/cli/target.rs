@@ -33,12 +33,15 @@ pub(super) fn numbers<const N: usize>(s: &str) -> Result<[f64; N], String> {
 ///
 /// With a 3-D calibration (`calibrate --model htm3d`) the image may have been
 /// taken at any hand pose (--image-pose; default: the calibration's capture
-/// pose) and the result is the full hand pose, z included. With a planar one
-/// (the paper's models) the image must have been taken at the calibration's
-/// capture pose; the result is the hand (flange) pose in the base frame, mm
-/// and degrees, and points outside the calibrated tablet area (the
-/// landmarks' hull, 1 mm tolerance) are refused unless
-/// --allow-extrapolation is given.
+/// pose) and the result is the full hand pose, z included, with how far the
+/// tip may land from the point (RMS, the calibration's uncertainty and the
+/// sighting's noise); points beside the recorded page area (1 mm tolerance)
+/// or more than 20 mm off the screen's plane are refused unless
+/// --allow-extrapolation is given. With a planar one (the paper's models)
+/// the image must have been taken at the calibration's capture pose; the
+/// result is the hand (flange) pose in the base frame, mm and degrees, and
+/// points outside the calibrated tablet area (the landmarks' hull, 1 mm
+/// tolerance) are refused unless --allow-extrapolation is given.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The calibration: the file `tabletcal calibrate` wrote, or a
@@ -131,8 +134,16 @@ pub(super) fn run(args: &Args, out: &mut dyn Write) -> anyhow::Result<ExitCode> 
                     "--hand-z: a 3-D calibration knows the hand's z at the target; leave it out",
                 );
             }
-            let t = crate::usage::anywhere::target(&cal, &aim, image_pose, &orientation);
-            return print_3d(&t, args.json, out);
+            return match crate::usage::anywhere::target(
+                &cal,
+                &aim,
+                image_pose,
+                &orientation,
+                args.allow_extrapolation,
+            ) {
+                Ok(t) => print_3d(&t, args.json, out),
+                Err(e) => bad_input(format_args!("{e} (--allow-extrapolation)")),
+            };
         }
         Loaded::Planar(map) => map,
     };
@@ -238,6 +249,21 @@ fn print_3d(t: &Target3d, json: bool, out: &mut dyn Write) -> anyhow::Result<Exi
             ""
         }
     )?;
+    if let Some(u) = &t.uncertainty {
+        writeln!(
+            out,
+            "uncertainty here (RMS): {:.3} mm in the screen's plane ({:.3} mm from the \
+             calibration alone, the rest the sighting's noise), {:.3} mm along its normal",
+            u.with_sighting_mm, u.parameters_mm, u.normal_mm
+        )?;
+    }
+    if let Some(a) = t.area.filter(|a| !a.inside) {
+        writeln!(
+            out,
+            "extrapolated: {:.1} mm beside the calibrated area, {:.1} mm off the screen's plane",
+            a.beside_mm, a.height_mm
+        )?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -34,7 +34,7 @@ use super::plausible;
 use crate::calibration::HandOrientation;
 use crate::calibration::rigid::Calibration3d;
 use crate::geometry::DensoPose;
-use crate::usage::anywhere::{self, Target3d};
+use crate::usage::anywhere::{self, OutsideArea3d, Target3d};
 use crate::usage::file::{Loaded, any_from_json};
 use crate::usage::{Aim, HandTarget, Stages, TargetError, TargetMap, TargetRequest};
 
@@ -288,7 +288,16 @@ async fn target(
         Loaded::Planar(map) => map,
         Loaded::Rigid(cal) => {
             return match aim_3d(cal, &body, &req) {
-                Ok(t) => Json::<Target3d>(t).into_response(),
+                Ok(Ok(t)) => Json::<Target3d>(t).into_response(),
+                Ok(Err(outside)) => (
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    Json(ErrorBody {
+                        error: outside.to_string(),
+                        kind: "outside_calibrated_area",
+                        distance_mm: Some(outside.beside_mm),
+                    }),
+                )
+                    .into_response(),
                 Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e),
             };
         }
@@ -316,8 +325,13 @@ async fn target(
     }
 }
 
-/// The 3-D calibration's target for `req`; the planar-only fields refused.
-fn aim_3d(cal: &Calibration3d, body: &TargetBody, req: &TargetRequest) -> Result<Target3d, String> {
+/// The 3-D calibration's target for `req` (or why it lies outside the
+/// calibrated area); the planar-only fields refused.
+fn aim_3d(
+    cal: &Calibration3d,
+    body: &TargetBody,
+    req: &TargetRequest,
+) -> Result<Result<Target3d, OutsideArea3d>, String> {
     if body.hand_z.is_some() {
         return Err(
             "hand_z: a 3-D calibration knows the hand's z at the target; leave it out".into(),
@@ -332,5 +346,6 @@ fn aim_3d(cal: &Calibration3d, body: &TargetBody, req: &TargetRequest) -> Result
         &req.aim,
         image_pose,
         &req.orientation,
+        req.allow_extrapolation,
     ))
 }

@@ -696,10 +696,75 @@ impl RigidParams {
         )
     }
 
+    /// How far the pen tip may land from a target's point, from the
+    /// parameters' covariance `cov` ([`Problem3d::covariance`]) and the
+    /// sighting's own noise (`noise`, as estimated): the camera-frame `point`
+    /// seen from `image_pose`, touched with the hand at `orientation`. The
+    /// tablet's parameters do not enter (the pen goes to the point seen); the
+    /// fitted tablet gives the screen's plane to split the error by.
+    pub fn target_uncertainty(
+        &self,
+        cov: &DMatrix<f64>,
+        noise: &NoiseLevels,
+        intrinsics: &Intrinsics,
+        image_pose: &DensoPose,
+        point: &Point3<f64>,
+        [rx, ry, rz]: [f64; 3],
+    ) -> TargetUncertainty {
+        let s0 = State::of(self);
+        let image = image_pose.to_isometry();
+        let hand: Rotation3<f64> = DensoPose::new(0.0, 0.0, 0.0, rx, ry, rz).rotation();
+        // Where the tip lands when the target is made with `s` and the pen
+        // is where `self` has it: the seen point plus the pen's difference.
+        let tip = |s: &State| (image * s.camera * point) + hand * (s0.pen - s.pen);
+        let mut j = nalgebra::Matrix3xX::<f64>::zeros(N_PARAMS);
+        for col in 0..N_PARAMS {
+            let h = 1e-6;
+            let mut d = [0.0; N_PARAMS];
+            d[col] = h;
+            let plus = tip(&s0.moved(&d));
+            d[col] = -h;
+            let minus = tip(&s0.moved(&d));
+            j.set_column(col, &((plus - minus) / (2.0 * h)));
+        }
+        let params = &j * cov * j.transpose();
+        // The sighting: depth noise along the ray, pixel noise across it.
+        let n = point.coords.normalize();
+        let f = 0.5 * (intrinsics.fx + intrinsics.fy);
+        let along = noise.depth_mm * point.coords.norm() / point.z.abs().max(1e-9);
+        let across = noise.pixel * point.z.abs() / f;
+        let nn = n * n.transpose();
+        let camera = nn * along.powi(2) + (nalgebra::Matrix3::identity() - nn) * across.powi(2);
+        let r = (image * s0.camera).rotation.to_rotation_matrix();
+        let sighting = r.matrix() * camera * r.matrix().transpose();
+        let t = s0.tablet.rotation.to_rotation_matrix();
+        let in_screen = |c: &nalgebra::Matrix3<f64>| t.matrix().transpose() * c * t.matrix();
+        let (p, all) = (in_screen(&params), in_screen(&(params + sighting)));
+        TargetUncertainty {
+            parameters_mm: (p[(0, 0)] + p[(1, 1)]).max(0.0).sqrt(),
+            with_sighting_mm: (all[(0, 0)] + all[(1, 1)]).max(0.0).sqrt(),
+            normal_mm: all[(2, 2)].max(0.0).sqrt(),
+        }
+    }
+
     /// The base→camera transform with the hand at `hand`.
     pub fn base_to_camera(&self, hand: &DensoPose) -> Isometry3<f64> {
         hand.to_isometry() * self.hand_to_camera.to_isometry()
     }
+}
+
+/// How far the pen tip may land from a 3-D target's point (RMS, 1σ-like),
+/// mm: in the screen's plane (what the tablet would measure) and along its
+/// normal.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TargetUncertainty {
+    /// In the screen's plane, from the parameters' uncertainty alone.
+    pub parameters_mm: f64,
+    /// In the screen's plane, with the sighting's own noise (pixel and depth,
+    /// as the fit estimated them) added.
+    pub with_sighting_mm: f64,
+    /// Along the screen's normal, both together.
+    pub normal_mm: f64,
 }
 
 /// Fits the 3-D model to `problem` from `start`: both tablet tilts tried
@@ -912,9 +977,25 @@ pub struct Calibration3d {
     pub seed: u64,
     /// The fit.
     pub fit: RigidFit,
+    /// The parameters' covariance at the fit, row by row (15 × 15,
+    /// [`Problem3d::covariance`]); empty when singular, or in files saved
+    /// before it was kept.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub covariance: Vec<f64>,
+    /// The calibrated area: the convex hull of every camera point's page
+    /// point and every contact, mm in the page frame, counter-clockwise;
+    /// empty in files saved before it was kept.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub area: Vec<[f64; 2]>,
 }
 
 impl Calibration3d {
+    /// The kept covariance as a matrix, when there is one.
+    pub fn covariance_matrix(&self) -> Option<DMatrix<f64>> {
+        (self.covariance.len() == N_PARAMS * N_PARAMS)
+            .then(|| DMatrix::from_row_slice(N_PARAMS, N_PARAMS, &self.covariance))
+    }
+
     /// [`calibrate_any`] on `ds` with the planar start's `seed`, packed for
     /// saving.
     ///
@@ -922,6 +1003,21 @@ impl Calibration3d {
     /// As [`calibrate_any`].
     pub fn of(ds: &DatasetV2, seed: u64) -> Result<Calibration3d, RigidError> {
         let (fit, v) = calibrate_any(ds, seed)?;
+        let covariance = Problem3d::new(ds)
+            .covariance(&fit)
+            .map(|c| c.transpose().as_slice().to_vec())
+            .unwrap_or_default();
+        let k = ds.screen.mm_per_css_px();
+        let page: Vec<[f64; 2]> = ds
+            .captures
+            .iter()
+            .flat_map(|c| c.landmarks.iter().map(|l| [k * l.page.x, k * l.page.y]))
+            .chain(
+                ds.touches
+                    .iter()
+                    .map(|t| [k * t.contact.x, k * t.contact.y]),
+            )
+            .collect();
         Ok(Calibration3d {
             format: CALIBRATION_3D_FORMAT.to_string(),
             intrinsics: ds.intrinsics,
@@ -930,6 +1026,8 @@ impl Calibration3d {
             planar_start: v.map(|v| v.to_vec()).unwrap_or_default(),
             seed,
             fit,
+            covariance,
+            area: crate::area::Area::hull_of(&page).hull,
         })
     }
 }
