@@ -178,6 +178,7 @@ fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
     cells.push(("alternative".into(), Cell::alternative(), true));
     let mut ratios = Vec::new();
     let mut plane_ratios = Vec::new();
+    let mut capture_ratios = Vec::new();
     for (i, (name, cell, four_axis)) in cells.iter().enumerate() {
         let seed = 50 + i as u64;
         let ds = recorder(cell, *four_axis)
@@ -186,14 +187,23 @@ fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
         let held = held_out(cell, *four_axis)
             .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
+        // A fresh image from the capture pose itself (the operator's).
+        let mut at_capture = held_out(cell, *four_axis);
+        at_capture.captures = vec![cell.capture_pose];
+        let at_capture = at_capture
+            .record(cell, &RecordingNoise::DEFAULT, seed + 2000)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         let f = fit(&ds);
         let got = target_errors(cell, &held, &f.params);
         let best = target_errors(cell, &held, &truth(cell));
         let r = got[0] / best[0];
         let rp = got[1] / best[1];
+        let rc = target_errors(cell, &at_capture, &f.params)[0]
+            / target_errors(cell, &at_capture, &truth(cell))[0];
+        capture_ratios.push(rc);
         eprintln!(
             "{name:12} four_axis {four_axis:5}: fit {:.3} mm, truth {:.3} mm, ratio {r:.3}; \
-             in-plane {:.3} / {:.3} = {rp:.3}; noise {:?}",
+             in-plane {:.3} / {:.3} = {rp:.3}; at the capture pose {rc:.3}; noise {:?}",
             got[0], best[0], got[1], best[1], f.noise
         );
         ratios.push(r);
@@ -207,12 +217,15 @@ fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
     };
     let (mean, worst) = stats(&ratios);
     let (pmean, pworst) = stats(&plane_ratios);
+    let (cmean, cworst) = stats(&capture_ratios);
     eprintln!(
-        "{} cells: 3-D ratio mean {mean:.3}, worst {worst:.3}; in-plane mean {pmean:.3}, worst {pworst:.3}",
+        "{} cells: 3-D ratio mean {mean:.3}, worst {worst:.3}; in-plane mean {pmean:.3}, worst \
+         {pworst:.3}; at the capture pose mean {cmean:.3}, worst {cworst:.3}",
         ratios.len()
     );
     assert!(mean <= 1.10, "mean ratio {mean}");
     assert!(worst <= 1.25, "worst ratio {worst}");
+    assert!(cmean <= 1.10, "at the capture pose: mean ratio {cmean}");
 }
 
 #[test]
