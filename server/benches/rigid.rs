@@ -93,32 +93,21 @@ impl Row {
         }
     }
 
-    fn print_times(&mut self) {
+    /// Prints the median, p90 and, with `optimum`, how many seeds reached
+    /// it.
+    fn print(&mut self, optimum: bool) {
         self.times.sort();
         let at = |q: f64| self.times[((self.times.len() - 1) as f64 * q).round() as usize];
+        let reached = if optimum {
+            format!("optimum on {} of", self.optimum)
+        } else {
+            "over".to_string()
+        };
         println!(
-            "{:<58} median {:>7.2} ms, p90 {:>7.2} ms over {} seeds{}",
+            "{:<58} median {:>7.2} ms, p90 {:>7.2} ms; {reached} {} seeds{}",
             self.name,
             at(0.5).as_secs_f64() * 1e3,
             at(0.9).as_secs_f64() * 1e3,
-            self.times.len(),
-            if self.failed > 0 {
-                format!(" ({} failed)", self.failed)
-            } else {
-                String::new()
-            }
-        );
-    }
-
-    fn print(&mut self) {
-        self.times.sort();
-        let at = |q: f64| self.times[((self.times.len() - 1) as f64 * q).round() as usize];
-        println!(
-            "{:<58} median {:>7.2} ms, p90 {:>7.2} ms; optimum on {} of {} seeds{}",
-            self.name,
-            at(0.5).as_secs_f64() * 1e3,
-            at(0.9).as_secs_f64() * 1e3,
-            self.optimum,
             self.times.len(),
             if self.failed > 0 {
                 format!(" ({} failed)", self.failed)
@@ -207,9 +196,9 @@ fn main() {
             }
         }
     }
-    whole.print();
-    alone.print();
-    touches.print();
-    report9.print_times();
-    report30.print_times();
+    whole.print(true);
+    alone.print(true);
+    touches.print(true);
+    report9.print(false);
+    report30.print(false);
 }

@@ -76,6 +76,33 @@ pub(crate) fn target_errors(cell: &Cell, held: &DatasetV2, params: &RigidParams)
     [sum / n, plane / n]
 }
 
+/// The any-pose study's cells: 30 seeded random ones (even seeds four-axis)
+/// and both built-in ones, each with its name and whether it is four-axis.
+pub(crate) fn study_cells() -> Vec<(String, Cell, bool)> {
+    let mut cells: Vec<(String, Cell, bool)> = (0..30)
+        .map(|s| (format!("random {s}"), Cell::random(1000 + s), s % 2 == 0))
+        .collect();
+    cells.push(("paper".into(), Cell::paper(), false));
+    cells.push(("alternative".into(), Cell::alternative(), true));
+    cells
+}
+
+/// The study's recordings of cell `i` of [`study_cells`]: the dataset the
+/// fit uses and the two unseen poses' views.
+pub(crate) fn study_recordings(
+    i: usize,
+    (name, cell, four_axis): &(String, Cell, bool),
+) -> (DatasetV2, DatasetV2) {
+    let seed = 50 + i as u64;
+    let ds = recorder(cell, *four_axis)
+        .record(cell, &RecordingNoise::DEFAULT, seed)
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let held = held_out(cell, *four_axis)
+        .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    (ds, held)
+}
+
 fn fit(ds: &DatasetV2) -> rigid::RigidFit {
     rigid::calibrate(ds, 1).expect("the 3-D fit runs").0
 }
@@ -171,22 +198,13 @@ fn one_bad_sample_is_set_aside_and_named() {
 /// measurements.
 #[test]
 fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
-    let mut cells: Vec<(String, Cell, bool)> = (0..30)
-        .map(|s| (format!("random {s}"), Cell::random(1000 + s), s % 2 == 0))
-        .collect();
-    cells.push(("paper".into(), Cell::paper(), false));
-    cells.push(("alternative".into(), Cell::alternative(), true));
     let mut ratios = Vec::new();
     let mut plane_ratios = Vec::new();
     let mut capture_ratios = Vec::new();
-    for (i, (name, cell, four_axis)) in cells.iter().enumerate() {
+    for (i, c) in study_cells().iter().enumerate() {
+        let (ds, held) = study_recordings(i, c);
+        let (name, cell, four_axis) = c;
         let seed = 50 + i as u64;
-        let ds = recorder(cell, *four_axis)
-            .record(cell, &RecordingNoise::DEFAULT, seed)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let held = held_out(cell, *four_axis)
-            .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
         // A fresh image from the capture pose itself (the operator's).
         let mut at_capture = held_out(cell, *four_axis);
         at_capture.captures = vec![cell.capture_pose];

@@ -10,7 +10,7 @@ use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
 use tabletcal::sim::recording::RecordingNoise;
 
-use crate::rigid::{held_out, recorder, target_errors};
+use crate::rigid::{held_out, recorder, study_cells, study_recordings, target_errors};
 
 fn report(ds: &DatasetV2) -> (rigid::RigidFit, Quality3d) {
     let f = rigid::calibrate(ds, 1).expect("the 3-D fit runs").0;
@@ -23,20 +23,10 @@ fn report(ds: &DatasetV2) -> (rigid::RigidFit, Quality3d) {
 /// seen from two unseen poses really make (the tablet's measure of it).
 #[test]
 fn the_expected_touching_error_tracks_the_real_one_from_unseen_poses() {
-    let mut cells: Vec<(String, Cell, bool)> = (0..30)
-        .map(|s| (format!("random {s}"), Cell::random(1000 + s), s % 2 == 0))
-        .collect();
-    cells.push(("paper".into(), Cell::paper(), false));
-    cells.push(("alternative".into(), Cell::alternative(), true));
     let mut ratios = Vec::new();
-    for (i, (name, cell, four_axis)) in cells.iter().enumerate() {
-        let seed = 50 + i as u64;
-        let ds = recorder(cell, *four_axis)
-            .record(cell, &RecordingNoise::DEFAULT, seed)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let held = held_out(cell, *four_axis)
-            .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
+    for (i, c) in study_cells().iter().enumerate() {
+        let (ds, held) = study_recordings(i, c);
+        let (name, cell, four_axis) = c;
         let (f, q) = report(&ds);
         assert_eq!(q.camera_folds, CameraFolds::Captures { k: 3 });
         let real = target_errors(cell, &held, &f.params)[1];
@@ -226,16 +216,12 @@ fn the_quality_command_reports_a_version_2_dataset_in_3_d() {
 /// Per cell: the RMS in-plane distance of the pen tip from the true point
 /// over every target aimed from the two unseen poses, against the RMS of
 /// the uncertainty the calibration predicts for each.
-fn predicted_against_real(cell: &Cell, four_axis: bool, seed: u64) -> (f64, f64) {
+fn predicted_against_real(i: usize, c: &(String, Cell, bool)) -> (f64, f64) {
     use tabletcal::calibration::HandOrientation;
     use tabletcal::usage::anywhere;
     use tabletcal::usage::map::Aim;
-    let ds = recorder(cell, four_axis)
-        .record(cell, &RecordingNoise::DEFAULT, seed)
-        .unwrap();
-    let held = held_out(cell, four_axis)
-        .record(cell, &RecordingNoise::DEFAULT, seed + 1000)
-        .unwrap();
+    let (ds, held) = study_recordings(i, c);
+    let cell = &c.1;
     let cal = rigid::Calibration3d::of(&ds, 1).unwrap();
     let k = cell.screen.mm_per_css_px();
     let (mut real, mut predicted, mut n) = (0.0, 0.0, 0.0);
@@ -273,9 +259,8 @@ fn predicted_against_real(cell: &Cell, four_axis: bool, seed: u64) -> (f64, f64)
 #[test]
 fn a_3d_targets_uncertainty_is_the_size_of_its_real_error() {
     let mut ratios = Vec::new();
-    for s in 0..12u64 {
-        let cell = Cell::random(1000 + s);
-        let (real, predicted) = predicted_against_real(&cell, s % 2 == 0, 50 + s);
+    for (s, c) in study_cells().iter().take(12).enumerate() {
+        let (real, predicted) = predicted_against_real(s, c);
         let r = real / predicted;
         eprintln!("random {s:2}: real {real:.3} mm RMS, predicted {predicted:.3} mm, ratio {r:.3}");
         ratios.push(r);

@@ -290,13 +290,7 @@ pub fn write_report_3d(
             c.capture, c.landmarks, c.camera_mean_mm
         )?;
     }
-    let n = &cal.fit.noise;
-    writeln!(
-        out,
-        "noise (estimated): pixel {:.3} px, depth {:.3} mm, touch {:.3} mm in the screen, \
-         {:.3} mm along its normal",
-        n.pixel, n.depth_mm, n.touch_plane_mm, n.touch_normal_mm
-    )?;
+    super::calibrate::write_noise(out, &cal.fit.noise)?;
     if !q.uncertainty.is_empty() {
         writeln!(out, "standard errors (1σ):")?;
         for s in &q.uncertainty {
