@@ -10,7 +10,7 @@ use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
 use tabletcal::sim::recording::RecordingNoise;
 
-use crate::rigid::{held_out, recorder, study_cells, study_recordings, target_errors};
+use crate::rigid::{recorder, study_cells, study_recordings, target_errors};
 
 fn report(ds: &DatasetV2) -> (rigid::RigidFit, Quality3d) {
     let f = rigid::calibrate(ds, 1).expect("the 3-D fit runs").0;
