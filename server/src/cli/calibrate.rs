@@ -335,7 +335,7 @@ fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<
         "pen tip in hand"
     )?;
     pose(out, "tablet in base", &f.params.base_to_tablet)?;
-    write_noise(out, &f.noise)?;
+    super::quality::write_noise(out, &f.noise)?;
     let r = &f.residuals;
     writeln!(
         out,
@@ -540,19 +540,6 @@ fn print_tables(
 }
 
 /// `calibrate --compare`'s arguments as a `quality --compare` run.
-/// The 3-D fit's noise estimates in one line.
-pub(super) fn write_noise(
-    out: &mut dyn Write,
-    n: &crate::calibration::rigid::NoiseLevels,
-) -> std::io::Result<()> {
-    writeln!(
-        out,
-        "noise (estimated): blob {:.3} px, depth {:.3} mm, touch {:.3} mm in the screen, {:.3} mm \
-         along its normal",
-        n.pixel, n.depth_mm, n.touch_plane_mm, n.touch_normal_mm
-    )
-}
-
 fn compare_args(a: &Args) -> super::quality::Args {
     super::quality::Args {
         dataset: a.dataset.clone(),

@@ -290,7 +290,7 @@ pub fn write_report_3d(
             c.capture, c.landmarks, c.camera_mean_mm
         )?;
     }
-    super::calibrate::write_noise(out, &cal.fit.noise)?;
+    write_noise(out, &cal.fit.noise)?;
     if !q.uncertainty.is_empty() {
         writeln!(out, "standard errors (1σ):")?;
         for s in &q.uncertainty {
@@ -311,6 +311,19 @@ pub fn write_report_3d(
         writeln!(out, "warning ({}): {}", w.code, w.message)?;
     }
     Ok(())
+}
+
+/// The 3-D fit's noise estimates in one line.
+pub(super) fn write_noise(
+    out: &mut dyn Write,
+    n: &crate::calibration::rigid::NoiseLevels,
+) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "noise (estimated): blob {:.3} px, depth {:.3} mm, touch {:.3} mm in the screen, {:.3} mm \
+         along its normal",
+        n.pixel, n.depth_mm, n.touch_plane_mm, n.touch_normal_mm
+    )
 }
 
 enum Output {
