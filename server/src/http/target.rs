@@ -13,8 +13,9 @@
 //!   "outside_calibrated_area"` unless `"allow_extrapolation": true`. With a
 //!   3-D calibration the image may have been taken anywhere: `"image_pose":
 //!   [x, y, z, rx, ry, rz]` (default: the calibration's capture pose) → the
-//!   full hand pose ([`Target3d`]); `hand_z` and `stage1` do not apply and are
-//!   refused in words.
+//!   full hand pose ([`Target3d`]) with its uncertainty and place against the
+//!   calibrated area; a point beside it or off the screen is refused the same
+//!   way; `hand_z` and `stage1` do not apply and are refused in words.
 //!
 //! Errors are JSON `{"error": message, "kind": …}`. The mapping itself is
 //! [`crate::usage`]'s; this module only parses, locks and answers.
@@ -84,6 +85,20 @@ struct ErrorBody {
     kind: &'static str,
     #[serde(skip_serializing_if = "Option::is_none")]
     distance_mm: Option<f64>,
+}
+
+/// A target refused outside the calibrated area (either model): 422 with
+/// how far outside it lies.
+fn outside_area(message: String, distance_mm: f64) -> Response {
+    (
+        StatusCode::UNPROCESSABLE_ENTITY,
+        Json(ErrorBody {
+            error: message,
+            kind: "outside_calibrated_area",
+            distance_mm: Some(distance_mm),
+        }),
+    )
+        .into_response()
 }
 
 fn error(status: StatusCode, kind: &'static str, message: impl Into<String>) -> Response {
@@ -289,15 +304,7 @@ async fn target(
         Loaded::Rigid(cal) => {
             return match aim_3d(cal, &body, &req) {
                 Ok(Ok(t)) => Json::<Target3d>(t).into_response(),
-                Ok(Err(outside)) => (
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    Json(ErrorBody {
-                        error: outside.to_string(),
-                        kind: "outside_calibrated_area",
-                        distance_mm: Some(outside.beside_mm),
-                    }),
-                )
-                    .into_response(),
+                Ok(Err(outside)) => outside_area(outside.to_string(), outside.beside_mm),
                 Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e),
             };
         }
@@ -312,15 +319,9 @@ async fn target(
     }
     match map.target(&req) {
         Ok(t) => Json::<HandTarget>(t).into_response(),
-        Err(e @ TargetError::OutsideArea { distance_mm, .. }) => (
-            StatusCode::UNPROCESSABLE_ENTITY,
-            Json(ErrorBody {
-                error: e.to_string(),
-                kind: "outside_calibrated_area",
-                distance_mm: Some(distance_mm),
-            }),
-        )
-            .into_response(),
+        Err(e @ TargetError::OutsideArea { distance_mm, .. }) => {
+            outside_area(e.to_string(), distance_mm)
+        }
         Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e.to_string()),
     }
 }

@@ -445,20 +445,12 @@ impl Problem3d {
     /// left, radians. The gauge's row and column are zero when the fit held
     /// it. `None` when JᵀJ is singular (the data leave a direction unseen).
     pub fn covariance(&self, fit: &RigidFit) -> Option<DMatrix<f64>> {
-        let (j, free) = self.jacobian_at(fit);
-        let inv = (j.transpose() * &j).try_inverse()?;
-        let mut cov = DMatrix::<f64>::zeros(N_PARAMS, N_PARAMS);
-        for (a, &pa) in free.iter().enumerate() {
-            for (b, &pb) in free.iter().enumerate() {
-                cov[(pa, pb)] = inv[(a, b)];
-            }
-        }
-        cov.iter().all(|v| v.is_finite()).then_some(cov)
+        self.normal(fit).map(|n| n.covariance)
     }
 
-    /// The Jacobian of the whitened, robustly weighted residuals at `fit`
-    /// and the parameters it is taken by (the gauge left out when held).
-    fn jacobian_at(&self, fit: &RigidFit) -> (DMatrix<f64>, Vec<usize>) {
+    /// [`Problem3d::covariance`] and the touches' leverage from one
+    /// Jacobian and one inverse. `None` when JᵀJ is singular.
+    pub fn normal(&self, fit: &RigidFit) -> Option<Normal> {
         let s = State::of(&fit.params);
         let weights = Weights::huber(&self.whitened_norms(&s, &fit.noise));
         let free: Vec<usize> = (0..N_PARAMS)
@@ -467,23 +459,21 @@ impl Problem3d {
         let mut r = Vec::new();
         self.residuals(&s, &fit.noise, &weights, &mut r);
         let j = self.jacobian(&s, &r, &fit.noise, &weights, &free, &mut Vec::new());
-        (j, free)
-    }
-
-    /// The mean leverage of the touches' in-plane residuals at `fit` (the
-    /// diagonal of J (JᵀJ)⁻¹ Jᵀ over those rows): the share of their noise
-    /// the fit absorbs, so that the in-sample noise estimate is √(1 − h) of
-    /// the true one. `None` when JᵀJ is singular or there is no touch.
-    pub fn touch_plane_leverage(&self, fit: &RigidFit) -> Option<f64> {
-        let (j, _) = self.jacobian_at(fit);
         let inv = (j.transpose() * &j).try_inverse()?;
+        let mut covariance = DMatrix::<f64>::zeros(N_PARAMS, N_PARAMS);
+        for (a, &pa) in free.iter().enumerate() {
+            for (b, &pb) in free.iter().enumerate() {
+                covariance[(pa, pb)] = inv[(a, b)];
+            }
+        }
+        if !covariance.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        // The touches' in-plane rows: x and y of each touch's three.
         let first = 3 * self.cameras.len();
         let rows: Vec<usize> = (0..self.touches.len())
             .flat_map(|t| [first + 3 * t, first + 3 * t + 1])
             .collect();
-        if rows.is_empty() {
-            return None;
-        }
         let h: f64 = rows
             .iter()
             .map(|&row| {
@@ -491,7 +481,12 @@ impl Problem3d {
                 (g * &inv * g.transpose())[(0, 0)]
             })
             .sum();
-        Some(h / rows.len() as f64).filter(|h| h.is_finite())
+        let touch_plane_leverage =
+            Some(h / rows.len().max(1) as f64).filter(|h| !rows.is_empty() && h.is_finite());
+        Some(Normal {
+            covariance,
+            touch_plane_leverage,
+        })
     }
 
     /// In-plane errors at `params` in its tablet's page frame, mm (x, y):
@@ -751,6 +746,18 @@ impl RigidParams {
     pub fn base_to_camera(&self, hand: &DensoPose) -> Isometry3<f64> {
         hand.to_isometry() * self.hand_to_camera.to_isometry()
     }
+}
+
+/// What the normal matrix of a fit gives ([`Problem3d::normal`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Normal {
+    /// The parameters' covariance ([`Problem3d::covariance`]).
+    pub covariance: DMatrix<f64>,
+    /// The mean leverage of the touches' in-plane residuals (the diagonal
+    /// of J (JᵀJ)⁻¹ Jᵀ over those rows): the share of their noise the fit
+    /// absorbs, so that the in-sample noise estimate is √(1 − h) of the true
+    /// one. `None` without touches.
+    pub touch_plane_leverage: Option<f64>,
 }
 
 /// How far the pen tip may land from a 3-D target's point (RMS, 1σ-like),

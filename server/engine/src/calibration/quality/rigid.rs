@@ -249,13 +249,10 @@ pub fn assess(ds: &DatasetV2, fit: &RigidFit) -> Result<Quality3d, Quality3dErro
             }
         })?;
         let (cam, touch) = Problem3d::new(&held).plane_errors(&refit.params);
-        for c in &cam {
-            for t in &touch {
-                let d = (c[0] - t[0]).hypot(c[1] - t[1]);
-                pair_sum += d;
-                pair_sq += d * d;
-                pairs += 1;
-            }
+        for d in pair_distances(&cam, &touch) {
+            pair_sum += d;
+            pair_sq += d * d;
+            pairs += 1;
         }
         // Only a sample's first hold-out counts towards the RMS figures.
         if r < kc {
@@ -280,18 +277,13 @@ pub fn assess(ds: &DatasetV2, fit: &RigidFit) -> Result<Quality3d, Quality3dErro
     }
     let (cam_all, touch_all) = full.plane_errors(&fit.params);
     let held_out_touch_ms = touch_sq / n_touch.max(1) as f64;
-    let (touch_variance, h) = touch_variance(&full, fit, &touch_all, held_out_touch_ms);
-    let in_sample = cam_all
-        .iter()
-        .flat_map(|c| {
-            touch_all
-                .iter()
-                .map(move |t| (c[0] - t[0]).hypot(c[1] - t[1]))
-        })
-        .sum::<f64>()
+    let normal = full.normal(fit);
+    let leverage = normal.as_ref().and_then(|n| n.touch_plane_leverage);
+    let (touch_variance, h) = touch_variance(leverage, fit, &touch_all, held_out_touch_ms);
+    let in_sample = pair_distances(&cam_all, &touch_all).sum::<f64>()
         / (cam_all.len() * touch_all.len()).max(1) as f64;
-    let (uncertainty, correlations) = match full.covariance(fit) {
-        Some(cov) => uncertainty(&cov, fit.gauge.is_some()),
+    let (uncertainty, correlations) = match &normal {
+        Some(n) => uncertainty(&n.covariance, fit.gauge.is_some()),
         None => (Vec::new(), Vec::new()),
     };
     let warnings = warnings(ds, fit, &correlations, uncertainty.is_empty());
@@ -329,6 +321,17 @@ pub fn assess(ds: &DatasetV2, fit: &RigidFit) -> Result<Quality3d, Quality3dErro
     })
 }
 
+/// |e_cam − e_pen| for every pair of a camera point's and a touch's
+/// in-plane error: where a target at that landmark, touched from that hand
+/// pose, lands off its point (see the module doc), mm.
+fn pair_distances<'a>(
+    cam: &'a [[f64; 2]],
+    touch: &'a [[f64; 2]],
+) -> impl Iterator<Item = f64> + 'a {
+    cam.iter()
+        .flat_map(move |c| touch.iter().map(move |t| (c[0] - t[0]).hypot(c[1] - t[1])))
+}
+
 /// What a refit uses, what it holds out, and the index in `ds` of each
 /// held-out capture.
 struct Split {
@@ -338,21 +341,18 @@ struct Split {
 }
 
 /// The touches' in-plane noise variance (2σ², mm²) and their mean leverage
-/// h: the in-sample mean square of the touches' in-plane errors over 1 − h
+/// h (`leverage`, [`rigid::Normal::touch_plane_leverage`]; 0 when unknown): the in-sample mean square of the touches' in-plane errors over 1 − h
 /// (the share of the noise the fit absorbed), the down-weighted touches left
 /// out; at most the held-out touches' mean square, which is that noise plus
 /// the pen chain's own error. (Not the fit's 1.4826·MAD: a tablet that
 /// reports whole CSS px has a flat error, which MAD overstates.)
 fn touch_variance(
-    full: &Problem3d,
+    leverage: Option<f64>,
     fit: &RigidFit,
     touch_all: &[[f64; 2]],
     held_out_ms: f64,
 ) -> (f64, f64) {
-    let h = full
-        .touch_plane_leverage(fit)
-        .unwrap_or(0.0)
-        .clamp(0.0, 0.9);
+    let h = leverage.unwrap_or(0.0).clamp(0.0, 0.9);
     let set_aside: Vec<String> = fit.downweighted.iter().map(|d| d.at.clone()).collect();
     let kept: Vec<&[f64; 2]> = touch_all
         .iter()
