@@ -147,6 +147,34 @@ fn default_settings_reach_the_optimum_on_a_hundred_seeds() {
     assert!(worst > 1.6735, "the optimum is 1.6739, worst {worst}");
 }
 
+/// DH (Eq. 20 as written) on the paper's data: its optimum has the camera's
+/// link length a1c on its bound (20 mm), and the polish holds a parameter
+/// the descent pushes against its bound. Before it did, the polish's clamped
+/// steps were refused there and it stalled: 85 of 100 seeds within 0.0045 mm
+/// of the optimum, F¹ up to 7.505. Measured now: F¹ 7.467483 on all 100 seeds
+/// (spread 7·10⁻⁹ mm), F² 3.890688 (spread 5·10⁻⁷); asserted within 10⁻⁴.
+#[test]
+fn dh_default_settings_reach_the_optimum_on_a_hundred_seeds() {
+    let ds = paper();
+    let dh = Model {
+        kind: ModelKind::Dh,
+        dh_compat: false,
+    };
+    for seed in 1..=100 {
+        let c = fit(&ds, dh, seed);
+        assert!(
+            (c.stage1.score.total - 7.46748).abs() < 1e-4,
+            "seed {seed}: {:?}",
+            c.stage1.score
+        );
+        assert!(
+            (c.final_score().total - 3.89069).abs() < 1e-4,
+            "seed {seed}: {:?}",
+            c.final_score()
+        );
+    }
+}
+
 /// The paper's cell turned by `yaw` degrees about the layout centre and moved
 /// by `shift` mm (camera capture pose moved along), with touches at the paper's
 /// yaw schedule and small offsets.

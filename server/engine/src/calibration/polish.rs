@@ -173,6 +173,7 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
     let mut step = vec![0.0f64; d];
     let mut lambda = 1e-3;
     let mut xt = vec![0.0; d];
+    let mut held = vec![false; d];
     while evals + d < max_evals {
         // Forward-difference Jacobian.
         for j in 0..d {
@@ -204,15 +205,33 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
                 }
             }
         }
+        // Parameters at a bound that the descent direction pushes outward
+        // are held there this iteration: their clamped steps would bend
+        // every step of the others and get it refused, stalling the polish
+        // at a minimum on the bound (DH's a1c on the paper's data).
+        for j in 0..d {
+            let tol = 1e-12 * (bounds[j][1] - bounds[j][0]).abs();
+            held[j] = (x[j] <= bounds[j][0] + tol && g[j] < 0.0)
+                || (x[j] >= bounds[j][1] - tol && g[j] > 0.0);
+        }
         let mut improved = false;
         while evals < max_evals && lambda < 1e12 {
             for p in 0..d {
                 for q in p..d {
-                    damped[p * d + q] = a[p * d + q];
+                    damped[p * d + q] = if held[p] || held[q] {
+                        0.0
+                    } else {
+                        a[p * d + q]
+                    };
                 }
                 damped[p * d + p] += lambda * a[p * d + p].max(1e-12);
             }
             step.copy_from_slice(&g);
+            for j in 0..d {
+                if held[j] {
+                    step[j] = 0.0;
+                }
+            }
             if !cholesky_solve(&mut damped, d, &mut step) {
                 lambda *= 10.0;
                 continue;
