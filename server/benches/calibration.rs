@@ -2,7 +2,7 @@
 //! which SIMD path runs, the batch kernels' cost per evaluation, the default
 //! fits on sato2023 over 100 seeds (six-DoF and DH: wall time and the
 //! fraction that reaches the optimum), the quality report and `--compare`
-//! (warm refits, with the cold refits of before in the same run), the
+//! (warm refits, the default, with the cold refits in the same run), the
 //! `calibrate --json` command per seed against the fit itself, and the
 //! paper's setting N = G = 10 000 (10⁸ evaluations per stage).
 //!
@@ -214,9 +214,11 @@ fn htm_optimum(c: &Calibration) -> bool {
     c.stage1.score.total < 1.6745 && c.final_score().total <= 1.003
 }
 
-/// The DH optimum on sato2023 (Eq. 20 as written: F¹ 7.4716, F² 4.1823).
+/// The DH optimum on sato2023 (Eq. 20 as written: F¹ 7.46748, F² 3.89069;
+/// before the polish held parameters at their bounds, this test was the
+/// looser F¹ < 7.472 and F² ≤ 4.183).
 fn dh_optimum(c: &Calibration) -> bool {
-    c.stage1.score.total < 7.472 && c.final_score().total <= 4.183
+    c.stage1.score.total < 7.4676 && c.final_score().total <= 3.8908
 }
 
 fn report(label: &str, s: &Sweep) -> f64 {
@@ -315,7 +317,11 @@ fn quality_section(ds: &Dataset, runs: usize) {
             }
             line += &format!(
                 "  {}: {:7.2} ms (refits {:.2} ms, {} of 9 restarted; the rest {:.2} ms)",
-                if warm { "warm" } else { "cold (before)" },
+                if warm {
+                    "warm (the default)"
+                } else {
+                    "cold (--cold-refits)"
+                },
                 ms(median(times)),
                 parts.0 * 1e3,
                 parts.2,
@@ -350,7 +356,7 @@ fn quality_section(ds: &Dataset, runs: usize) {
             .collect();
         line += &format!(
             "  {}: {:.1} ms",
-            if warm { "warm" } else { "cold (before)" },
+            if warm { "warm" } else { "cold" },
             ms(median(times))
         );
     }

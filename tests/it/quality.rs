@@ -60,16 +60,21 @@ fn assess(ds: &Dataset, kind: ModelKind) -> QualityReport {
     r
 }
 
-/// Leave-one-out on the paper's data for each model, checked against refits
-/// on datasets with one landmark deleted, the hand target from
-/// `Calibration::hand_target` (pixels, depth, DENSO orientation) and the touch
-/// compensation of Eq. 20 computed here.
+/// Leave-one-out on the paper's data for each model, cold refits (each the
+/// best of four seeds), checked against refits on datasets with one landmark
+/// deleted, the hand target from `Calibration::hand_target` (pixels, depth,
+/// DENSO orientation) and the touch compensation of Eq. 20 computed here.
 #[test]
 fn paper_loo_matches_refits_by_hand() {
     let ds = paper();
     let k = ds.screen.mm_per_css_px();
+    let cold = Options {
+        warm_start: false,
+        ..Options::default()
+    };
     for kind in [ModelKind::Htm, ModelKind::Dh, ModelKind::HtmDepth] {
-        let r = assess(&ds, kind);
+        let s = settings(&ds, kind);
+        let (_, r) = quality::assess(&ds.problem(), &ds.intrinsics, &s, &cold).unwrap();
         assert_eq!(r.hold_out.scheme, Scheme::LeaveOneOut);
         assert_eq!(r.hold_out.landmarks.len(), 9);
         let mut sum1 = 0.0;
@@ -547,7 +552,7 @@ fn a_quality_report_asked_to_stop_ends_early_and_says_so() {
     let opts = Options {
         restarts: 4,
         // Stop after the first few generations of the first refits.
-        stop: StopWhen::new(move || counter.fetch_add(1, Ordering::SeqCst) >= 20),
+        stop: StopWhen::new(move || counter.fetch_add(1, Ordering::SeqCst) >= 5),
         ..Options::default()
     };
     let r = quality::assess_fitted(&ds.problem(), &ds.intrinsics, &s, &full, 0.0, &opts);
@@ -562,8 +567,8 @@ fn a_quality_report_asked_to_stop_ends_early_and_says_so() {
         FitError::Stopped.to_string(),
         "stopped before the fit finished"
     );
-    // Every fold asks at each generation: stopping after 20 asks must not
-    // have let the nine folds × four seeds run (hundreds of generations).
+    // Every fold asks at each generation: stopping after 5 asks must not
+    // have let the nine folds run (one generation each at the least).
     let n = asked.load(Ordering::SeqCst);
     assert!(
         n < 200,
@@ -574,4 +579,77 @@ fn a_quality_report_asked_to_stop_ends_early_and_says_so() {
         ..Options::default()
     };
     assert!(quality::assess_fitted(&ds.problem(), &ds.intrinsics, &s, &full, 0.0, &never).is_ok());
+}
+
+/// Warm refits (the default) against cold ones (each the best of four DE
+/// seeds), fold by fold, on the paper's data and 16 simulated 3×3 cells.
+/// Six-DoF and depth scale on the simulated cells: the same optimum (F¹
+/// within 10⁻⁴ mm in every fold, measured ≤ 7·10⁻⁵; held-out mean within
+/// 0.002 mm, measured ≤ 0.0012). The paper's six-DoF data: F¹ within 10⁻⁶ mm
+/// and the held-out mean within 10⁻⁴ mm. DH fits a six-DoF cell with a model
+/// that cannot represent it, and its folds have several nearby minima that
+/// neither refit always finds: fold by fold the F¹ of the two differ either
+/// way (measured: the warm one at most 0.023 mm above, and +0.021 mm summed
+/// over all 153 folds), asserted within 0.05 mm for each fold and for the
+/// sum. (The held-out means differ more, the warm one lower on 16 of the 17
+/// sets: which of nearby minima a fold lands in moves its prediction.)
+#[test]
+fn warm_refits_reach_the_cold_refits_optimum() {
+    let mut sets: Vec<(String, Dataset)> = vec![("paper".into(), paper())];
+    for seed in 300..316 {
+        sets.push((
+            format!("3x3 seed {seed}"),
+            synth::dataset(&Cell::paper(), &Noise::DEFAULT, seed),
+        ));
+    }
+    let mut dh_sum = 0.0;
+    for kind in [ModelKind::Htm, ModelKind::Dh, ModelKind::HtmDepth] {
+        for (name, ds) in &sets {
+            let s = settings(ds, kind);
+            let p = ds.problem();
+            let full = holdout::fit_best(&p, &ds.intrinsics, &s, DEFAULT_RESTARTS).unwrap();
+            let run = |warm: bool| {
+                let o = Options {
+                    warm_start: warm,
+                    map_grid: None,
+                    ..Options::default()
+                };
+                holdout::hold_out(&p, &ds.intrinsics, &s, &full, Scheme::LeaveOneOut, &o).unwrap()
+            };
+            let (cold, warm) = (run(false), run(true));
+            assert!(cold.refits.iter().all(|r| r.restarted));
+            let df: Vec<f64> = cold
+                .refits
+                .iter()
+                .zip(&warm.refits)
+                .map(|(c, w)| w.stage1_fitness.unwrap() - c.stage1_fitness.unwrap())
+                .collect();
+            let worst = df.iter().copied().fold(f64::MIN, f64::max);
+            let dmm = (warm.stage1.mm - cold.stage1.mm).abs();
+            println!(
+                "{kind:?} {name}: held out cold {:.4} warm {:.4} mm; F¹ warm − cold {:.2e} summed, worst fold {worst:.2e}; {} restarted",
+                cold.stage1.mm,
+                warm.stage1.mm,
+                df.iter().sum::<f64>(),
+                warm.restarted()
+            );
+            match (kind, name.as_str()) {
+                (ModelKind::Dh, _) => {
+                    assert!(worst < 0.05, "{name}: {worst}");
+                    dh_sum += df.iter().sum::<f64>();
+                }
+                (ModelKind::Htm, "paper") => {
+                    assert!(dmm < 1e-4 && worst < 1e-6, "{dmm} mm, {worst}")
+                }
+                // The paper's depth-scale optimum has x_c at its bound.
+                (ModelKind::HtmDepth, "paper") => {}
+                _ => assert!(
+                    dmm < 0.002 && worst < 1e-4,
+                    "{kind:?} {name}: {dmm} mm, {worst}"
+                ),
+            }
+        }
+    }
+    println!("DH: F¹ warm − cold summed over every fold of the 17 sets: {dh_sum:.4} mm");
+    assert!(dh_sum.abs() < 0.05, "{dh_sum}");
 }

@@ -203,7 +203,7 @@ fn the_quality_command_reports_a_version_2_dataset_in_3_d() {
     for extra in [
         &["--k-fold", "3"][..],
         &["--map", "x.svg"],
-        &["--warm-refits"],
+        &["--cold-refits"],
     ] {
         let mut a = vec!["quality", path, "--model", "htm3d"];
         a.extend_from_slice(extra);

@@ -548,7 +548,7 @@ fn compare_args(a: &Args) -> super::quality::Args {
         dh_compat: a.dh_compat,
         seed: a.seeds.first().copied().unwrap_or(1),
         restarts: crate::calibration::quality::DEFAULT_RESTARTS,
-        warm_refits: false,
+        cold_refits: false,
         k_fold: None,
         map: None,
         json: a.json,

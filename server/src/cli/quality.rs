@@ -47,11 +47,13 @@ pub struct Args {
     /// landed away from it (the best is kept; guards against local minima).
     #[arg(long, default_value_t = DEFAULT_RESTARTS)]
     pub restarts: usize,
-    /// Refit each fold from the fit on all landmarks (a local polish; DE
-    /// from --restarts seeds only where it lands elsewhere) instead of from
-    /// scratch: far faster, not yet converged as tightly as a cold refit.
+    /// Refit each fold from scratch (the best of --restarts DE seeds)
+    /// instead of from the fit on all landmarks. By default a refit starts
+    /// from that fit and restarts DE only where it lands elsewhere: four to
+    /// five times faster, and the same optimum on six-DoF and depth-scale
+    /// data.
     #[arg(long)]
-    pub warm_refits: bool,
+    pub cold_refits: bool,
     /// Hold out folds of a k-fold split instead of one landmark at a time
     /// (default: leave-one-out up to 16 landmarks, 8-fold above).
     #[arg(long, value_name = "K")]
@@ -99,7 +101,7 @@ fn options(args: &Args) -> Result<Options, String> {
     Ok(Options {
         scheme,
         restarts: args.restarts,
-        warm_start: args.warm_refits,
+        warm_start: !args.cold_refits,
         ..Options::default()
     })
 }
@@ -205,8 +207,8 @@ fn run_3d(args: &Args, any: &AnyDataset, out: &mut dyn Write) -> anyhow::Result<
         (args.compare, "--compare ranks the planar models"),
         (args.dh_compat, "--dh-compat applies to --model dh"),
         (
-            args.warm_refits,
-            "--warm-refits applies to the planar models",
+            args.cold_refits,
+            "--cold-refits applies to the planar models",
         ),
         (
             args.k_fold.is_some(),

@@ -18,8 +18,8 @@
 //! ([`Sandwich::distance_without`]) or ended at a bound the full fit was not
 //! at — is refitted cold as before, DE from consecutive seeds
 //! ([`fit_best`]), and the better of the two (lower stage-1 fitness) is
-//! kept. [`HoldOut::refits`] says which folds restarted. Without
-//! `Options::warm_start` every fold is refitted cold.
+//! kept. [`HoldOut::refits`] says which folds restarted. With
+//! `Options::warm_start` off every fold is refitted cold.
 
 use std::ops::ControlFlow;
 use std::time::Instant;
@@ -54,6 +54,10 @@ pub struct FoldRefit {
     /// DE restarted from scratch (the warm refit landed elsewhere, or warm
     /// starts were off).
     pub restarted: bool,
+    /// The stage-1 fitness (F¹) of the refit kept (reports saved before it
+    /// was recorded: `None`).
+    #[serde(default)]
+    pub stage1_fitness: Option<f64>,
 }
 
 /// How to split the landmarks.
@@ -309,6 +313,7 @@ fn refit_fold(
             held_out: held.len(),
             moved_sigma: None,
             restarted: true,
+            stage1_fitness: Some(cold.stage1.score.total),
         };
         return Ok((cold, how));
     };
@@ -317,10 +322,11 @@ fn refit_fold(
         return Err(FitError::Stopped);
     }
     let moved = sw.distance_without(held, &full.stage1.vector, &warm.stage1.vector);
-    let how = FoldRefit {
+    let mut how = FoldRefit {
         held_out: held.len(),
         moved_sigma: Some(moved),
         restarted: moved.is_nan() || moved > ELSEWHERE_SIGMA || new_bound(&warm, full),
+        stage1_fitness: Some(warm.stage1.score.total),
     };
     if !how.restarted {
         return Ok((warm, how));
@@ -331,6 +337,7 @@ fn refit_fold(
     } else {
         warm
     };
+    how.stage1_fitness = Some(keep.stage1.score.total);
     Ok((keep, how))
 }
 

@@ -74,9 +74,11 @@ pub struct Options {
     /// ([`holdout::fit_best`]), and so is every cold refit.
     pub restarts: usize,
     /// Held-out refits start from the fit on all landmarks and restart DE
-    /// only where they land elsewhere ([`holdout`]); off (the default while
-    /// the warm refit's polish is being made to converge as tightly as a
-    /// cold fit): every refit is cold, DE from `restarts` seeds.
+    /// only where they land elsewhere ([`holdout`]); the default. Off: every
+    /// refit is cold, DE from `restarts` seeds (reports saved before warm
+    /// refits read so). On six-DoF and depth-scale cells both reach the same
+    /// optimum; with DH the warm refit more often reaches the lower one
+    /// (`quality::warm_refits_reach_the_cold_refits_optimum`).
     #[serde(default)]
     pub warm_start: bool,
     /// Asked between the refits' DE generations: true ends the report early
@@ -129,7 +131,7 @@ impl Default for Options {
             map_grid: Some((48, 30)),
             thresholds: Thresholds::default(),
             restarts: DEFAULT_RESTARTS,
-            warm_start: false,
+            warm_start: true,
             stop: StopWhen::default(),
         }
     }
