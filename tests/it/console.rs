@@ -637,9 +637,12 @@ async fn the_check_touches_every_landmark_and_reports_the_error() {
         "check on the simulated cell: mean touching error {mean_px:.3} px = {:.4} mm over {n} landmarks",
         report["mean_mm"].as_f64().unwrap()
     );
+    // Noise-free cell: what is left is the camera image's sub-pixel
+    // detection error carried through the fit (measured 0.057 px, 0.011 mm,
+    // over the nine landmarks); the bound is 3.5 times that.
     assert!(
-        mean_px < 3.0,
-        "the simulated cell is noise-light: {mean_px} px"
+        mean_px < 0.2,
+        "the simulated cell is noise-free: {mean_px} px"
     );
     // Kept: the report reads back from the session.
     let (s, back) = rig.get(&format!("/api/sessions/{id}/checks/latest")).await;

@@ -82,7 +82,7 @@ fn noiseless_centres_are_within_a_tenth_of_a_pixel() {
 }
 
 #[test]
-fn noisy_centres_are_within_three_tenths_rms_and_depth_within_the_noise() {
+fn noisy_centres_are_within_a_tenth_rms_and_depth_within_the_noise() {
     let config = SimCameraConfig::default();
     for layout in [Layout::paper(), five_by_five()] {
         let cell = Cell {
@@ -109,7 +109,11 @@ fn noisy_centres_are_within_three_tenths_rms_and_depth_within_the_noise() {
             rms(depth.iter().copied()),
             config.depth_noise_mm
         );
-        assert!(centre_rms <= 0.3);
+        // Measured 0.047 px (9 landmarks) and 0.044 px (25) over 6 seeds,
+        // worst single centre 0.12 px: about twice the RMS is the bound (an
+        // RMS over 54 or 150 centres moves by a tenth of itself between
+        // seed sets, not by half).
+        assert!(centre_rms <= 0.1, "centre RMS {centre_rms} px");
         assert!(depth_worst <= config.depth_noise_mm);
     }
 }
