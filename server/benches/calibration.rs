@@ -13,7 +13,9 @@
 //! `-- default`, `-- dh`, `-- quality`, `-- json` run one section;
 //! `-- paper [G]` runs only the paper's stage 1 (with G generations instead
 //! of 10 000 if given) and `-- paper-both` both stages as `calibrate --paper`
-//! does; `-- tune` sweeps the default settings.
+//! does; `-- tune` sweeps the default settings. `-- avx2` or `-- scalar`
+//! beside any of them caps the batch kernels' instruction set
+//! ([`batch::limit_simd`]): the AVX2 path's figures on an AVX-512 machine.
 
 use std::ops::ControlFlow;
 use std::process::{Command, Stdio};
@@ -21,7 +23,7 @@ use std::time::{Duration, Instant};
 
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
-use tabletcal::calibration::batch::{self, Batch, Stage2Batch};
+use tabletcal::calibration::batch::{self, Batch, SimdLimit, Stage2Batch};
 use tabletcal::calibration::fit::FitCovariance;
 use tabletcal::calibration::quality::{self, Options, compare};
 use tabletcal::calibration::stage2::Stage2Problem;
@@ -406,6 +408,11 @@ fn main() {
     let ds = paper();
     let problem = ds.problem();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if has("avx2") {
+        batch::limit_simd(SimdLimit::Avx2);
+    } else if has("scalar") {
+        batch::limit_simd(SimdLimit::Scalar);
+    }
     println!(
         "SIMD path: {} (pulp's runtime dispatch: V4 = AVX-512, V3 = AVX2, Scalar = neither); {cores} threads; load {}",
         batch::simd_name(),

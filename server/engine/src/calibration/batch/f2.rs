@@ -84,7 +84,7 @@ impl Stage2Batch {
                     }
                 })
                 .collect(),
-            arch: Arch::new(),
+            arch: arch(),
         })
     }
 
