@@ -590,6 +590,32 @@ async fn capture_automatic_touches_calibrate_and_check_from_the_console_in_3d() 
             .starts_with("hand_z: a 3-D calibration"),
         "{refused}"
     );
+    // The same point off the screen's plane as the command line refused
+    // above: 422 from the endpoint, with how far off it lies (the camera
+    // sees the screen at about 170 mm, so about 80 mm), then aimed at when
+    // extrapolation is allowed.
+    let (s, refused) = rig
+        .post("/api/target", json!({"uv": [320.0, 240.0], "depth": 250.0}))
+        .await;
+    assert_eq!(s, 422, "{refused}");
+    assert_eq!(refused["kind"], "outside_calibrated_area", "{refused}");
+    assert!(
+        refused["error"]
+            .as_str()
+            .unwrap()
+            .contains("off the screen's plane"),
+        "{refused}"
+    );
+    let off = refused["distance_mm"].as_f64().unwrap();
+    assert!((40.0..120.0).contains(&off), "{refused}");
+    let (s, aimed) = rig
+        .post(
+            "/api/target",
+            json!({"uv": [320.0, 240.0], "depth": 250.0, "allow_extrapolation": true}),
+        )
+        .await;
+    assert_eq!(s, 200, "{aimed}");
+    assert_eq!(aimed["area"]["inside"], false, "{aimed}");
 
     // The check aims at every landmark the capture found.
     let (s, v) = rig

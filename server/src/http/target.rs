@@ -304,7 +304,13 @@ async fn target(
         Loaded::Rigid(cal) => {
             return match aim_3d(cal, &body, &req) {
                 Ok(Ok(t)) => Json::<Target3d>(t).into_response(),
-                Ok(Err(outside)) => outside_area(outside.to_string(), outside.beside_mm),
+                // How far from the calibrated area: beside its hull and off
+                // the screen's plane together (a point off the plane above
+                // the hull is not 0 mm away).
+                Ok(Err(outside)) => outside_area(
+                    outside.to_string(),
+                    outside.beside_mm.hypot(outside.height_mm),
+                ),
                 Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e),
             };
         }
