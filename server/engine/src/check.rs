@@ -576,12 +576,16 @@ mod tests {
         assert_eq!(flat[1..], [0.0, 0.0]);
     }
 
-    #[test]
-    fn the_contact_height_follows_the_pen_tip_not_the_hand() {
-        // The paper's calibration (pen ≈ 32 mm off the flange axis) over a
-        // screen tilted 0.2 / −0.1 mm per mm: each recorded hand height is
-        // the screen's height under the pen tip, and the check aims at yaws
-        // other than the recorded ones.
+    /// The screen under the paper's touches in these tests: tilted 0.2 / −0.1
+    /// mm per mm.
+    fn tilted_screen(x: f64, y: f64) -> f64 {
+        170.0 + 0.2 * x - 0.1 * y
+    }
+
+    /// The paper's calibration (default fit) and its nine landmarks as check
+    /// aims at yaw 45°, each recorded touch at the height of
+    /// [`tilted_screen`] under its pen tip.
+    fn paper_aims() -> (Calibration, Vec<CheckLandmark>) {
         use crate::calibration::{FitSettings, Model, calibrate};
         use crate::dataset::Dataset;
         let ds = Dataset::from_json(include_str!("../../../fixtures/sato2023.json")).unwrap();
@@ -593,7 +597,6 @@ mod tests {
             &mut |_| std::ops::ControlFlow::Continue(()),
         )
         .unwrap();
-        let screen = |x: f64, y: f64| 170.0 + 0.2 * x - 0.1 * y;
         let k = &c.stage1.kinematics;
         let aims: Vec<CheckLandmark> = ds
             .landmarks
@@ -601,7 +604,7 @@ mod tests {
             .map(|l| {
                 let mut hand = l.touch.hand;
                 let pen = k.pen_offset(&rotation_block(&hand));
-                hand.z = screen(hand.x + pen[0], hand.y + pen[1]);
+                hand.z = tilted_screen(hand.x + pen[0], hand.y + pen[1]);
                 CheckLandmark {
                     landmark_id: l.id,
                     u: l.image.u,
@@ -612,6 +615,18 @@ mod tests {
                 }
             })
             .collect();
+        (c, aims)
+    }
+
+    #[test]
+    fn the_contact_height_follows_the_pen_tip_not_the_hand() {
+        // The paper's calibration (pen ≈ 32 mm off the flange axis) over a
+        // screen tilted 0.2 / −0.1 mm per mm: each recorded hand height is
+        // the screen's height under the pen tip, and the check aims at yaws
+        // other than the recorded ones.
+        let (c, aims) = paper_aims();
+        let screen = tilted_screen;
+        let k = &c.stage1.kinematics;
         let everywhere = Workspace {
             min: [-1e4; 3],
             max: [1e4; 3],
@@ -626,6 +641,46 @@ mod tests {
         // A plane through the hand positions would be off by up to
         // |pen| · |∇z| ≈ 32 · 0.22 ≈ 7 mm here.
         assert!(worst < 1e-9, "contact height off by {worst} mm");
+    }
+
+    /// The box the check's poses must lie in is the configured workspace
+    /// intersected with the recorded touches' box: x and y the touched hands'
+    /// range widened by the margin, z from the depth limit below the lowest
+    /// contact to the safe height above the highest (1 mm more each way).
+    /// Worked out here from the touched hands, with a workspace that cuts
+    /// the recorded box on two sides and leaves it on the others.
+    #[test]
+    fn the_guard_box_is_the_workspace_within_the_recorded_touches() {
+        let (c, aims) = paper_aims();
+        let s = CheckSettings::default();
+        let hands: Vec<DensoPose> = aims.iter().map(|a| a.touched_hand).collect();
+        let lo = |f: fn(&DensoPose) -> f64| hands.iter().map(f).fold(f64::INFINITY, f64::min);
+        let hi = |f: fn(&DensoPose) -> f64| hands.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+        let (x0, x1) = (lo(|h| h.x), hi(|h| h.x));
+        let (y0, y1) = (lo(|h| h.y), hi(|h| h.y));
+        // Cut x from above and y from below, 5 mm inside the touches.
+        let outer = Workspace {
+            min: [-1e4, y0 + 5.0, -1e4],
+            max: [x1 - 5.0, 1e4, 1e4],
+        };
+        let plan = plan(&c, &aims, &s, &outer).unwrap();
+        let w = plan.workspace;
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        assert!(close(w.min[0], x0 - s.margin_mm), "{w:?}");
+        assert!(close(w.max[0], x1 - 5.0), "{w:?}");
+        assert!(close(w.min[1], y0 + 5.0), "{w:?}");
+        assert!(close(w.max[1], y1 + s.margin_mm), "{w:?}");
+        // z: the contact plane at the touched tips spans the touches'
+        // heights (the plane is exact through them here).
+        let (z0, z1) = (lo(|h| h.z), hi(|h| h.z));
+        assert!(
+            (w.min[2] - (z0 - s.depth_limit_mm - 1.0)).abs() < 1e-6,
+            "{w:?}"
+        );
+        assert!(
+            (w.max[2] - (z1 + s.safe_height_mm + 1.0)).abs() < 1e-6,
+            "{w:?}"
+        );
     }
 
     #[test]
