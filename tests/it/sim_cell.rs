@@ -27,3 +27,52 @@ fn sim_cell_json_is_the_cell() {
     let cell: Cell = serde_json::from_slice(&out).unwrap();
     assert_eq!(cell, Cell::paper());
 }
+
+/// README: the simulated camera renders what the hand camera sees from the
+/// arm's pose, so a capture made elsewhere gives the landmarks elsewhere, as
+/// on a real cell. A frame rendered with the hand 10 mm along base x from the
+/// capture pose shows every landmark where the cell's geometry puts it from
+/// there (asserted within 0.3 px), and about 36 px from where it is at
+/// the capture pose (10 mm × 617.7 px / 170 mm): a fit from that capture,
+/// told it was taken at the capture pose, would aim 10 mm off.
+#[tokio::test]
+async fn a_frame_taken_away_from_the_capture_pose_sees_the_landmarks_elsewhere() {
+    use harness::within;
+    use tabletcal::sim::world::{SimWorld, WorldConfig};
+    use tabletcal::vision::{DetectorConfig, detect};
+    use tokio_util::sync::CancellationToken;
+
+    let cell = Cell::paper();
+    let world = within(
+        std::time::Duration::from_secs(20),
+        "the simulated cell",
+        SimWorld::start(WorldConfig::new(cell.clone()), CancellationToken::new()),
+    )
+    .await
+    .unwrap();
+    let mut camera = world.camera();
+    let moved = tabletcal::geometry::DensoPose {
+        x: cell.capture_pose.x + 10.0,
+        ..cell.capture_pose
+    };
+    let frame = camera.render_at(&moved, 0, None);
+    let seen = detect(&frame, &cell.layout, &DetectorConfig::default()).unwrap();
+    for l in &cell.layout.landmarks {
+        let o = seen.get(l.id).expect("every landmark seen");
+        let (u, v, _) = cell.image_of_page_point_from(&moved, l.x, l.y).unwrap();
+        let (u0, v0, _) = cell.image_of_page_point(l.x, l.y).unwrap();
+        let here = (o.u - u).hypot(o.v - v);
+        let there = (o.u - u0).hypot(o.v - v0);
+        assert!(
+            here < 0.3,
+            "landmark {}: {here:.3} px from where it is seen from the hand's pose",
+            l.id
+        );
+        assert!(
+            (30.0..42.0).contains(&there),
+            "landmark {}: {there:.1} px from where the capture pose sees it",
+            l.id
+        );
+    }
+    world.shutdown().await;
+}
