@@ -49,9 +49,9 @@ pub struct Args {
     pub restarts: usize,
     /// Refit each fold from scratch (the best of --restarts DE seeds)
     /// instead of from the fit on all landmarks. By default a refit starts
-    /// from that fit and restarts DE only where it lands elsewhere: four to
-    /// five times faster, and the same optimum on six-DoF and depth-scale
-    /// data.
+    /// from that fit and restarts DE only where it lands elsewhere: the
+    /// refits about four times faster, the same optimum on six-DoF and
+    /// depth-scale data.
     #[arg(long)]
     pub cold_refits: bool,
     /// Hold out folds of a k-fold split instead of one landmark at a time

@@ -77,7 +77,8 @@ pub struct Options {
     /// only where they land elsewhere ([`holdout`]); the default. Off: every
     /// refit is cold, DE from `restarts` seeds (reports saved before warm
     /// refits read so). On six-DoF and depth-scale cells both reach the same
-    /// optimum; with DH the warm refit more often reaches the lower one
+    /// optimum; DH folds have nearby minima that neither always finds, and
+    /// the two stay within 0.05 mm of F¹
     /// (`quality::warm_refits_reach_the_cold_refits_optimum`).
     #[serde(default)]
     pub warm_start: bool,
