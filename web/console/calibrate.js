@@ -139,11 +139,11 @@ onView((v) => {
   } else {
     showCalibration(cal, session).catch((e) => say(e.message));
   }
+  // A 3-D calibration's quality report came with its record (showCalibration3d).
+  if (latest && latest.three_d) return;
   const fitted = v ? v.calibrations.filter((c) => !c.origin) : [];
   const lastFit = fitted[fitted.length - 1];
-  if (latest && latest.three_d) {
-    // Its quality report came with its record (showCalibration3d).
-  } else if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
+  if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
     api("GET", `/api/sessions/${session}/calibrations/${lastFit.n}/quality`)
       .then((q) => showQuality(q, session), (e) => say(e.message));
   } else {

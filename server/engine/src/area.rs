@@ -70,20 +70,25 @@ impl Area {
     /// How far `p` lies outside the area, mm (0 inside or on the boundary).
     /// An empty area is infinitely far from everything.
     pub fn outside_by(&self, p: [f64; 2]) -> f64 {
-        let h = &self.hull;
-        match h.len() {
-            0 => f64::INFINITY,
-            1 => segment_distance(p, h[0], h[0]),
-            2 => segment_distance(p, h[0], h[1]),
-            n => {
-                let inside = (0..n).all(|i| cross(h[i], h[(i + 1) % n], p) >= 0.0);
-                if inside {
-                    0.0
-                } else {
-                    (0..n)
-                        .map(|i| segment_distance(p, h[i], h[(i + 1) % n]))
-                        .fold(f64::INFINITY, f64::min)
-                }
+        outside_hull(&self.hull, p)
+    }
+}
+
+/// [`Area::outside_by`] for a hull kept as its corners `h` (an
+/// [`Area::hull`]), without building the area.
+pub fn outside_hull(h: &[[f64; 2]], p: [f64; 2]) -> f64 {
+    match h.len() {
+        0 => f64::INFINITY,
+        1 => segment_distance(p, h[0], h[0]),
+        2 => segment_distance(p, h[0], h[1]),
+        n => {
+            let inside = (0..n).all(|i| cross(h[i], h[(i + 1) % n], p) >= 0.0);
+            if inside {
+                0.0
+            } else {
+                (0..n)
+                    .map(|i| segment_distance(p, h[i], h[(i + 1) % n]))
+                    .fold(f64::INFINITY, f64::min)
             }
         }
     }

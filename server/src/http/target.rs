@@ -304,13 +304,7 @@ async fn target(
         Loaded::Rigid(cal) => {
             return match aim_3d(cal, &body, &req) {
                 Ok(Ok(t)) => Json::<Target3d>(t).into_response(),
-                // How far from the calibrated area: beside its hull and off
-                // the screen's plane together (a point off the plane above
-                // the hull is not 0 mm away).
-                Ok(Err(outside)) => outside_area(
-                    outside.to_string(),
-                    outside.beside_mm.hypot(outside.height_mm),
-                ),
+                Ok(Err(outside)) => outside_area(outside.to_string(), outside.distance_mm()),
                 Err(e) => error(StatusCode::BAD_REQUEST, "bad_request", e),
             };
         }

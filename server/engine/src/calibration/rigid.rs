@@ -218,7 +218,7 @@ pub const PARAMETER_NAMES: [&str; N_PARAMS] = [
     "tablet rotation about z",
 ];
 /// Index of the camera's z on the hand (the gauge).
-const CAMERA_Z: usize = 2;
+pub const CAMERA_Z: usize = 2;
 
 impl State {
     fn of(p: &RigidParams) -> State {

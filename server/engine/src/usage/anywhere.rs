@@ -9,7 +9,7 @@
 use serde::Serialize;
 
 use super::map::Aim;
-use crate::area::Area;
+use crate::area::outside_hull;
 use crate::calibration::HandOrientation;
 use crate::calibration::rigid::{Calibration3d, TargetUncertainty};
 use crate::geometry::DensoPose;
@@ -45,6 +45,15 @@ pub struct OutsideArea3d {
     /// The target's in-plane uncertainty there, mm (0 when the calibration
     /// kept no covariance).
     pub uncertainty_mm: f64,
+}
+
+impl OutsideArea3d {
+    /// How far the point lies from the calibrated area, mm: beside the hull
+    /// and off the screen's plane together (a point above the hull is not
+    /// 0 mm away).
+    pub fn distance_mm(&self) -> f64 {
+        self.beside_mm.hypot(self.height_mm)
+    }
 }
 
 /// A 3-D target: the hand pose and what it aims at.
@@ -115,10 +124,7 @@ pub fn target(
     });
     let area = (!cal.area.is_empty()).then(|| {
         let on = p.base_to_tablet.to_isometry().inverse_transform_point(&tip);
-        let beside_mm = Area {
-            hull: cal.area.clone(),
-        }
-        .outside_by([on.x, on.y]);
+        let beside_mm = outside_hull(&cal.area, [on.x, on.y]);
         AreaPlace {
             beside_mm,
             height_mm: on.z.abs(),

@@ -30,7 +30,9 @@
 use nalgebra::Rotation3;
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::rigid::{self, N_PARAMS, PARAMETER_NAMES, Problem3d, RigidError, RigidFit};
+use crate::calibration::rigid::{
+    self, CAMERA_Z, N_PARAMS, PARAMETER_NAMES, Problem3d, RigidError, RigidFit,
+};
 use crate::dataset::v2::DatasetV2;
 
 /// Up to this many touches, each is its own fold.
@@ -428,8 +430,8 @@ fn uncertainty(
     cov: &nalgebra::DMatrix<f64>,
     gauge: bool,
 ) -> (Vec<StandardError>, Vec<Correlation>) {
-    let held = |i: usize| gauge && i == 2;
-    let is_rotation = |i: usize| matches!(i, 3..=5 | 12..=14);
+    let held = |i: usize| gauge && i == CAMERA_Z;
+    let is_rotation = |i: usize| PARAMETER_NAMES[i].contains("rotation");
     let se: Vec<StandardError> = (0..N_PARAMS)
         .filter(|&i| !held(i))
         .map(|i| {
@@ -461,15 +463,20 @@ fn uncertainty(
     (se, corr)
 }
 
-/// The largest angle between any two of `rotations`, degrees.
-fn spread_deg(rotations: &[Rotation3<f64>]) -> f64 {
+/// The largest `distance` between any two of `items` (0 for fewer than two).
+fn widest<T>(items: &[T], distance: impl Fn(&T, &T) -> f64) -> f64 {
     let mut worst: f64 = 0.0;
-    for (i, a) in rotations.iter().enumerate() {
-        for b in &rotations[i + 1..] {
-            worst = worst.max(a.rotation_to(b).angle().to_degrees());
+    for (i, a) in items.iter().enumerate() {
+        for b in &items[i + 1..] {
+            worst = worst.max(distance(a, b));
         }
     }
     worst
+}
+
+/// The largest angle between any two of `rotations`, degrees.
+fn spread_deg(rotations: &[Rotation3<f64>]) -> f64 {
+    widest(rotations, |a, b| a.rotation_to(b).angle().to_degrees())
 }
 
 /// The warnings for `fit` of `ds`.
@@ -502,12 +509,9 @@ fn warnings(
                 .map(|h| h.rotation.to_rotation_matrix())
                 .collect::<Vec<_>>(),
         );
-        let mut apart: f64 = 0.0;
-        for (i, a) in hands.iter().enumerate() {
-            for b in &hands[i + 1..] {
-                apart = apart.max((a.translation.vector - b.translation.vector).norm());
-            }
-        }
+        let apart = widest(&hands, |a, b| {
+            (a.translation.vector - b.translation.vector).norm()
+        });
         if turn < VARIETY_DEG && apart < VARIETY_MM {
             warn(
                 "little_pose_variety",
