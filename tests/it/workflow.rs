@@ -287,10 +287,15 @@ struct Report {
     parameters: Vec<(String, f64, f64, f64)>,
 }
 
-async fn workflow(cell: Cell, truth: SixDof, noise: NoiseConfig, seed: u64, name: &str) -> Report {
-    let mut rig = Rig::start(cell.clone(), noise, name)
-        .await
-        .expect("the simulated cell starts");
+/// A new session on the rig: capture at the capture pose, the simulated
+/// operator's jog and a record for each landmark, then calibrate with the request `calibrate`.
+/// Returns the session's API path, its calibration and its exported dataset.
+async fn record_and_calibrate(
+    rig: &mut Rig,
+    cell: &Cell,
+    calibrate: Value,
+    name: &str,
+) -> (String, Calibration, Dataset) {
     let session = rig.post("/api/sessions", json!({"label": name}), 201).await;
     let id = session["id"].as_str().expect("a session id").to_owned();
     let s = format!("/api/sessions/{id}");
@@ -313,13 +318,20 @@ async fn workflow(cell: Cell, truth: SixDof, noise: NoiseConfig, seed: u64, name
     }
 
     // Calibrate.
-    rig.post(&format!("{s}/calibrate"), json!({"seed": seed}), 200)
-        .await;
+    rig.post(&format!("{s}/calibrate"), calibrate, 200).await;
     let cal: Calibration = serde_json::from_value(rig.get(&format!("{s}/calibration.json")).await)
         .expect("the calibration file parses");
     let ds = Dataset::from_json(&rig.get(&format!("{s}/dataset.json")).await.to_string())
         .expect("the exported dataset is valid");
     assert_eq!(ds.landmarks.len(), cell.layout.len());
+    (s, cal, ds)
+}
+
+async fn workflow(cell: Cell, truth: SixDof, noise: NoiseConfig, seed: u64, name: &str) -> Report {
+    let mut rig = Rig::start(cell.clone(), noise, name)
+        .await
+        .expect("the simulated cell starts");
+    let (s, cal, ds) = record_and_calibrate(&mut rig, &cell, json!({"seed": seed}), name).await;
 
     // Check: five trials per landmark, the robot alone.
     let settings = serde_json::to_value(check_settings()).expect("settings serialise");
@@ -573,4 +585,62 @@ async fn serve_simulate_brings_up_the_cell_and_prints_where_to_go() {
     .await;
     served.expect("serve --simulate stops cleanly");
     let _ = std::fs::remove_dir_all(&data);
+}
+
+/// `serve --simulate --sim-systematic` puts errors in the cell that stage 1's
+/// model does not contain (a depth scale off by 0.5 %, radial distortion, a
+/// smooth positioning error of the arm): the same recording as without them,
+/// same seeds, fits far worse at stage 1, and stage 2's affine corrections
+/// take back a good part of it, where without them there is nothing for
+/// stage 2 to take.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn systematic_errors_give_stage_two_something_to_correct() {
+    use clap::Parser;
+    use tabletcal::cli::{Cli, Command};
+
+    let mut scores = Vec::new();
+    for systematic in [false, true] {
+        let mut flags = vec!["tabletcal", "serve", "--simulate", "--sim-seed", "7"];
+        if systematic {
+            flags.push("--sim-systematic");
+        }
+        let cli = Cli::try_parse_from(flags).expect("the flags parse");
+        let Command::Serve(args) = cli.command else {
+            panic!("not serve")
+        };
+        let world = args.sim.world_config().expect("a valid simulated cell");
+        let name = format!("systematic-{systematic}");
+        let mut rig = Rig::start(world.cell.clone(), world.noise, &name)
+            .await
+            .expect("the simulated cell starts");
+        let (_, cal, _) = record_and_calibrate(
+            &mut rig,
+            &world.cell,
+            json!({"seed": 1, "stage2": true, "quality": false}),
+            &name,
+        )
+        .await;
+        let stage2 = cal.stage2.as_ref().expect("stage 2 ran").score.total;
+        scores.push((cal.stage1.score.total, stage2));
+        rig.world.shutdown().await;
+    }
+    let [(f1, f2), (g1, g2)] = scores[..] else {
+        unreachable!("two recordings")
+    };
+    println!("plain: F1 {f1:.4} F2 {f2:.4} mm; systematic: F1 {g1:.4} F2 {g2:.4} mm");
+    // Measured on noise seeds 7, 8 and 9 (seed 7 twice): F¹ 0.056–0.070 mm plain and
+    // 0.515–0.581 mm with the systematic errors (8–9×); stage 2 takes
+    // 0–2.3 % of the plain F¹ and 31–39 % of the systematic one.
+    assert!(
+        g1 > 5.0 * f1,
+        "the systematic errors show at stage 1: {g1:.4} vs {f1:.4} mm"
+    );
+    assert!(
+        f1 - f2 < 0.05 * f1,
+        "nothing for stage 2 without them: {f1:.4} → {f2:.4} mm"
+    );
+    assert!(
+        g1 - g2 > 0.2 * g1,
+        "stage 2 corrects a part of them: {g1:.4} → {g2:.4} mm"
+    );
 }
