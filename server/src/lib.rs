@@ -50,7 +50,7 @@
 //!   daemon is given.
 //! - [`cli`]: the `tabletcal` command line (the binary only parses and dispatches).
 
-pub use engine::{calibration, geometry, numeric, vision};
+pub use engine::{area, calibration, geometry, numeric, vision};
 
 pub mod admission;
 pub mod autotouch;

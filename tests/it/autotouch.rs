@@ -697,6 +697,14 @@ fn judge(rows: &[Result<StudyRow, String>], touches: usize, max_mm_s: f64) -> Ve
         if ratio > 1.10 {
             failures.push(format!("{}: held-out ratio {ratio:.3} > 1.10", r.name));
         }
+        // The recorder's nine landmark touches in place of the automatic
+        // ones, the same fit: measured 0.996–1.042 on the twelve cells.
+        if by_hand > 1.10 {
+            failures.push(format!(
+                "{}: held-out ratio with 9 manual touches {by_hand:.3} > 1.10",
+                r.name
+            ));
+        }
         ratios.push(ratio);
         manual.push(by_hand);
         paces.push(r.per_touch_s);

@@ -653,3 +653,50 @@ fn warm_refits_reach_the_cold_refits_optimum() {
     println!("DH: F¹ warm − cold summed over every fold of the 17 sets: {dh_sum:.4} mm");
     assert!(dh_sum.abs() < 0.05, "{dh_sum}");
 }
+
+/// README's "on the paper's 3×3 grid eight of nine landmarks are on the hull,
+/// and a refit without a corner extrapolates to it": on the paper's page
+/// points, each landmark but the centre moved 1 CSS px away from the grid's
+/// centre leaves the hull of all nine (it is on the hull's edge), and left
+/// out in turn, the four corners lie outside the hull of the other eight
+/// (by 170 CSS px, the grid's spacing over √2) while the edge landmarks lie
+/// on its edge and the centre inside it.
+#[test]
+fn eight_of_the_papers_nine_landmarks_are_on_the_hull_and_four_outside_the_others() {
+    use tabletcal::area::Area;
+    let text = std::fs::read_to_string(fixture("sato2023.json")).expect("the paper's dataset");
+    let ds = Dataset::from_json(&text).expect("it parses");
+    let page: Vec<[f64; 2]> = ds.landmarks.iter().map(|l| [l.page.x, l.page.y]).collect();
+    assert_eq!(page.len(), 9);
+    let n = page.len() as f64;
+    let centre = [
+        page.iter().map(|p| p[0]).sum::<f64>() / n,
+        page.iter().map(|p| p[1]).sum::<f64>() / n,
+    ];
+    let all = Area::hull_of(&page);
+    let on_hull = page
+        .iter()
+        .filter(|p| {
+            let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
+            let r = dx.hypot(dy);
+            r > 0.0 && all.outside_by([p[0] + dx / r, p[1] + dy / r]) > 0.5
+        })
+        .count();
+    assert_eq!(on_hull, 8, "landmarks on the hull of all nine");
+    let outside: Vec<f64> = (0..page.len())
+        .map(|i| {
+            let others: Vec<[f64; 2]> = (0..page.len())
+                .filter(|&j| j != i)
+                .map(|j| page[j])
+                .collect();
+            Area::hull_of(&others).outside_by(page[i])
+        })
+        .collect();
+    let beyond = outside.iter().filter(|&&d| d > 5.0).count();
+    let within = outside.iter().filter(|&&d| d == 0.0).count();
+    assert_eq!(
+        (beyond, within),
+        (4, 5),
+        "CSS px outside the others' hull: {outside:?}"
+    );
+}

@@ -244,6 +244,12 @@ fn targets_from_unseen_poses_are_nearly_as_good_as_the_truths() {
     assert!(mean <= 1.10, "mean ratio {mean}");
     assert!(worst <= 1.25, "worst ratio {worst}");
     assert!(cmean <= 1.10, "at the capture pose: mean ratio {cmean}");
+    assert!(cworst <= 1.25, "at the capture pose: worst ratio {cworst}");
+    // In the screen's plane alone the distances are smaller (the height is
+    // left out), so the same few µm of difference move the ratio more:
+    // measured 1.096 mean and 1.269 worst over these 32 cells.
+    assert!(pmean <= 1.20, "in-plane mean ratio {pmean}");
+    assert!(pworst <= 1.50, "in-plane worst ratio {pworst}");
 }
 
 #[test]

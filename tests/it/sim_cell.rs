@@ -76,3 +76,38 @@ async fn a_frame_taken_away_from_the_capture_pose_sees_the_landmarks_elsewhere()
     }
     world.shutdown().await;
 }
+
+/// README's "one CSS px (0.19 mm): at 17 cm that is about 0.7 of a camera
+/// pixel": on the paper's cell, from the capture pose, the image distance
+/// between a landmark and the page point one CSS px beside it (along x and
+/// along y). 0.19 mm × 617.7 px / 170 mm = 0.69 px at the centre landmark,
+/// which lies at 169 mm; the tilted screen spans 155–184 mm over the grid.
+#[test]
+fn one_css_pixel_is_about_seven_tenths_of_a_camera_pixel() {
+    let cell = Cell::paper();
+    let centre = cell.layout.landmarks[cell.layout.len() / 2].id;
+    let mut all = Vec::new();
+    for l in &cell.layout.landmarks {
+        let (u, v, _) = cell.image_of_page_point(l.x, l.y).expect("in view");
+        for (dx, dy) in [(1.0, 0.0), (0.0, 1.0)] {
+            let (u1, v1, _) = cell
+                .image_of_page_point(l.x + dx, l.y + dy)
+                .expect("in view");
+            let px = (u1 - u).hypot(v1 - v);
+            all.push(px);
+            // Measured 0.683 and 0.694 px at the centre.
+            if l.id == centre {
+                assert!((0.65..0.75).contains(&px), "the centre: {px:.3} camera px");
+            }
+        }
+    }
+    // Measured 0.586–0.811 px over the nine landmarks.
+    let (lo, hi) = (
+        all.iter().copied().fold(f64::MAX, f64::min),
+        all.iter().copied().fold(f64::MIN, f64::max),
+    );
+    assert!(
+        lo > 0.55 && hi < 0.85,
+        "one CSS px is {lo:.3}–{hi:.3} camera px"
+    );
+}

@@ -5,9 +5,8 @@
 //!
 //! The paper's F¹ adds, per landmark, |x^bi − x^bt| (the camera point against
 //! the page point) and |x^bi − pen − x^r| (the camera point against the
-//! touch), with equal weights: the camera's noise (≈ 0.15 mm at 17 cm) enters
-//! the second term too, and leaks into the pen and the tablet, whose touches
-//! are good to ≈ 0.02 mm. Here the two groups are
+//! touch), with equal weights: the camera's noise enters the second term
+//! too, and leaks into the pen and the tablet. Here the two groups are
 //! - a **camera** residual x^bi − x^bt (camera noise), and
 //! - a **touch** residual x^bt − pen − x^r: the page point, not the camera
 //!   point, against the touch (the arm's and the digitiser's noise),
