@@ -717,3 +717,53 @@ async fn a_simulated_cell_releases_its_b_cap_session_before_its_controller_stops
     ];
     assert!(order.is_sorted(), "{order:?} in {log:?}");
 }
+
+/// README: the simulated controller follows the daemon's connection rules:
+/// at most 16 connections from one address and 20 in all, a connection
+/// beyond a cap taking the place of the longest-idle one at once (never
+/// waiting), and a connection that sends no complete packet closed after
+/// the idle timeout (60 s by default, shortened here).
+#[tokio::test]
+async fn the_simulated_controller_makes_room_by_closing_the_longest_idle_connection() {
+    use crate::security::{connect_from, until_closed};
+    use tabletcal::sim::controller::{IDLE_TIMEOUT, MAX_CONNECTIONS, MAX_PER_PEER};
+
+    assert_eq!((MAX_CONNECTIONS, MAX_PER_PEER), (20, 16));
+    assert_eq!(IDLE_TIMEOUT, Duration::from_secs(60));
+    let sim = sim(2000.0).await;
+    let addr = sim.local_addr();
+    // The per-peer cap of silent sockets from 127.0.0.2, then one more: the
+    // oldest of them is closed to make room.
+    let mut two = Vec::new();
+    for _ in 0..MAX_PER_PEER {
+        two.push(connect_from(2, addr).await);
+    }
+    let _newest = connect_from(2, addr).await;
+    within(
+        LIMIT,
+        "peer 2's oldest socket closed",
+        until_closed(&mut two[0]),
+    )
+    .await;
+    // The rest of the total cap from 127.0.0.3; then a real client from
+    // 127.0.0.1 is served, and the longest-idle socket of all goes.
+    let mut three = Vec::new();
+    for _ in 0..MAX_CONNECTIONS - MAX_PER_PEER {
+        three.push(connect_from(3, addr).await);
+    }
+    let r = robot(&sim).await;
+    within(LIMIT, "the pose", r.current_pose())
+        .await
+        .expect("the client is served with every cap full");
+    within(
+        LIMIT,
+        "the longest-idle socket closed",
+        until_closed(&mut two[1]),
+    )
+    .await;
+    // A silent connection is closed once the idle timeout passes.
+    sim.set_idle_timeout(Duration::from_millis(200));
+    let mut silent = connect_from(4, addr).await;
+    within(LIMIT, "a silent socket closed", until_closed(&mut silent)).await;
+    drop((two, three));
+}

@@ -148,3 +148,39 @@ fn bad_version_2_datasets_exit_2_with_one_sentence_naming_the_field() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// README's "at most 1,000 landmarks": the paper's nine landmarks repeated
+/// (fresh ids, the same numbers) to exactly 1,000 read and validate; one more
+/// is refused in one sentence naming the field and the limit, and
+/// `calibrate` exits 2 on it.
+#[test]
+fn a_dataset_holds_at_most_a_thousand_landmarks() {
+    let dir = temp_dir("v1-landmarks");
+    let paper: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("sato2023.json")).unwrap()).unwrap();
+    let nine = paper["landmarks"].as_array().unwrap().clone();
+    let with = |n: usize| {
+        let mut v = paper.clone();
+        v["landmarks"] = (0..n)
+            .map(|i| {
+                let mut l = nine[i % nine.len()].clone();
+                l["id"] = i.into();
+                l
+            })
+            .collect::<Vec<_>>()
+            .into();
+        let path = dir.join(format!("landmarks-{n}.json"));
+        std::fs::write(&path, serde_json::to_string(&v).unwrap()).unwrap();
+        path
+    };
+    let fits = tabletcal::dataset::load_any(&with(1000)).expect("1,000 landmarks are allowed");
+    assert_eq!(fits.to_v2().touches.len(), 1000);
+    let over = with(1001);
+    let msg = tabletcal::dataset::load_any(&over).unwrap_err().to_string();
+    assert!(
+        msg.contains("landmarks") && msg.contains("1001") && msg.contains("(1000)"),
+        "{msg}"
+    );
+    let (code, _) = cli(&["calibrate", over.to_str().unwrap(), "--seed", "1"]);
+    assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
+}

@@ -318,3 +318,67 @@ fn a_3d_target_outside_the_calibrated_area_is_refused_unless_allowed() {
     let old = anywhere::target(&cal, &corner, None, &yaw, false).unwrap();
     assert!(old.area.is_none() && old.uncertainty.is_none());
 }
+
+/// README's limits of the calibrated area, at their edges: a point 0.9 mm
+/// beside the recorded hull (on the screen) is aimed at and one 1.1 mm beside
+/// it is refused; a point over the hull 19 mm off the screen's plane is aimed
+/// at and one 21 mm off it is refused. The points are placed in the fitted
+/// tablet frame and seen from the capture pose, so the fit's own error does
+/// not move them.
+#[test]
+fn the_calibrated_area_ends_one_mm_beside_the_hull_and_twenty_mm_off_the_screen() {
+    use nalgebra::Point3;
+    use tabletcal::calibration::HandOrientation;
+    use tabletcal::usage::anywhere::{self, AREA_HEIGHT_MM, AREA_TOLERANCE_MM};
+    use tabletcal::usage::map::Aim;
+    assert_eq!((AREA_TOLERANCE_MM, AREA_HEIGHT_MM), (1.0, 20.0));
+    let cell = Cell::paper();
+    let ds = recorder(&cell, false)
+        .record(&cell, &RecordingNoise::DEFAULT, 5)
+        .unwrap();
+    let cal = rigid::Calibration3d::of(&ds, 1).unwrap();
+    let p = &cal.fit.params;
+    let camera = p.base_to_camera(&cal.capture_pose).inverse() * p.base_to_tablet.to_isometry();
+    let aim = |x: f64, y: f64, z: f64| {
+        let c = camera * Point3::new(x, y, z);
+        anywhere::target(
+            &cal,
+            &Aim::Camera {
+                x: c.x,
+                y: c.y,
+                z: c.z,
+            },
+            None,
+            &HandOrientation::Yaw(0.0),
+            false,
+        )
+    };
+    // The middle of the hull's first edge and its outward normal (the hull
+    // runs counter-clockwise).
+    let (a, b) = (cal.area[0], cal.area[1]);
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len = dx.hypot(dy);
+    let (nx, ny) = (dy / len, -dx / len);
+    let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+    let beside = |d: f64| aim(mid[0] + d * nx, mid[1] + d * ny, 0.0);
+    let near = beside(0.9).expect("0.9 mm beside the hull is inside the area");
+    let place = near.area.expect("the area is kept");
+    assert!((place.beside_mm - 0.9).abs() < 1e-6, "{place:?}");
+    let err = beside(1.1).expect_err("1.1 mm beside the hull is outside");
+    assert!((err.beside_mm - 1.1).abs() < 1e-6, "{err:?}");
+    // Over the hull's centre, off the plane.
+    let n = cal.area.len() as f64;
+    let (cx, cy) = (
+        cal.area.iter().map(|q| q[0]).sum::<f64>() / n,
+        cal.area.iter().map(|q| q[1]).sum::<f64>() / n,
+    );
+    for side in [1.0, -1.0] {
+        let up = aim(cx, cy, 19.0 * side).expect("19 mm off the screen is inside");
+        assert!((up.area.unwrap().height_mm - 19.0).abs() < 1e-6);
+        let err = aim(cx, cy, 21.0 * side).expect_err("21 mm off the screen is outside");
+        assert!(
+            (err.height_mm - 21.0).abs() < 1e-6 && err.beside_mm == 0.0,
+            "{err:?}"
+        );
+    }
+}

@@ -21,7 +21,7 @@ use crate::console::Rig;
 const LIMIT: Duration = Duration::from_secs(20);
 
 /// A TCP connection to `to` from loopback address 127.0.0.`peer`.
-async fn connect_from(peer: u8, to: SocketAddr) -> TcpStream {
+pub(crate) async fn connect_from(peer: u8, to: SocketAddr) -> TcpStream {
     let socket = TcpSocket::new_v4().unwrap();
     socket
         .bind(SocketAddr::new(IpAddr::from([127, 0, 0, peer]), 0))
@@ -101,7 +101,7 @@ async fn idle_sockets_filling_every_cap_cannot_lock_out_stop() {
 }
 
 /// Reads until the daemon closes the connection (EOF or reset).
-async fn until_closed(s: &mut TcpStream) {
+pub(crate) async fn until_closed(s: &mut TcpStream) {
     let mut buf = [0u8; 512];
     loop {
         match s.read(&mut buf).await {

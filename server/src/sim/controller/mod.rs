@@ -11,5 +11,7 @@
 pub mod server;
 pub mod state;
 
-pub use server::{Fault, SimEvent, SimEventKind, SimRobot};
+pub use server::{
+    Fault, IDLE_TIMEOUT, MAX_CONNECTIONS, MAX_PER_PEER, SimEvent, SimEventKind, SimRobot,
+};
 pub use state::{SimConfig, SimController};

@@ -35,7 +35,7 @@ pub const MAX_CONNECTIONS: usize = 20;
 /// Connections one peer address may hold at once.
 pub const MAX_PER_PEER: usize = 16;
 /// Default longest wait for a complete packet on a connection.
-const IDLE_TIMEOUT: Duration = Duration::from_secs(60);
+pub const IDLE_TIMEOUT: Duration = Duration::from_secs(60);
 /// Events kept in the log (the oldest go first).
 const MAX_EVENTS: usize = 10_000;
 /// How often the arm's pose is published while it moves.
