@@ -356,3 +356,107 @@ fn no_source_file_is_over_700_lines_without_a_reason() {
         long.join("\n")
     );
 }
+
+/// Every Rust source file below `dir`, with its text.
+fn sources(dir: &Path) -> Vec<(PathBuf, String)> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("a source folder") {
+            let p = e.expect("a folder entry").path();
+            if p.is_dir() {
+                if p.file_name().is_some_and(|n| n != "target") {
+                    stack.push(p);
+                }
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                let text = std::fs::read_to_string(&p).expect("a source file");
+                files.push((p, text));
+            }
+        }
+    }
+    files
+}
+
+/// README points at the tests and modules behind its figures as
+/// `` `module::name` `` (`…` for a name cut short). Each must name something
+/// that exists: a test in `tests/it/module.rs` (the name, or its beginning),
+/// or else a function, module, constant or type of that name in the code.
+#[test]
+fn every_test_and_module_the_readme_names_exists() {
+    let root = repo();
+    let text = std::fs::read_to_string(root.join("README.md")).expect("README.md");
+    // Prose only: fenced blocks' ``` would shift which pieces are code.
+    let mut fenced = false;
+    let readme: String = text
+        .lines()
+        .filter(|l| {
+            if l.trim_start().starts_with("```") {
+                fenced = !fenced;
+                return false;
+            }
+            !fenced
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let code: Vec<(PathBuf, String)> = ["server", "protocol"]
+        .iter()
+        .flat_map(|d| sources(&root.join(d)))
+        .collect();
+    let mut missing = Vec::new();
+    let mut checked = 0;
+    for span in readme.split('`').skip(1).step_by(2) {
+        let (path, cut) = match span.strip_suffix('…') {
+            Some(p) => (p, true),
+            None => (span, false),
+        };
+        let parts: Vec<&str> = path.split("::").collect();
+        let word = |w: &str| {
+            !w.is_empty()
+                && w.chars()
+                    .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+        };
+        if parts.len() < 2
+            || !parts
+                .iter()
+                .all(|w| word(w) || w.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
+            || !word(parts[0])
+        {
+            continue;
+        }
+        checked += 1;
+        let name = parts[parts.len() - 1];
+        let test_file = root.join("tests/it").join(format!("{}.rs", parts[0]));
+        let defines = |text: &str| {
+            let fns = text.match_indices("fn ").any(|(i, _)| {
+                let rest = &text[i + 3..];
+                rest.starts_with(name)
+                    && (cut
+                        || !rest[name.len()..]
+                            .starts_with(|c: char| c.is_alphanumeric() || c == '_'))
+            });
+            fns || [
+                format!("mod {name};"),
+                format!("mod {name} {{"),
+                format!("const {name}:"),
+                format!("struct {name}"),
+                format!("enum {name}"),
+            ]
+            .iter()
+            .any(|d| text.contains(d.as_str()))
+        };
+        let in_tests =
+            parts.len() == 2 && std::fs::read_to_string(&test_file).is_ok_and(|t| defines(&t));
+        let in_code = code
+            .iter()
+            .any(|(p, t)| defines(t) || p.file_stem().is_some_and(|s| s == name));
+        if !(in_tests || in_code) {
+            missing.push(span.to_owned());
+        }
+    }
+    eprintln!("README names {checked} tests and modules");
+    assert!(checked >= 20, "only {checked} names found in README");
+    assert!(
+        missing.is_empty(),
+        "README names what does not exist: {missing:?}"
+    );
+}
