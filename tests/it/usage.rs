@@ -16,27 +16,16 @@ use tabletcal::dataset::{
 use tabletcal::devices::default_phi_deg;
 use tabletcal::geometry::DensoPose;
 use tabletcal::sim::cell::Cell;
+use tabletcal::sim::synth::Noise;
 use tabletcal::usage::drift::{self, DriftThresholds, Sighting};
 use tabletcal::usage::{PenTouch, TargetMap, TargetRequest, TouchTarget, refit_pen};
 
-/// Noise of the simulated cell: blob centres, depth, where the pen lands
-/// relative to where it was sent (operator or robot), the tablet's touch
-/// readout and the controller's pose readout.
-struct Noise {
-    pixel: f64,
-    depth_mm: f64,
-    miss_css: f64,
-    touch_css: f64,
-    hand_mm: f64,
-}
-
-const NOISE: Noise = Noise {
-    pixel: 0.3,
-    depth_mm: 0.5,
-    miss_css: 4.0,
-    touch_css: 1.0,
-    hand_mm: 0.02,
-};
+/// Noise of the simulated cell: the simulator's default
+/// (`sim::synth::Noise::DEFAULT`, the sizes README lists): blob centres
+/// and depth, where the operator's pen lands around its aim (σ of a
+/// Gaussian, CSS px), the tablet's touch readout and the controller's pose
+/// readout.
+const NOISE: Noise = Noise::DEFAULT;
 
 /// Seeded noise.
 struct Sim(ChaCha8Rng);
@@ -72,23 +61,19 @@ impl Sim {
     /// The controller's (noisy) readout of a hand pose.
     fn read_hand(&mut self, hand: &DensoPose) -> DensoPose {
         let mut h = *hand;
-        h.x += self.gauss(NOISE.hand_mm);
-        h.y += self.gauss(NOISE.hand_mm);
+        h.x += self.gauss(NOISE.robot_mm);
+        h.y += self.gauss(NOISE.robot_mm);
         h
     }
 
     /// An operator's touch aimed at page point (x, y): the pen lands a few px
     /// off; returns the hand readout and the tablet's Δ (contact − aim).
     fn manual_touch(&mut self, cell: &Cell, x: f64, y: f64, phi: f64) -> (DensoPose, [f64; 2]) {
-        let m = NOISE.miss_css;
-        let (mx, my) = (
-            m * (2.0 * self.uniform() - 1.0),
-            m * (2.0 * self.uniform() - 1.0),
-        );
+        let (mx, my) = (self.gauss(NOISE.jog_css_px), self.gauss(NOISE.jog_css_px));
         let hand = cell.hand_pose_touching(x + mx, y + my, phi, 0.0);
         let delta = [
-            mx + self.gauss(NOISE.touch_css),
-            my + self.gauss(NOISE.touch_css),
+            mx + self.gauss(NOISE.touch_css_px),
+            my + self.gauss(NOISE.touch_css_px),
         ];
         (self.read_hand(&hand), delta)
     }
@@ -105,8 +90,8 @@ impl Sim {
     ) -> (DensoPose, [f64; 2]) {
         let (hand, contact) = descend(cell, hand_xy, phi);
         let delta = [
-            contact[0] - aim[0] + self.gauss(NOISE.touch_css),
-            contact[1] - aim[1] + self.gauss(NOISE.touch_css),
+            contact[0] - aim[0] + self.gauss(NOISE.touch_css_px),
+            contact[1] - aim[1] + self.gauss(NOISE.touch_css_px),
         ];
         (self.read_hand(&hand), delta)
     }
@@ -241,8 +226,8 @@ fn targets_put_the_simulated_pen_on_the_point() {
 #[test]
 fn pen_recalibration_from_three_touches_is_within_ten_percent_of_a_full_one() {
     // Prints how many touches give what accuracy; asserts the acceptance on
-    // three. Means over 20 seeded sessions: single sessions scatter by ±50 %.
-    let trials = 20u64;
+    // three. Means over 100 seeded sessions: single sessions scatter by ±50 %.
+    let trials = 100u64;
     let counts = [2usize, 3, 4, 6, 9];
     let mut re = vec![0.0; counts.len()];
     let (mut full, mut before, mut stale) = (0.0, 0.0, 0.0);
@@ -274,13 +259,32 @@ fn pen_recalibration_from_three_touches_is_within_ten_percent_of_a_full_one() {
     println!("  full re-calibration (9 landmarks): {:.3} mm", full / t);
     println!("  the old pen on the new tool: {:.3} mm", stale / t);
     assert!(stale / t > 5.0, "the swap must matter");
-    let three = re[1] / t;
-    assert!(
-        three <= 1.10 * full / t,
-        "3 touches {three} vs full {}",
-        full / t
+    // Measured with the simulator's default noise over these 100 sessions:
+    // 2, 3, 4, 6 and 9 touches 1.21×, 1.07×, 1.02×, 0.96× and 0.93× the full
+    // re-calibration's 0.177 mm; over sessions 5000–5099 1.11×, 0.96×,
+    // 0.90×, 0.86× and 0.82× (the full re-calibration's mean moves most: a
+    // few sessions fit badly). With 20 sessions the ratios moved by ±25 %.
+    let ratio = |i: usize| re[i] / full;
+    println!(
+        "  ratios to the full re-calibration: {:?}",
+        (0..counts.len())
+            .map(|i| format!("{:.3}", ratio(i)))
+            .collect::<Vec<_>>()
     );
-    assert!(re[4] < re[0], "more touches must help: {re:?}");
+    assert!(
+        ratio(1) <= 1.10,
+        "3 touches {:.3}× the full re-calibration",
+        ratio(1)
+    );
+    assert!(
+        ratio(3) <= 1.05,
+        "6 touches {:.3}× the full re-calibration",
+        ratio(3)
+    );
+    assert!(
+        re[4] < re[1] && re[1] < re[0],
+        "more touches must help: {re:?}"
+    );
 }
 
 /// The drift check on `now` with a calibration made on the original cell:
