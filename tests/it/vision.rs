@@ -114,6 +114,9 @@ fn noisy_centres_are_within_a_tenth_rms_and_depth_within_the_noise() {
         // RMS over 54 or 150 centres moves by a tenth of itself between
         // seed sets, not by half).
         assert!(centre_rms <= 0.1, "centre RMS {centre_rms} px");
+        // A single centre: 0.12 px at worst, bounded at 2.5× that.
+        let centre_worst = centre.iter().copied().fold(0.0, f64::max);
+        assert!(centre_worst <= 0.3, "worst centre {centre_worst} px");
         assert!(depth_worst <= config.depth_noise_mm);
     }
 }
