@@ -260,22 +260,25 @@ fn dh_section(ds: &Dataset, rounds: usize) {
             &six,
         );
         let d = default_fits(ds, dh(), 1..=100, &|_| {}, &dh_optimum);
-        let td = report(&format!("round {round}: DH default fit (coarse start)"), &d);
+        // DH has no coarse start (`bounds::initial_guesses` is six-DoF only):
+        // its default fit is DE alone. Six-DoF without its coarse start shows
+        // what the start is worth.
+        let td = report(&format!("round {round}: DH default fit (DE alone)"), &d);
         let cold = default_fits(
             ds,
-            dh(),
+            Model::HTM,
             1..=100,
             &|s| s.start_from_estimate = false,
-            &dh_optimum,
+            &htm_optimum,
         );
         let tc = report(
-            &format!("round {round}: DH without the coarse start (DE alone)"),
+            &format!("round {round}: six-DoF without its coarse start (DE alone)"),
             &cold,
         );
         println!(
-            "  DH / six-DoF median: {:.2}x with the coarse start, {:.2}x without",
+            "  DH / six-DoF median: {:.2}x; DH / six-DoF without its coarse start: {:.2}x",
             td / t6,
-            tc / t6
+            td / tc
         );
     }
 }
