@@ -755,6 +755,27 @@ mod tests {
         assert_eq!([p.rx, p.ry, p.rz], [180.0, 0.0, 150.0]);
         let s2 = c.touch_error_stage2.unwrap().mm;
         assert_eq!(t.uncertainty.touch_error_mm, s2);
-        assert!(t.uncertainty.worst_landmark_mm >= s2);
+        // The worst landmark is the largest of stage 2's per-landmark
+        // touching errors, worked out here from the hand the fit predicts
+        // for each landmark and the hand that touched it (not the mean, and
+        // not a maximum that only has to exceed it).
+        // (The touched hand, x^r', is the data's: stage 1 lists it.)
+        let stage2 = c.stage2.as_ref().unwrap();
+        assert_eq!(stage2.residuals.len(), c.stage1.residuals.len());
+        let worst = stage2
+            .residuals
+            .iter()
+            .zip(&c.stage1.residuals)
+            .map(|(r2, r1)| {
+                let [px, py] = r2.predicted_hand_xy;
+                let [cx, cy] = r1.compensated_hand_xy;
+                (px - cx).hypot(py - cy)
+            })
+            .fold(0.0, f64::max);
+        assert!((t.uncertainty.worst_landmark_mm - worst).abs() < 1e-12);
+        assert!(
+            worst > 1.2 * s2,
+            "the worst of nine is well above their mean"
+        );
     }
 }
