@@ -25,9 +25,8 @@ fn repo() -> PathBuf {
 
 type Module = Vec<String>;
 
-/// Every `.rs` file below `src`, by module path (`a/b.rs` and `a/b/mod.rs`
-/// are `[a, b]`; `lib.rs`/`main.rs` are `[]`).
-fn modules(src: &Path) -> BTreeMap<Module, PathBuf> {
+/// Every `.rs` file below `dir`.
+fn rust_files(dir: &Path) -> Vec<PathBuf> {
     fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
         for e in std::fs::read_dir(dir).expect("a source folder") {
             let p = e.expect("a folder entry").path();
@@ -39,8 +38,14 @@ fn modules(src: &Path) -> BTreeMap<Module, PathBuf> {
         }
     }
     let mut files = Vec::new();
-    walk(src, &mut files);
+    walk(dir, &mut files);
     files
+}
+
+/// Every `.rs` file below `src`, by module path (`a/b.rs` and `a/b/mod.rs`
+/// are `[a, b]`; `lib.rs`/`main.rs` are `[]`).
+fn modules(src: &Path) -> BTreeMap<Module, PathBuf> {
+    rust_files(src)
         .into_iter()
         .filter_map(|p| {
             let rel = p.strip_prefix(src).ok()?.with_extension("");
@@ -357,26 +362,6 @@ fn no_source_file_is_over_700_lines_without_a_reason() {
     );
 }
 
-/// Every Rust source file below `dir`, with its text.
-fn sources(dir: &Path) -> Vec<(PathBuf, String)> {
-    let mut files = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).expect("a source folder") {
-            let p = e.expect("a folder entry").path();
-            if p.is_dir() {
-                if p.file_name().is_some_and(|n| n != "target") {
-                    stack.push(p);
-                }
-            } else if p.extension().is_some_and(|x| x == "rs") {
-                let text = std::fs::read_to_string(&p).expect("a source file");
-                files.push((p, text));
-            }
-        }
-    }
-    files
-}
-
 /// README points at the tests and modules behind its figures as
 /// `` `module::name` `` (`…` for a name cut short). Each must name something
 /// that exists: a test in `tests/it/module.rs` (the name, or its beginning),
@@ -400,7 +385,11 @@ fn every_test_and_module_the_readme_names_exists() {
         .join("\n");
     let code: Vec<(PathBuf, String)> = ["server", "protocol"]
         .iter()
-        .flat_map(|d| sources(&root.join(d)))
+        .flat_map(|d| rust_files(&root.join(d)))
+        .map(|p| {
+            let text = std::fs::read_to_string(&p).expect("a source file");
+            (p, text)
+        })
         .collect();
     let mut missing = Vec::new();
     let mut checked = 0;
@@ -409,18 +398,14 @@ fn every_test_and_module_the_readme_names_exists() {
             Some(p) => (p, true),
             None => (span, false),
         };
+        // `a::b…` with a lowercase first segment: a Rust path, not prose.
         let parts: Vec<&str> = path.split("::").collect();
-        let word = |w: &str| {
-            !w.is_empty()
-                && w.chars()
-                    .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
-        };
-        if parts.len() < 2
-            || !parts
-                .iter()
-                .all(|w| word(w) || w.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
-            || !word(parts[0])
-        {
+        let ident =
+            |w: &&str| !w.is_empty() && w.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        let lowercase = parts[0]
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_');
+        if parts.len() < 2 || !parts.iter().all(ident) || !lowercase {
             continue;
         }
         checked += 1;

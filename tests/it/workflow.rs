@@ -495,24 +495,21 @@ impl std::io::Write for Lines {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn serve_simulate_brings_up_the_cell_and_prints_where_to_go() {
+/// `tabletcal serve --simulate FLAGS…` as the command line parses it.
+fn serve_simulate(flags: &[&str]) -> tabletcal::cli::serve::Args {
     use clap::Parser;
     use tabletcal::cli::{Cli, Command};
-
-    let cli = Cli::try_parse_from([
-        "tabletcal",
-        "serve",
-        "--simulate",
-        "--sim-cell",
-        "alternative",
-        "--sim-seed",
-        "3",
-    ])
-    .expect("the flags parse");
+    let argv = ["tabletcal", "serve", "--simulate"].iter().chain(flags);
+    let cli = Cli::try_parse_from(argv).expect("the flags parse");
     let Command::Serve(args) = cli.command else {
         panic!("not serve")
     };
+    args
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serve_simulate_brings_up_the_cell_and_prints_where_to_go() {
+    let args = serve_simulate(&["--sim-cell", "alternative", "--sim-seed", "3"]);
     let world = args.sim.world_config().expect("a valid simulated cell");
     assert_eq!(world.noise.seed, 3);
     let mut config = args.to_config().expect("a valid configuration");
@@ -595,20 +592,16 @@ async fn serve_simulate_brings_up_the_cell_and_prints_where_to_go() {
 /// stage 2 to take.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn systematic_errors_give_stage_two_something_to_correct() {
-    use clap::Parser;
-    use tabletcal::cli::{Cli, Command};
-
     let mut scores = Vec::new();
     for systematic in [false, true] {
-        let mut flags = vec!["tabletcal", "serve", "--simulate", "--sim-seed", "7"];
+        let mut flags = vec!["--sim-seed", "7"];
         if systematic {
             flags.push("--sim-systematic");
         }
-        let cli = Cli::try_parse_from(flags).expect("the flags parse");
-        let Command::Serve(args) = cli.command else {
-            panic!("not serve")
-        };
-        let world = args.sim.world_config().expect("a valid simulated cell");
+        let world = serve_simulate(&flags)
+            .sim
+            .world_config()
+            .expect("a valid simulated cell");
         let name = format!("systematic-{systematic}");
         let mut rig = Rig::start(world.cell.clone(), world.noise, &name)
             .await
