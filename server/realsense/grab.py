@@ -93,7 +93,7 @@ def main():
     if a.playback:
         if not os.path.isfile(a.playback):
             fail("no recording at %s" % a.playback)
-        cfg.enable_device_from_file(a.playback, repeat_playback=True)
+        cfg.enable_device_from_file(a.playback, repeat_playback=False)
         cfg.enable_stream(rs.stream.depth)
         cfg.enable_stream(rs.stream.color)
     else:

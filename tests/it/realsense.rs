@@ -186,14 +186,17 @@ fn check_against_scene(dir: &Path) {
 }
 
 #[test]
-fn a_recording_played_through_the_sdk_gives_the_fed_intrinsics_and_aligned_depth() {
+fn a_recording_played_through_the_sdk_gives_the_fed_intrinsics_and_aligned_depth_every_time_round()
+{
     let mut camera = RealSense::open(&playback(recording())).unwrap();
     assert!(
         camera.describe().contains("tabletcal-synthetic"),
         "{}",
         camera.describe()
     );
-    for _ in 0..2 {
+    // More captures than the recording's three frame sets: it has played to
+    // its end at the recorded rate, and is started again from its first.
+    for _ in 0..5 {
         let frame = camera.capture().unwrap();
         let dir = temp_dir("rs-capture");
         camera::file::save(&frame, &dir).unwrap();

@@ -13,8 +13,9 @@
 
 use std::collections::HashSet;
 use std::ffi::CString;
+use std::path::Path;
 use std::task::Poll;
-use std::time::SystemTime;
+use std::time::{Duration, SystemTime};
 
 use image::{ImageBuffer, Luma, Rgb, RgbImage};
 use realsense_rust::config::Config;
@@ -37,9 +38,22 @@ use crate::geometry::Intrinsics;
 /// what it draws), not a frame exposed before.
 const SETTLE_FRAMES: usize = 2;
 
+/// A recording that sends no frame set for this long has played to its end
+/// (it plays at the recorded rate, a frame set every 33 ms at 30 fps): it is
+/// started again from its first frame.
+const END_OF_RECORDING: Duration = Duration::from_secs(1);
+
 /// A streaming RealSense device or recording.
+///
+/// A recording is played once per pipeline and started again by [`Self::capture`]
+/// when it has ended, rather than by librealsense's own repeat: its repeat
+/// restarts the playback from a thread of its own, which races a pipeline being
+/// stopped (seen as frames that never come and crashes in the SDK).
 pub struct RealSense {
-    pipeline: ActivePipeline,
+    /// `None` only while a recording is being started again.
+    pipeline: Option<ActivePipeline>,
+    /// Held for the pipeline's life, so the SDK starts once per camera.
+    context: Context,
     label: String,
     note: Option<String>,
     settings: RealSenseSettings,
@@ -219,18 +233,7 @@ impl RealSense {
                         path.display()
                     )));
                 }
-                config.enable_device_from_file(path, true).map_err(|e| {
-                    CameraError::Device(format!(
-                        "{}: not a RealSense recording: {e}",
-                        path.display()
-                    ))
-                })?;
-                config
-                    .enable_stream(Rs2StreamKind::Depth, None, 0, 0, Rs2Format::Z16, 0)
-                    .map_err(device_error("depth stream"))?;
-                config
-                    .enable_stream(Rs2StreamKind::Color, None, 0, 0, Rs2Format::Any, 0)
-                    .map_err(device_error("colour stream"))?;
+                config = recording_config(path)?;
                 None
             }
             want => {
@@ -293,22 +296,12 @@ impl RealSense {
                 Some(chosen)
             }
         };
-        let pipeline =
-            InactivePipeline::try_from(&context).map_err(device_error("librealsense pipeline"))?;
-        let pipeline = pipeline.start(Some(config)).map_err(|e| {
-            let usb = wanted
-                .as_ref()
-                .and_then(realsense_settings::usb2_note)
-                .map(|n| format!(" ({n})"))
-                .unwrap_or_default();
-            match &settings.device {
-                RealSenseDevice::Recording(path) => CameraError::Device(format!(
-                    "{} does not play as a RealSense recording with a colour and a depth stream: {e}",
-                    path.display()
-                )),
-                _ => CameraError::Device(format!("the streams did not start: {e}{usb}")),
-            }
-        })?;
+        let usb = wanted
+            .as_ref()
+            .and_then(realsense_settings::usb2_note)
+            .map(|n| format!(" ({n})"))
+            .unwrap_or_default();
+        let pipeline = start(&context, config, &settings.device, &usb)?;
         let device = pipeline.profile().device();
         let (label, note) = match wanted {
             Some(info) => {
@@ -328,7 +321,8 @@ impl RealSense {
             apply_settings(device, settings, &label)?;
         }
         Ok(Self {
-            pipeline,
+            pipeline: Some(pipeline),
+            context,
             label,
             note,
             settings: settings.clone(),
@@ -340,17 +334,95 @@ impl RealSense {
         self.note.as_deref()
     }
 
-    fn wait(&mut self) -> Result<realsense_rust::frame::CompositeFrame, CameraError> {
-        self.pipeline
-            .wait(Some(self.settings.frame_timeout))
-            .map_err(|e| {
-                CameraError::Device(format!(
-                    "no frames from the {} within {:.1} s: {e}",
-                    self.label,
-                    self.settings.frame_timeout.as_secs_f64()
-                ))
-            })
+    fn pipeline(&mut self) -> Result<&mut ActivePipeline, CameraError> {
+        self.pipeline.as_mut().ok_or_else(|| {
+            CameraError::Device(format!(
+                "the {} did not start again after its last frame",
+                self.label
+            ))
+        })
     }
+
+    fn wait_within(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<realsense_rust::frame::CompositeFrame, CameraError> {
+        let label = self.label.clone();
+        self.pipeline()?.wait(Some(timeout)).map_err(|e| {
+            CameraError::Device(format!(
+                "no frames from the {label} within {:.1} s: {e}",
+                timeout.as_secs_f64()
+            ))
+        })
+    }
+
+    fn wait(&mut self) -> Result<realsense_rust::frame::CompositeFrame, CameraError> {
+        self.wait_within(self.settings.frame_timeout)
+    }
+
+    /// The next frame set of a recording: when it has played to its end, it
+    /// is stopped and started again from its first frame.
+    fn next_recorded(
+        &mut self,
+        path: &Path,
+    ) -> Result<realsense_rust::frame::CompositeFrame, CameraError> {
+        if let Ok(frames) = self.wait_within(END_OF_RECORDING) {
+            return Ok(frames);
+        }
+        if let Some(ended) = self.pipeline.take() {
+            drop(ended.stop());
+        }
+        let device = RealSenseDevice::Recording(path.to_path_buf());
+        self.pipeline = Some(start(&self.context, recording_config(path)?, &device, "")?);
+        self.wait()
+    }
+}
+
+impl Drop for RealSense {
+    /// Stops the streams before the pipeline goes: deleting a running pipeline
+    /// leaves the SDK's threads delivering frames to it.
+    fn drop(&mut self) {
+        if let Some(pipeline) = self.pipeline.take() {
+            drop(pipeline.stop());
+        }
+    }
+}
+
+/// A configuration that plays `path` once, colour and depth as recorded.
+fn recording_config(path: &Path) -> Result<Config, CameraError> {
+    let mut config = Config::new();
+    config.enable_device_from_file(path, false).map_err(|e| {
+        CameraError::Device(format!(
+            "{}: not a RealSense recording: {e}",
+            path.display()
+        ))
+    })?;
+    config
+        .enable_stream(Rs2StreamKind::Depth, None, 0, 0, Rs2Format::Z16, 0)
+        .map_err(device_error("depth stream"))?;
+    config
+        .enable_stream(Rs2StreamKind::Color, None, 0, 0, Rs2Format::Any, 0)
+        .map_err(device_error("colour stream"))?;
+    Ok(config)
+}
+
+/// Starts a pipeline on `config`; a refusal in words (`usb`: a note on the
+/// device's link, or empty).
+fn start(
+    context: &Context,
+    config: Config,
+    device: &RealSenseDevice,
+    usb: &str,
+) -> Result<ActivePipeline, CameraError> {
+    let pipeline =
+        InactivePipeline::try_from(context).map_err(device_error("librealsense pipeline"))?;
+    pipeline.start(Some(config)).map_err(|e| match device {
+        RealSenseDevice::Recording(path) => CameraError::Device(format!(
+            "{} does not play as a RealSense recording with a colour and a depth stream: {e}",
+            path.display()
+        )),
+        _ => CameraError::Device(format!("the streams did not start: {e}{usb}")),
+    })
 }
 
 fn wanted_is_device(device: &RealSenseDevice) -> bool {
@@ -367,16 +439,16 @@ impl FrameSource for RealSense {
 
     fn capture(&mut self) -> Result<Frame, CameraError> {
         // Older frame sets waiting in the queue show the scene before this call.
-        while let Ok(Poll::Ready(_)) = self.pipeline.poll() {}
-        let settle = if wanted_is_device(&self.settings.device) {
-            SETTLE_FRAMES
-        } else {
-            0
+        while let Ok(Poll::Ready(_)) = self.pipeline()?.poll() {}
+        let frames = match self.settings.device.clone() {
+            RealSenseDevice::Recording(path) => self.next_recorded(&path)?,
+            _ => {
+                for _ in 0..SETTLE_FRAMES {
+                    self.wait()?;
+                }
+                self.wait()?
+            }
         };
-        for _ in 0..settle {
-            self.wait()?;
-        }
-        let frames = self.wait()?;
         let captured_at = SystemTime::now();
         // Align is not Send: one per capture (it costs a table built once per frame).
         let mut align = Align::new(Rs2StreamKind::Color, 1)
