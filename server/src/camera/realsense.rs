@@ -45,7 +45,7 @@ const END_OF_RECORDING: Duration = Duration::from_secs(1);
 
 /// A streaming RealSense device or recording.
 ///
-/// A recording is played once per pipeline and started again by [`Self::capture`]
+/// A recording is played once per pipeline and started again by its [`FrameSource::capture`]
 /// when it has ended, rather than by librealsense's own repeat: its repeat
 /// restarts the playback from a thread of its own, which races a pipeline being
 /// stopped (seen as frames that never come and crashes in the SDK).
