@@ -15,7 +15,7 @@
 //! of 10 000 if given) and `-- paper-both` both stages as `calibrate --paper`
 //! does; `-- tune` sweeps the default settings. `-- avx2` or `-- scalar`
 //! beside any of them caps the batch kernels' instruction set
-//! ([`batch::limit_simd`]): the AVX2 path's figures on an AVX-512 machine.
+//! ([`simd::limit_simd`]): the AVX2 path's figures on an AVX-512 machine.
 
 use std::ops::ControlFlow;
 use std::process::{Command, Stdio};
@@ -23,9 +23,10 @@ use std::time::{Duration, Instant};
 
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
-use tabletcal::calibration::batch::{self, Batch, SimdLimit, Stage2Batch};
+use tabletcal::calibration::batch::{Batch, Stage2Batch};
 use tabletcal::calibration::fit::FitCovariance;
 use tabletcal::calibration::quality::{self, Options, compare};
+use tabletcal::calibration::simd::{self, SimdLimit};
 use tabletcal::calibration::stage2::Stage2Problem;
 use tabletcal::calibration::{Calibration, FitSettings, Model, ModelKind, Problem, calibrate, de};
 use tabletcal::dataset::Dataset;
@@ -412,13 +413,13 @@ fn main() {
     let problem = ds.problem();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     if has("avx2") {
-        batch::limit_simd(SimdLimit::Avx2);
+        simd::limit_simd(SimdLimit::Avx2);
     } else if has("scalar") {
-        batch::limit_simd(SimdLimit::Scalar);
+        simd::limit_simd(SimdLimit::Scalar);
     }
     println!(
         "SIMD path: {} (pulp's runtime dispatch: V4 = AVX-512, V3 = AVX2, Scalar = neither); {cores} threads; load {}",
-        batch::simd_name(),
+        simd::simd_name(),
         load_average()
     );
 
@@ -557,7 +558,7 @@ fn paper_both(ds: &Dataset, cores: usize) {
     };
     println!(
         "calibrate --paper (both stages, N = G = 10000 each, seed 1, {cores} threads, SIMD {}): {:.2} s wall, CPU {cpu}; F1 = {:.5}, F2 = {:.5} (load average before: {load}, after: {})",
-        batch::simd_name(),
+        simd::simd_name(),
         t.as_secs_f64(),
         c.stage1.score.total,
         c.final_score().total,

@@ -46,6 +46,7 @@ pub mod polish;
 pub mod quality;
 pub mod rigid;
 pub mod robust;
+pub mod simd;
 pub mod stage2;
 pub mod touch_start;
 mod trig;

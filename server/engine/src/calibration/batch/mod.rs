@@ -26,8 +26,6 @@
 //!   objective's bit for bit (tested) and moving them onto the batch path
 //!   changed no trajectory.
 
-use std::sync::atomic::{AtomicU8, Ordering};
-
 use pulp::{Arch, Simd, WithSimd};
 
 use super::model::{Capture, Model, ModelKind, Problem};
@@ -35,6 +33,8 @@ use super::stage2::Stage2Problem;
 
 mod f2;
 pub use f2::Stage2Batch;
+
+use super::simd::{arch, simd_name};
 
 /// The most individuals evaluated together (one AVX-512 register of f64).
 pub const MAX_LANES: usize = 8;
@@ -254,52 +254,6 @@ fn sincos_deg_exact_w<S: Simd>(deg: W<S>) -> (W<S>, W<S>) {
 /// [`super::trig::sincos_deg`], with the widest SIMD this CPU has.
 pub fn sincos_deg_exact_lanes(deg: [f64; MAX_LANES]) -> ([f64; MAX_LANES], [f64; MAX_LANES]) {
     lanes_of::<true>(deg)
-}
-
-/// The widest instruction set the batch kernels may use: a process-wide cap
-/// ([`limit_simd`]) for measuring a narrower path on a wider CPU (the AVX2
-/// kernel's speed on an AVX-512 machine). Results never depend on it: every
-/// path gives the same bits (tested).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum SimdLimit {
-    /// Whatever the CPU has (the default).
-    Widest = 0,
-    /// AVX2 at most.
-    Avx2 = 1,
-    /// No SIMD: pulp's scalar path.
-    Scalar = 2,
-}
-
-static SIMD_LIMIT: AtomicU8 = AtomicU8::new(SimdLimit::Widest as u8);
-
-/// Caps the instruction set of every batch made from now on (and of the
-/// lane-wise sines) at `limit`, for the whole process.
-pub fn limit_simd(limit: SimdLimit) {
-    SIMD_LIMIT.store(limit as u8, Ordering::Relaxed);
-}
-
-/// The dispatcher the kernels use: pulp's run-time choice, under the cap.
-fn arch() -> Arch {
-    match SIMD_LIMIT.load(Ordering::Relaxed) {
-        1 => {
-            #[cfg(target_arch = "x86_64")]
-            if let Some(s) = pulp::x86::V3::try_new() {
-                return Arch::V3(s);
-            }
-            Arch::Scalar
-        }
-        2 => Arch::Scalar,
-        _ => Arch::new(),
-    }
-}
-
-/// The instruction set the kernels dispatch to: `V4` (AVX-512), `V3` (AVX2
-/// and FMA, though FMA is never used) or `Scalar` (pulp's detection on this
-/// CPU, under [`limit_simd`]'s cap).
-pub fn simd_name() -> String {
-    let name = format!("{:?}", arch());
-    name.split('(').next().unwrap_or_default().to_owned()
 }
 
 /// One value in every lane: a landmark constant stored broadcast, so that the
@@ -750,24 +704,6 @@ mod tests {
                 (v - want).abs() <= 1e-12 * want.max(1.0),
                 "individual {i}: batch {v} scalar {want}"
             );
-        }
-    }
-
-    /// The cap narrows what the kernels dispatch to, and lifting it restores
-    /// pulp's own choice. (Other tests may build batches meanwhile: every
-    /// path gives the same bits, so a capped one changes no result.)
-    #[test]
-    fn the_simd_cap_narrows_the_dispatch() {
-        let widest = simd_name();
-        limit_simd(SimdLimit::Scalar);
-        assert_eq!(simd_name(), "Scalar");
-        limit_simd(SimdLimit::Avx2);
-        let capped = simd_name();
-        limit_simd(SimdLimit::Widest);
-        assert_eq!(simd_name(), widest);
-        match widest.as_str() {
-            "V4" | "V3" => assert_eq!(capped, "V3"),
-            _ => assert_eq!(capped, "Scalar"),
         }
     }
 

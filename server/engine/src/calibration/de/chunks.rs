@@ -285,7 +285,8 @@ pub(super) fn run_chunks<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
 }
 
 /// Mutation and crossover of chunk `c`'s trials into `tchunk`, one SIMD
-/// register of components at a time (the last one partial), branch-free but
+/// register of components at a time (the last one partial with AVX-512,
+/// overlapping the one before with AVX2), branch-free but
 /// for the bound rule (skipped for a register with every component inside
 /// its bounds, by far the common case once the population has gathered).
 /// While trial k is built, the donor rows of trial k of the next chunk are
@@ -331,7 +332,18 @@ pub(super) fn build<const D: usize, S: Simd>(
         let draws = &draws.bytes[4 * (k * words_per_trial + 4)..][..2 * d];
         let mut j0 = 0;
         while j0 < d {
-            let at = j0..(j0 + lanes).min(d);
+            // Without AVX-512's mask registers, the last register ends at
+            // component d: where d is not a multiple of the lanes it overlaps
+            // the one before (whose components it computes again, to the same
+            // bits) instead of loading and storing part of a register, which
+            // AVX2 does with slow masked moves (AVX-512 masks them cheaply,
+            // and overlapping there was no faster).
+            let start = if lanes < MAX_LANES && j0 + lanes > d && d >= lanes {
+                d - lanes
+            } else {
+                j0
+            };
+            let at = start..(start + lanes).min(d);
             let t = load(&target[at.clone()]);
             let diff = simd.sub_f64s(load(&x2[at.clone()]), load(&x3[at.clone()]));
             let mut v = simd.add_f64s(load(&x1[at.clone()]), simd.mul_f64s(fv, diff));

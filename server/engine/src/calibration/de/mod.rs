@@ -50,7 +50,7 @@
 
 use std::ops::ControlFlow;
 
-use pulp::{Arch, Simd, WithSimd};
+use pulp::{Simd, WithSimd};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
@@ -324,7 +324,8 @@ where
 
     let cr16 = (s.cr * 65536.0).round() as u32;
     let words_per_trial = 4 + d.div_ceil(2);
-    let arch = Arch::new();
+    // Under the process-wide cap, as the batch kernels are.
+    let arch = super::simd::arch();
     #[cfg(target_arch = "x86_64")]
     let sse = pulp::core_arch::x86::Sse::try_new();
     let lo: Vec<f64> = bounds.iter().map(|b| b[0]).collect();
@@ -552,6 +553,46 @@ mod tests {
             .unwrap()
             .install(|| run(&f, &[[-3.0, 3.0]; 5], &other));
         assert_ne!(bits(&a), bits(&d), "another seed gives another run");
+    }
+
+    /// The trials are built on the widest instruction set there is, under the
+    /// process-wide cap (`simd::limit_simd`): AVX-512, AVX2 and the scalar
+    /// path build the same trials, so a run is the same to the bit. Twelve
+    /// parameters (the paper's models, compiled for that dimension: one and a
+    /// half AVX-512 registers, three AVX2 ones), five (any dimension: part of
+    /// an AVX-512 register, two overlapping AVX2 ones) and two (part of a
+    /// register on both); narrow bounds, so the bound rule runs too.
+    #[test]
+    fn every_simd_path_builds_the_same_trials() {
+        use super::super::simd::{CAP_MOVED, SimdLimit, limit_simd, simd_name};
+        let f = |x: &[f64]| {
+            x.iter()
+                .enumerate()
+                .map(|(i, v)| (i as f64 + 1.0) * (v - 0.7) * (v - 0.7))
+                .sum::<f64>()
+        };
+        let _cap = CAP_MOVED.lock().unwrap_or_else(|e| e.into_inner());
+        for d in [12, 5, 2] {
+            let bounds = vec![[-1.0, 1.0]; d];
+            let mut runs = Vec::new();
+            for limit in [SimdLimit::Widest, SimdLimit::Avx2, SimdLimit::Scalar] {
+                limit_simd(limit);
+                let out = run(&f, &bounds, &plain(5, 300, 60));
+                runs.push((simd_name(), out));
+            }
+            limit_simd(SimdLimit::Widest);
+            let bits = |o: &DeOutcome| {
+                let mut b: Vec<u64> = o.best.iter().map(|v| v.to_bits()).collect();
+                b.push(o.value.to_bits());
+                b.push(o.evaluations);
+                b
+            };
+            let (first, want) = (&runs[0].0, bits(&runs[0].1));
+            for (name, out) in &runs[1..] {
+                assert_eq!(bits(out), want, "{d} parameters: {name} against {first}");
+            }
+            assert_eq!(runs[2].0, "Scalar");
+        }
     }
 
     #[test]
