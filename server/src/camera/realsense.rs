@@ -362,29 +362,30 @@ impl RealSense {
 
     /// The next frame set of a recording: when it has played to its end, it
     /// is stopped and started again from its first frame.
-    fn next_recorded(
-        &mut self,
-        path: &Path,
-    ) -> Result<realsense_rust::frame::CompositeFrame, CameraError> {
+    fn next_recorded(&mut self) -> Result<realsense_rust::frame::CompositeFrame, CameraError> {
         if let Ok(frames) = self.wait_within(END_OF_RECORDING) {
             return Ok(frames);
         }
-        if let Some(ended) = self.pipeline.take() {
-            drop(ended.stop());
+        self.stop();
+        if let RealSenseDevice::Recording(path) = &self.settings.device {
+            let config = recording_config(path)?;
+            self.pipeline = Some(start(&self.context, config, &self.settings.device, "")?);
         }
-        let device = RealSenseDevice::Recording(path.to_path_buf());
-        self.pipeline = Some(start(&self.context, recording_config(path)?, &device, "")?);
         self.wait()
+    }
+
+    /// Stops the streams before the pipeline goes: deleting a running
+    /// pipeline leaves the SDK's threads delivering frames to it.
+    fn stop(&mut self) {
+        if let Some(pipeline) = self.pipeline.take() {
+            drop(pipeline.stop());
+        }
     }
 }
 
 impl Drop for RealSense {
-    /// Stops the streams before the pipeline goes: deleting a running pipeline
-    /// leaves the SDK's threads delivering frames to it.
     fn drop(&mut self) {
-        if let Some(pipeline) = self.pipeline.take() {
-            drop(pipeline.stop());
-        }
+        self.stop();
     }
 }
 
@@ -440,14 +441,13 @@ impl FrameSource for RealSense {
     fn capture(&mut self) -> Result<Frame, CameraError> {
         // Older frame sets waiting in the queue show the scene before this call.
         while let Ok(Poll::Ready(_)) = self.pipeline()?.poll() {}
-        let frames = match self.settings.device.clone() {
-            RealSenseDevice::Recording(path) => self.next_recorded(&path)?,
-            _ => {
-                for _ in 0..SETTLE_FRAMES {
-                    self.wait()?;
-                }
-                self.wait()?
+        let frames = if wanted_is_device(&self.settings.device) {
+            for _ in 0..SETTLE_FRAMES {
+                self.wait()?;
             }
+            self.wait()?
+        } else {
+            self.next_recorded()?
         };
         let captured_at = SystemTime::now();
         // Align is not Send: one per capture (it costs a table built once per frame).
