@@ -135,12 +135,12 @@ onView((v) => {
     $("calibration-result").textContent = v ? "Not calibrated yet." : "";
     $("plots").innerHTML = "";
   } else if (latest.three_d) {
+    // A 3-D calibration's quality report comes with its record.
     showCalibration3d(latest.rec);
+    return;
   } else {
     showCalibration(cal, session).catch((e) => say(e.message));
   }
-  // A 3-D calibration's quality report came with its record (showCalibration3d).
-  if (latest && latest.three_d) return;
   const fitted = v ? v.calibrations.filter((c) => !c.origin) : [];
   const lastFit = fitted[fitted.length - 1];
   if (lastFit && v.qualities.some((q) => q.calibration_n === lastFit.n)) {
