@@ -261,25 +261,26 @@ fn dh_section(ds: &Dataset, rounds: usize) {
             &six,
         );
         let d = default_fits(ds, dh(), 1..=100, &|_| {}, &dh_optimum);
-        // DH has no coarse start (`bounds::initial_guesses` is six-DoF only):
-        // its default fit is DE alone. Six-DoF without its coarse start shows
-        // what the start is worth.
-        let td = report(&format!("round {round}: DH default fit (DE alone)"), &d);
+        let td = report(
+            &format!("round {round}: DH default fit (its block-fit start)"),
+            &d,
+        );
+        // What the start is worth: DH from DE's random population alone.
         let cold = default_fits(
             ds,
-            Model::HTM,
+            dh(),
             1..=100,
             &|s| s.start_from_estimate = false,
-            &htm_optimum,
+            &dh_optimum,
         );
         let tc = report(
-            &format!("round {round}: six-DoF without its coarse start (DE alone)"),
+            &format!("round {round}: DH without its start (DE alone)"),
             &cold,
         );
         println!(
-            "  DH / six-DoF median: {:.2}x; DH / six-DoF without its coarse start: {:.2}x",
+            "  DH / six-DoF median: {:.2}x; DH without its start / six-DoF: {:.2}x",
             td / t6,
-            td / tc
+            tc / t6
         );
     }
 }

@@ -151,8 +151,11 @@ fn default_settings_reach_the_optimum_on_a_hundred_seeds() {
 /// link length a1c on its bound (20 mm), and the polish holds a parameter
 /// the descent pushes against its bound. Before it did, the polish's clamped
 /// steps were refused there and it stalled: 85 of 100 seeds within 0.0045 mm
-/// of the optimum, F¹ up to 7.505. Measured now: F¹ 7.467483 on all 100 seeds
-/// (spread 7·10⁻⁹ mm), F² 3.890688 (spread 5·10⁻⁷); asserted within 10⁻⁴.
+/// of the optimum, F¹ up to 7.505. The fit now also starts from its own block
+/// fits to the coarse estimate (`calibration::dh_start`), and its polish moves
+/// θ1c + γc and θ1t + γt as sums and curves less along each residual
+/// (`fit::DH_POLISH_RADIAL`). Measured now: F¹ 7.4674833 and F² 3.8906877 on
+/// all 100 seeds; asserted within 10⁻⁴.
 #[test]
 fn dh_default_settings_reach_the_optimum_on_a_hundred_seeds() {
     let ds = paper();

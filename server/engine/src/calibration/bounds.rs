@@ -18,7 +18,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::model::{ModelKind, Problem};
+use super::model::{Model, ModelKind, Problem};
 
 /// Table 5: the paper's six-DoF search ranges, in parameter order.
 pub const PAPER_HTM: [[f64; 2]; 12] = [
@@ -324,15 +324,25 @@ pub fn data_bounds(problem: &Problem, kind: ModelKind) -> Result<Vec<[f64; 2]>, 
     })
 }
 
-/// Starting points for the optimiser from the coarse estimate (six-DoF only):
-/// the estimated cell with zero camera tilts and both relative signs of the
-/// tablet tilts (α_t, β_t and their negatives are one and the same cell). Empty
-/// for DH (its parameters do not map simply from the estimate) or when the
-/// estimate fails.
-pub fn initial_guesses(problem: &Problem, kind: ModelKind) -> Vec<Vec<f64>> {
-    let (ModelKind::Htm, Some(c)) = (kind, coarse_cell(problem)) else {
+/// Starting points for the optimiser from the coarse estimate, inside `bounds`.
+/// Six-DoF: the estimated cell with zero camera tilts and both relative signs
+/// of the tablet tilts (α_t, β_t and their negatives are one and the same
+/// cell). DH: its own two small block fits to the estimate
+/// ([`super::dh_start`]), its parameters not mapping one by one. Empty for the
+/// depth-scale model, for DH with the paper-code switch (its touch
+/// compensation moves with a1t, which the block fits do not model; its fits
+/// stay DE alone, as the paper's were) or when the estimate fails.
+pub fn initial_guesses(problem: &Problem, model: Model, bounds: &[[f64; 2]]) -> Vec<Vec<f64>> {
+    let Some(c) = coarse_cell(problem) else {
         return Vec::new();
     };
+    match model.kind {
+        ModelKind::Htm => {}
+        ModelKind::Dh if !model.dh_compat => {
+            return super::dh_start::dh_starts(problem, &c, bounds);
+        }
+        ModelKind::Dh | ModelKind::HtmDepth => return Vec::new(),
+    }
     let gc = wrap(c.camera_yaw - 180.0);
     [1.0, -1.0]
         .iter()

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::batch::{Batch, Stage2Batch};
 use super::de::{self, DeOutcome, DeProgress, DeSettings, StopReason};
-use super::model::{Capture, Kinematics, Model, Problem, Residual, Score};
+use super::model::{Capture, Kinematics, Model, ModelKind, Problem, Residual, Score};
 use super::stage2::{Affine, STAGE2_PARAMS, Stage2Problem, Stage2Residual};
 use super::{bounds, polish};
 use crate::geometry::{DensoPose, Intrinsics};
@@ -414,6 +414,21 @@ pub fn fit_from(
     })
 }
 
+/// The radial weight of DH's stage-1 polish ([`polish::irls_lm_radial`]).
+/// With plain IRLS (1) every polish of a DH fit on the paper's data spent its
+/// whole budget gaining 10⁻⁷–10⁻⁹ mm. Measured on seeds 1–100 (`cargo bench
+/// -- dh`, the θ1 + γ sums polished as sums), mean evaluations of both
+/// stages and seeds at the optimum, with DH's start / without it: 1: 8,112,
+/// 100 / 8,079, 99; 0.5: 6,078, 100 / 6,218, 100; 0.3: 5,429, 100 / 5,862, 92
+/// (six-DoF: 5,008). 0.5 is the fastest of them that every seed survives
+/// without the start too (a cell whose coarse estimate fails has none); 0.1
+/// stopped short of the optimum (F¹ 7.468). The six-DoF models keep plain
+/// IRLS: 0.3 cost them 15 % more evaluations. So does DH with the paper-code
+/// switch (which has no start, see [`bounds::initial_guesses`]): with both,
+/// its seeds 1–5 ended 0.25 mm apart in a1c (90.88–91.13; Table 8's 91.02)
+/// at the same F¹ 7.103.
+const DH_POLISH_RADIAL: f64 = 0.5;
+
 fn fit_seeded(
     problem: &Problem,
     intrinsics: &Intrinsics,
@@ -432,8 +447,14 @@ fn fit_seeded(
     let mut cancelled = false;
     let n = problem.len() as f64;
     let res1 = |p: &[f64], out: &mut Vec<[f64; 2]>| problem.pair_residuals(&model, p, out);
+    // DH's polish moves θ1c + γc and θ1t + γt as sums (only they matter)
+    // and curves less along each residual; with the paper-code switch it stays
+    // plain IRLS over all twelve, as before (its fits bit for bit).
+    let dh_tuned = model.kind == ModelKind::Dh && !model.dh_compat;
+    let summed = if dh_tuned { model.summed_with() } else { &[] };
+    let radial = if dh_tuned { DH_POLISH_RADIAL } else { 1.0 };
     let polish1 = |x0: &[f64], _f0: f64, _step: &[f64], budget: usize| {
-        polish::irls_lm(&res1, 1.0 / n, x0, &b1, budget)
+        polish::irls_lm_summed(&res1, 1.0 / n, x0, &b1, summed, radial, budget)
     };
     let mut guesses: Vec<Vec<f64>> = start
         .filter(|c| c.stage1.vector.len() == model.dim())
@@ -441,7 +462,7 @@ fn fit_seeded(
         .into_iter()
         .collect();
     if settings.start_from_estimate {
-        guesses.extend(bounds::initial_guesses(problem, model.kind));
+        guesses.extend(bounds::initial_guesses(problem, model, &b1));
     }
     let mut report1 = |d: &DeProgress| {
         let r = progress(&Progress { stage: 1, de: *d });

@@ -11,6 +11,8 @@
 //! - [`de`]: DE/rand/1/bin, deterministic and parallel.
 //! - [`polish`]: bounded Nelder–Mead.
 //! - [`bounds`]: the paper's ranges and data-derived defaults.
+//! - [`dh_start`]: the DH model's start from the coarse estimate (two small
+//!   fits of its camera and tablet blocks).
 //! - [`capture_set`]: the hand poses of a capture set (several views).
 //! - [`rigid`]: the 3-D model (camera and tablet six-DoF, pen x, y, z) and
 //!   its maximum-likelihood fit over every capture and touch.
@@ -40,6 +42,7 @@ pub mod bounds;
 pub mod capture_set;
 pub mod classical;
 pub mod de;
+pub mod dh_start;
 pub mod fit;
 pub mod model;
 pub mod polish;

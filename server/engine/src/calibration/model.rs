@@ -158,6 +158,17 @@ impl Model {
         self.params().len()
     }
 
+    /// Pairs of parameters that enter the model only through their sum
+    /// (DH's γc with θ1c, γt with θ1t): along their difference nothing
+    /// changes, so a local polish moves their sum
+    /// ([`super::polish::irls_lm_summed`]).
+    pub fn summed_with(&self) -> &'static [(usize, usize)] {
+        match self.kind {
+            ModelKind::Dh => &[(4, 0), (9, 5)],
+            ModelKind::Htm | ModelKind::HtmDepth => &[],
+        }
+    }
+
     /// The planar kinematics that parameter vector `p` implies, with the hand at
     /// `capture` when the image was taken. `p` must have [`Model::dim`] entries.
     #[inline]

@@ -146,11 +146,32 @@ fn nelder_mead_once<F: Fn(&[f64]) -> f64>(
 /// Minimises scale · Σ |r_i| over 2-D residuals `r_i` that `residuals(x, out)`
 /// writes, from `x0` inside `bounds`, with at most `max_evals` residual
 /// evaluations. Returns the best point, its objective and the evaluations spent.
+/// Plain IRLS: [`irls_lm_radial`] with weight 1.
 pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
     residuals: &R,
     scale: f64,
     x0: &[f64],
     bounds: &[[f64; 2]],
+    max_evals: usize,
+) -> (Vec<f64>, f64, usize) {
+    irls_lm_radial(residuals, scale, x0, bounds, 1.0, max_evals)
+}
+
+/// As [`irls_lm`], with the curvature the normal matrix gives each residual
+/// along its own direction scaled by `radial`. |r_i| curves only across r_i
+/// (its Hessian through J_i is J_iᵀ·(I − r̂r̂ᵀ)·J_i / |r_i|); IRLS's
+/// J_iᵀ·J_i / |r_i| (`radial` 1) adds the same curvature along r̂ too, which
+/// shortens every step there: on an optimum where that matters (the DH model
+/// on the paper's data) it converges linearly, each polish gaining a few
+/// 10⁻⁸ mm for its whole budget. 0 is Newton's matrix, which a residual near
+/// zero makes wild; between them a fraction keeps the matrix honest and the
+/// steps tame.
+pub fn irls_lm_radial<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
+    residuals: &R,
+    scale: f64,
+    x0: &[f64],
+    bounds: &[[f64; 2]],
+    radial: f64,
     max_evals: usize,
 ) -> (Vec<f64>, f64, usize) {
     let d = x0.len();
@@ -174,6 +195,8 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
     let mut lambda = 1e-3;
     let mut xt = vec![0.0; d];
     let mut held = vec![false; d];
+    let mut along = vec![0.0f64; d];
+    let mut across = vec![0.0f64; d];
     while evals + d < max_evals {
         // Forward-difference Jacobian.
         for j in 0..d {
@@ -190,17 +213,43 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
         // Weighted normal equations (upper triangle): w_i = 1 / |r_i|.
         a.fill(0.0);
         g.fill(0.0);
-        for i in 0..m {
-            let w = 1.0 / norm(&r[i]).max(1e-9);
-            for c in 0..2 {
-                let row = &jac[(2 * i + c) * d..(2 * i + c + 1) * d];
-                let rc = r[i][c];
+        if radial == 1.0 {
+            // Plain IRLS: w_i·I (its own loop, the bits of every fit before
+            // the radial weight existed).
+            for i in 0..m {
+                let w = 1.0 / norm(&r[i]).max(1e-9);
+                for c in 0..2 {
+                    let row = &jac[(2 * i + c) * d..(2 * i + c + 1) * d];
+                    let rc = r[i][c];
+                    for p in 0..d {
+                        let wjp = w * row[p];
+                        g[p] -= wjp * rc;
+                        let ap = &mut a[p * d..(p + 1) * d];
+                        for q in p..d {
+                            ap[q] += wjp * row[q];
+                        }
+                    }
+                }
+            }
+        } else {
+            // w_i·(κ·r̂r̂ᵀ + t̂t̂ᵀ), in the residual's own axes: u = r̂ᵀJ_i
+            // (along it), t = t̂ᵀJ_i (across it); the gradient is Σ u.
+            for i in 0..m {
+                let nr = norm(&r[i]).max(1e-9);
+                let w = 1.0 / nr;
+                let (c0, c1) = (r[i][0] / nr, r[i][1] / nr);
+                let j0 = &jac[2 * i * d..(2 * i + 1) * d];
+                let j1 = &jac[(2 * i + 1) * d..(2 * i + 2) * d];
                 for p in 0..d {
-                    let wjp = w * row[p];
-                    g[p] -= wjp * rc;
+                    along[p] = c0 * j0[p] + c1 * j1[p];
+                    across[p] = c0 * j1[p] - c1 * j0[p];
+                    g[p] -= along[p];
+                }
+                for p in 0..d {
+                    let (up, tp) = (w * radial * along[p], w * across[p]);
                     let ap = &mut a[p * d..(p + 1) * d];
                     for q in p..d {
-                        ap[q] += wjp * row[q];
+                        ap[q] += up * along[q] + tp * across[q];
                     }
                 }
             }
@@ -260,6 +309,59 @@ pub fn irls_lm<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
     (x, fx, evals)
 }
 
+/// As [`irls_lm_radial`] for residuals in which each pair (h, p) of `summed`
+/// enters only through x[h] + x[p] (a direction along which nothing
+/// changes): the polish moves their sum, within the sum of their bounds, in
+/// p's place, and splits it back keeping x[h] where it was as far as p's
+/// bounds allow. Polished as two parameters, rounding noise alone moves the
+/// pair along their difference until a bound bends the steps.
+pub fn irls_lm_summed<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
+    residuals: &R,
+    scale: f64,
+    x0: &[f64],
+    bounds: &[[f64; 2]],
+    summed: &[(usize, usize)],
+    radial: f64,
+    max_evals: usize,
+) -> (Vec<f64>, f64, usize) {
+    if summed.is_empty() {
+        return irls_lm_radial(residuals, scale, x0, bounds, radial, max_evals);
+    }
+    let free: Vec<usize> = (0..x0.len())
+        .filter(|j| !summed.iter().any(|&(h, _)| h == *j))
+        .collect();
+    let mut y0: Vec<f64> = free.iter().map(|&j| x0[j]).collect();
+    let mut free_bounds: Vec<[f64; 2]> = free.iter().map(|&j| bounds[j]).collect();
+    for &(h, p) in summed {
+        let k = free
+            .iter()
+            .position(|&j| j == p)
+            .expect("a pair's partner is free");
+        y0[k] = x0[h] + x0[p];
+        free_bounds[k] = [bounds[h][0] + bounds[p][0], bounds[h][1] + bounds[p][1]];
+    }
+    let expand = |y: &[f64], x: &mut [f64]| {
+        for (&j, &v) in free.iter().zip(y) {
+            x[j] = v;
+        }
+        for &(h, p) in summed {
+            let sum = x[p];
+            x[p] = (sum - x0[h]).clamp(bounds[p][0], bounds[p][1]);
+            x[h] = sum - x[p];
+        }
+    };
+    let full = std::cell::RefCell::new(x0.to_vec());
+    let reduced = |y: &[f64], out: &mut Vec<[f64; 2]>| {
+        let mut x = full.borrow_mut();
+        expand(y, &mut x);
+        residuals(&x, out);
+    };
+    let (y, v, used) = irls_lm_radial(&reduced, scale, &y0, &free_bounds, radial, max_evals);
+    let mut x = x0.to_vec();
+    expand(&y, &mut x);
+    (x, v, used)
+}
+
 /// Solves A·x = b in place for a symmetric positive definite `a` (row-major
 /// d × d, only the upper triangle read; overwritten by the Cholesky factor
 /// Uᵀ·U = A in the upper triangle). False when A is not positive definite.
@@ -310,6 +412,44 @@ mod tests {
         let x0 = [0.0, 0.0, 0.5];
         let (x, v, _) = nelder_mead(&f, &x0, f(&x0), &[0.5; 3], &[[-5.0, 5.0]; 3], 5000);
         assert!(v < 1e-8, "{x:?} {v}");
+    }
+
+    /// Distances to four points, none at the optimum (all residuals stay
+    /// away from zero); parameters 0 and 2 enter only through their sum.
+    fn four_distances(x: &[f64], out: &mut Vec<[f64; 2]>) {
+        let pts = [[0.0, 0.0], [4.0, 0.5], [1.0, 3.0], [3.5, 3.5]];
+        out.clear();
+        out.extend(pts.iter().map(|p| [x[0] + x[2] - p[0], x[1] - p[1]]));
+    }
+
+    #[test]
+    fn less_radial_curvature_converges_in_fewer_evaluations_to_the_same_point() {
+        let b = [[-10.0, 10.0]; 3];
+        let x0 = [0.5, 0.2, 0.0];
+        let (xi, vi, ni) = irls_lm_summed(&four_distances, 1.0, &x0, &b, &[(2, 0)], 1.0, 5000);
+        let (xr, vr, nr) = irls_lm_summed(&four_distances, 1.0, &x0, &b, &[(2, 0)], 0.3, 5000);
+        assert!((vi - vr).abs() < 1e-9, "{vi} against {vr}");
+        // The sum is flat near its minimum: 10⁻⁹ in value is µm in place.
+        assert!((xi[0] - xr[0]).hypot(xi[1] - xr[1]) < 1e-5, "{xi:?} {xr:?}");
+        assert!(nr < ni, "radial 0.3 took {nr} evaluations, plain IRLS {ni}");
+    }
+
+    #[test]
+    fn a_summed_pair_moves_as_its_sum_and_reaches_past_one_of_its_bounds() {
+        // The optimum needs x0 + x2 ≈ 2.09; x2 starts at −1.5 and x0 may not
+        // exceed 3, so the sum can be reached only by moving x2 as well.
+        let b = [[-10.0, 3.0], [-10.0, 10.0], [-10.0, 10.0]];
+        let x0 = [0.5, 0.2, -1.5];
+        let (x, v, _) = irls_lm_summed(&four_distances, 1.0, &x0, &b, &[(2, 0)], 0.3, 5000);
+        // The same optimum as the problem without the third parameter.
+        let two = |y: &[f64], out: &mut Vec<[f64; 2]>| four_distances(&[y[0], y[1], 0.0], out);
+        let (y, w, _) = irls_lm(&two, 1.0, &[0.5, 0.2], &[[-10.0, 10.0]; 2], 5000);
+        assert!((v - w).abs() < 1e-9, "{v} against {w}");
+        assert!((x[0] + x[2] - y[0]).abs() < 1e-5 && (x[1] - y[1]).abs() < 1e-5);
+        // Within their bounds: x0 at its upper bound, x2 moved only as far
+        // as that needs.
+        assert_eq!(x[0], 3.0);
+        assert!((x[2] - (y[0] - 3.0)).abs() < 1e-5, "{x:?}");
     }
 
     #[test]
