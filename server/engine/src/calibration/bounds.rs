@@ -329,11 +329,11 @@ pub fn data_bounds(problem: &Problem, kind: ModelKind) -> Result<Vec<[f64; 2]>, 
 /// of the tablet tilts (α_t, β_t and their negatives are one and the same
 /// cell). DH: its own two small block fits to the estimate
 /// ([`super::dh_start`]), its parameters not mapping one by one. Empty for the
-/// depth-scale model, for DH with the paper-code switch (its touch
+/// depth-scale model, for bounds of another length than the model's, for DH with the paper-code switch (its touch
 /// compensation moves with a1t, which the block fits do not model; its fits
 /// stay DE alone, as the paper's were) or when the estimate fails.
 pub fn initial_guesses(problem: &Problem, model: Model, bounds: &[[f64; 2]]) -> Vec<Vec<f64>> {
-    let Some(c) = coarse_cell(problem) else {
+    let Some(c) = coarse_cell(problem).filter(|_| bounds.len() == model.dim()) else {
         return Vec::new();
     };
     match model.kind {

@@ -232,7 +232,7 @@ pub fn irls_lm_radial<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
                 }
             }
         } else {
-            // w_i·(κ·r̂r̂ᵀ + t̂t̂ᵀ), in the residual's own axes: u = r̂ᵀJ_i
+            // w_i·(radial·r̂r̂ᵀ + t̂t̂ᵀ), in the residual's own axes: u = r̂ᵀJ_i
             // (along it), t = t̂ᵀJ_i (across it); the gradient is Σ u.
             for i in 0..m {
                 let nr = norm(&r[i]).max(1e-9);
@@ -310,9 +310,9 @@ pub fn irls_lm_radial<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
 }
 
 /// As [`irls_lm_radial`] for residuals in which each pair (h, p) of `summed`
-/// enters only through x[h] + x[p] (a direction along which nothing
+/// enters only through `x[h] + x[p]` (a direction along which nothing
 /// changes): the polish moves their sum, within the sum of their bounds, in
-/// p's place, and splits it back keeping x[h] where it was as far as p's
+/// p's place, and splits it back keeping `x[h]` where it was as far as p's
 /// bounds allow. Polished as two parameters, rounding noise alone moves the
 /// pair along their difference until a bound bends the steps.
 pub fn irls_lm_summed<R: Fn(&[f64], &mut Vec<[f64; 2]>)>(
