@@ -18,7 +18,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::model::{Model, ModelKind, Problem};
+use super::model::{ModelKind, Problem};
 
 /// Table 5: the paper's six-DoF search ranges, in parameter order.
 pub const PAPER_HTM: [[f64; 2]; 12] = [
@@ -324,25 +324,16 @@ pub fn data_bounds(problem: &Problem, kind: ModelKind) -> Result<Vec<[f64; 2]>, 
     })
 }
 
-/// Starting points for the optimiser from the coarse estimate, inside `bounds`.
-/// Six-DoF: the estimated cell with zero camera tilts and both relative signs
-/// of the tablet tilts (α_t, β_t and their negatives are one and the same
-/// cell). DH: its own two small block fits to the estimate
-/// ([`super::dh_start`]), its parameters not mapping one by one. Empty for the
-/// depth-scale model, for bounds of another length than the model's, for DH with the paper-code switch (its touch
-/// compensation moves with a1t, which the block fits do not model; its fits
-/// stay DE alone, as the paper's were) or when the estimate fails.
-pub fn initial_guesses(problem: &Problem, model: Model, bounds: &[[f64; 2]]) -> Vec<Vec<f64>> {
-    let Some(c) = coarse_cell(problem).filter(|_| bounds.len() == model.dim()) else {
+/// Starting points for the optimiser from the coarse estimate (six-DoF only):
+/// the estimated cell with zero camera tilts and both relative signs of the
+/// tablet tilts (α_t, β_t and their negatives are one and the same cell). Empty
+/// for the other models or when the estimate fails; DH's parameters do not map
+/// one by one from the estimate, and its start is a small fit of its own
+/// (`calibration::dh_start`).
+pub fn initial_guesses(problem: &Problem, kind: ModelKind) -> Vec<Vec<f64>> {
+    let (ModelKind::Htm, Some(c)) = (kind, coarse_cell(problem)) else {
         return Vec::new();
     };
-    match model.kind {
-        ModelKind::Htm => {}
-        ModelKind::Dh if !model.dh_compat => {
-            return super::dh_start::dh_starts(problem, &c, bounds);
-        }
-        ModelKind::Dh | ModelKind::HtmDepth => return Vec::new(),
-    }
     let gc = wrap(c.camera_yaw - 180.0);
     [1.0, -1.0]
         .iter()

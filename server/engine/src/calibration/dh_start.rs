@@ -14,8 +14,8 @@
 //! (−αt, −βt) are one cell, and αt = 0 is a stationary point of its fit: it
 //! starts tilted. The pen comes from the coarse cell as it is. Pure.
 
-use super::bounds::CoarseCell;
-use super::model::{Model, ModelKind, Problem};
+use super::bounds::{CoarseCell, coarse_cell};
+use super::model::{DH_PARAMS, Model, ModelKind, Problem};
 use super::polish::irls_lm;
 
 /// Residual evaluations allowed per block fit (each is nine or so 2-D
@@ -28,8 +28,16 @@ const TILT_START: f64 = 20.0;
 
 /// The DH parameter vectors to start DE from, inside `bounds` (DH order:
 /// θ1c, a1c, αc, βc, γc, θ1t, a1t, αt, βt, γt, xp, yp): the two block fits
-/// with both signs of the tablet's tilts.
-pub fn dh_starts(problem: &Problem, c: &CoarseCell, bounds: &[[f64; 2]]) -> Vec<Vec<f64>> {
+/// with both signs of the tablet's tilts. Empty when the coarse estimate
+/// fails or `bounds` are not twelve.
+pub fn dh_starts(problem: &Problem, bounds: &[[f64; 2]]) -> Vec<Vec<f64>> {
+    match coarse_cell(problem) {
+        Some(c) if bounds.len() == DH_PARAMS.len() => starts_from(problem, &c, bounds),
+        _ => Vec::new(),
+    }
+}
+
+fn starts_from(problem: &Problem, c: &CoarseCell, bounds: &[[f64; 2]]) -> Vec<Vec<f64>> {
     let model = Model {
         kind: ModelKind::Dh,
         dh_compat: false,
@@ -121,7 +129,7 @@ fn wrap(deg: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibration::bounds::{PAPER_DH, coarse_cell};
+    use crate::calibration::bounds::PAPER_DH;
     use crate::calibration::polish::irls_lm_summed;
     use crate::dataset::Dataset;
 
@@ -134,8 +142,7 @@ mod tests {
             kind: ModelKind::Dh,
             dh_compat: false,
         };
-        let c = coarse_cell(&problem).expect("the paper's data give a coarse cell");
-        let starts = dh_starts(&problem, &c, &PAPER_DH);
+        let starts = dh_starts(&problem, &PAPER_DH);
         assert_eq!(starts.len(), 2);
         let res = |p: &[f64], out: &mut Vec<[f64; 2]>| problem.pair_residuals(&model, p, out);
         let n = problem.len() as f64;

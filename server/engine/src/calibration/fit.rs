@@ -10,7 +10,7 @@ use super::batch::{Batch, Stage2Batch};
 use super::de::{self, DeOutcome, DeProgress, DeSettings, StopReason};
 use super::model::{Capture, Kinematics, Model, ModelKind, Problem, Residual, Score};
 use super::stage2::{Affine, STAGE2_PARAMS, Stage2Problem, Stage2Residual};
-use super::{bounds, polish};
+use super::{bounds, dh_start, polish};
 use crate::geometry::{DensoPose, Intrinsics};
 
 /// Why a fit could not run.
@@ -424,7 +424,7 @@ pub fn fit_from(
 /// without the start too (a cell whose coarse estimate fails has none); 0.1
 /// stopped short of the optimum (F¹ 7.468). The six-DoF models keep plain
 /// IRLS: 0.3 cost them 15 % more evaluations. So does DH with the paper-code
-/// switch (which has no start, see [`bounds::initial_guesses`]): with both,
+/// switch (which has no start: see `fit_seeded`): with both,
 /// its seeds 1–5 ended 0.25 mm apart in a1c (90.88–91.13; Table 8's 91.02)
 /// at the same F¹ 7.103.
 const DH_POLISH_RADIAL: f64 = 0.5;
@@ -462,7 +462,12 @@ fn fit_seeded(
         .into_iter()
         .collect();
     if settings.start_from_estimate {
-        guesses.extend(bounds::initial_guesses(problem, model, &b1));
+        guesses.extend(bounds::initial_guesses(problem, model.kind));
+        // The paper-code switch's touch compensation moves with a1t, which
+        // DH's block fits do not model: its fits stay DE alone, as before.
+        if dh_tuned {
+            guesses.extend(dh_start::dh_starts(problem, &b1));
+        }
     }
     let mut report1 = |d: &DeProgress| {
         let r = progress(&Progress { stage: 1, de: *d });
