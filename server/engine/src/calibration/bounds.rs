@@ -257,7 +257,7 @@ pub fn coarse_estimate(problem: &Problem) -> Result<CoarseCell, Degenerate> {
 }
 
 /// Wraps an angle to (−180, 180].
-fn wrap(deg: f64) -> f64 {
+pub(super) fn wrap(deg: f64) -> f64 {
     let w = deg.rem_euclid(360.0);
     if w > 180.0 { w - 360.0 } else { w }
 }

@@ -14,7 +14,7 @@
 //! (−αt, −βt) are one cell, and αt = 0 is a stationary point of its fit: it
 //! starts tilted. The pen comes from the coarse cell as it is. Pure.
 
-use super::bounds::{CoarseCell, coarse_cell};
+use super::bounds::{CoarseCell, coarse_cell, wrap};
 use super::model::{DH_PARAMS, Model, ModelKind, Problem};
 use super::polish::irls_lm;
 
@@ -118,12 +118,6 @@ fn split_yaw(x: &mut [f64], joint: usize, rotation: usize, bounds: &[[f64; 2]]) 
     let sum = x[joint] + x[rotation];
     x[joint] = sum.clamp(bounds[joint][0], bounds[joint][1]);
     x[rotation] = sum - x[joint];
-}
-
-/// Wraps an angle to (−180, 180].
-fn wrap(deg: f64) -> f64 {
-    let w = deg.rem_euclid(360.0);
-    if w > 180.0 { w - 360.0 } else { w }
 }
 
 #[cfg(test)]
