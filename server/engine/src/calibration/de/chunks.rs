@@ -1,8 +1,8 @@
 //! One generation of [`super::minimize_batch`], chunk by chunk: the trials'
-//! donors drawn and prefetched one chunk ahead, the trials built one SIMD
-//! register at a time, evaluated in one call and the winners staged (the
-//! parent's "cheap bookkeeping"). A part of `de` kept apart for length: it
-//! uses the parent's private items.
+//! donors drawn one chunk ahead and prefetched a few trials ahead, the
+//! trials built one SIMD register at a time, evaluated in one call and the
+//! winners staged (the parent's "cheap bookkeeping"). A part of `de` kept
+//! apart for length: it uses the parent's private items.
 
 use super::*;
 
@@ -100,12 +100,14 @@ impl Default for Draws {
 }
 
 /// A thread's scratch: the trials of the chunk being built and two chunks'
-/// draws (taken while a run of chunks is processed and put back after it).
+/// draws, used in turn (chunk k's are `draws[k % 2]`: taking turns, not
+/// swapping, since a chunk's donors are 2 KB held inline). Taken while a run
+/// of chunks is processed and put back after it, boxed so that taking it
+/// moves a pointer.
 #[derive(Debug, Clone, Default)]
 pub(super) struct Scratch {
     pub(super) trials: Vec<f64>,
-    pub(super) current: Draws,
-    pub(super) next: Draws,
+    pub(super) draws: [Draws; 2],
 }
 
 /// Chunks per parallel task: a task runs consecutive chunks so that each
@@ -113,6 +115,12 @@ pub(super) struct Scratch {
 /// and evaluated (the population of the paper's setting is larger than a
 /// core's L2, so donor rows come from L3).
 pub(super) const RUN: usize = 8;
+
+/// How many trials ahead the donor rows are prefetched: far enough for a
+/// row to arrive from L3, near enough that the prefetched rows are likely
+/// still in L1 (a whole chunk ahead, 24 KB of rows, was 2–3 % slower on one
+/// AVX2 core).
+pub(super) const PREFETCH_AHEAD: usize = 8;
 
 /// A run of consecutive chunks as a pulp operation: compiled again inside
 /// each target-feature context (AVX-512, AVX2, none), chosen at run time. The
@@ -220,7 +228,7 @@ pub(super) fn run_chunks<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
     // so it stays in L1 and is not zeroed each time (fresh buffers only if
     // the scratch is in use, e.g. by an objective that itself runs DE on
     // this thread).
-    let mut scratch = SCRATCH.with(|s| s.take());
+    let mut scratch = SCRATCH.with(|s| s.take()).unwrap_or_default();
     if scratch.trials.len() < CHUNK * d {
         scratch.trials.resize(CHUNK * d, 0.0);
     }
@@ -229,8 +237,8 @@ pub(super) fn run_chunks<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
     let count = len.div_ceil(CHUNK);
     let chunk = |k: usize| (run.first + k, CHUNK.min(len - k * CHUNK));
     let (c0, m0) = chunk(0);
-    draw(g, c0, m0, d, &mut scratch.next);
-    touch(g.pop, &scratch.next.donors[..m0], d);
+    draw(g, c0, m0, d, &mut scratch.draws[0]);
+    touch(g.pop, &scratch.draws[0].donors[..m0], d);
     let mut ext = Extremes::NONE;
     for (k, (vchunk, staged)) in run
         .vals
@@ -241,10 +249,13 @@ pub(super) fn run_chunks<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
         let (c, m) = chunk(k);
         let Scratch {
             trials,
-            current,
-            next,
-        } = &mut scratch;
-        std::mem::swap(current, next);
+            draws: [even, odd],
+        } = &mut *scratch;
+        let (current, next) = if k % 2 == 0 {
+            (&*even, odd)
+        } else {
+            (&*odd, even)
+        };
         let ahead = (k + 1 < count).then(|| chunk(k + 1));
         if let Some((c1, m1)) = ahead {
             draw(g, c1, m1, d, next);
@@ -280,7 +291,7 @@ pub(super) fn run_chunks<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
             ext.see(*v, c * CHUNK + k);
         }
     }
-    SCRATCH.with(|s| s.set(scratch));
+    SCRATCH.with(|s| s.set(Some(scratch)));
     ext
 }
 
@@ -289,8 +300,8 @@ pub(super) fn run_chunks<const D: usize, S: Simd, F: Fn(&[f64], &mut [f64])>(
 /// overlapping the one before with AVX2), branch-free but
 /// for the bound rule (skipped for a register with every component inside
 /// its bounds, by far the common case once the population has gathered).
-/// While trial k is built, the donor rows of trial k of the next chunk are
-/// prefetched.
+/// While trial k is built, the donor rows of trial k + [`PREFETCH_AHEAD`]
+/// are prefetched (of the next chunk, past this chunk's end).
 #[inline(always)]
 pub(super) fn build<const D: usize, S: Simd>(
     simd: S,
@@ -317,10 +328,14 @@ pub(super) fn build<const D: usize, S: Simd>(
         simd.splat_f64s(0.5),
         simd.splat_i64s(i64::from(g.cr16)),
     );
+    let m = tchunk.len() / d;
     for (k, trial) in tchunk.chunks_exact_mut(d).enumerate() {
-        if let Some((nd, m1)) = next {
-            if k < m1 {
-                prefetch(g, &nd.donors[k], d);
+        let ahead = k + PREFETCH_AHEAD;
+        if ahead < m {
+            prefetch(g, &draws.donors[ahead], d);
+        } else if let Some((nd, m1)) = next {
+            if ahead - m < m1 {
+                prefetch(g, &nd.donors[ahead - m], d);
             }
         }
         let i = c * CHUNK + k;

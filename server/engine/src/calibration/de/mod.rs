@@ -18,10 +18,12 @@
 //!   chunks. A chunk draws all its random words with one `fill_bytes` (the
 //!   same words as drawing them one by one) into a per-thread scratch buffer
 //!   and picks every trial's donors without branches, one chunk ahead: while
-//!   chunk c is built, the donor rows of chunk c + 1 are prefetched (software
-//!   prefetch, which does not wait), so they have arrived from L3 by the time
-//!   c + 1 is built (the first chunk of a task touches its rows in a loop of
-//!   their own so the reads overlap). The trials are built one SIMD register
+//!   trial k is built, the donor rows of the trial eight after it (in this
+//!   chunk or the next) are prefetched (software prefetch, which does not
+//!   wait), so they have arrived from L2 or L3 by the time it is built (the
+//!   first chunk of a task touches its rows in a loop of their own so the
+//!   reads overlap; prefetching a whole chunk ahead, 24 KB of rows, was
+//!   2–3 % slower). The trials are built one SIMD register
 //!   of components at a time (selects for the crossover mask; the bound rule
 //!   only for a register with a component out of its bounds) and the chunk is
 //!   evaluated in one call (a SIMD batch objective sees whole groups, see
@@ -67,10 +69,13 @@ pub const CHUNK: usize = 64;
 /// The widest SIMD register in f64 lanes (AVX-512).
 const MAX_LANES: usize = 8;
 
+/// The population's alignment in f64s (one 64-byte cache line).
+const ALIGN_F64S: usize = 8;
+
 thread_local! {
     /// A thread's scratch ([`Scratch`]), taken while a run of chunks is
     /// processed and put back after it.
-    static SCRATCH: std::cell::Cell<Scratch> = std::cell::Cell::new(Scratch::default());
+    static SCRATCH: std::cell::Cell<Option<Box<Scratch>>> = const { std::cell::Cell::new(None) };
 }
 
 /// Populations at least this large are evaluated in parallel (smaller ones are
@@ -295,7 +300,16 @@ where
 
     // Initial population, uniform in the box, from stream 0.
     let mut rng = key.clone();
-    let mut pop = vec![0.0; n * d];
+    // The population starts on a cache line (the allocator aligns to 16
+    // bytes only: then every AVX-512 load of a row, and about half the AVX2
+    // ones, straddled two cache lines; 4–9 % of the paper setting's time on
+    // one AVX2 core).
+    let mut storage = vec![0.0; n * d + ALIGN_F64S - 1];
+    let offset = storage
+        .as_ptr()
+        .align_offset(ALIGN_F64S * 8)
+        .min(ALIGN_F64S - 1);
+    let pop = &mut storage[offset..offset + n * d];
     for x in pop.chunks_mut(d) {
         for (v, b) in x.iter_mut().zip(bounds) {
             let u = (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
@@ -319,7 +333,7 @@ where
             f(xs, out);
         }
     };
-    eval_all(&pop, &mut vals);
+    eval_all(pop, &mut vals);
     let mut evaluations = n as u64;
 
     let cr16 = (s.cr * 65536.0).round() as u32;
@@ -338,7 +352,7 @@ where
     };
     let mut best = best_of(&vals);
     if s.polish_every > 0 {
-        evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, s.polish_evals);
+        evaluations += polish_best(polish, bounds, pop, &mut vals, best, s.polish_evals);
     }
     let mut stop = StopReason::Generations;
     let mut generation = 0;
@@ -348,7 +362,7 @@ where
         let g = Generation {
             key: &key,
             generation: generation as u64,
-            pop: &pop,
+            pop,
             n,
             lo: &lo,
             hi: &hi,
@@ -395,7 +409,7 @@ where
         evaluations += n as u64;
         best = ext.at;
         if s.polish_every > 0 && generation % s.polish_every == 0 {
-            evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, s.polish_evals);
+            evaluations += polish_best(polish, bounds, pop, &mut vals, best, s.polish_evals);
         }
         let info = DeProgress {
             generation,
@@ -420,7 +434,7 @@ where
         } else {
             40 * d * d
         };
-        evaluations += polish_best(polish, bounds, &mut pop, &mut vals, best, budget);
+        evaluations += polish_best(polish, bounds, pop, &mut vals, best, budget);
     }
     Ok(DeOutcome {
         best: pop[best * d..(best + 1) * d].to_vec(),
