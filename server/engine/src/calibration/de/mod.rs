@@ -302,8 +302,8 @@ where
     let mut rng = key.clone();
     // The population starts on a cache line (the allocator aligns to 16
     // bytes only: then every AVX-512 load of a row, and about half the AVX2
-    // ones, straddled two cache lines; 4–9 % of the paper setting's time on
-    // one AVX2 core).
+    // ones, straddled two cache lines; about 4 % of the paper setting's time
+    // on one AVX2 core, in paired runs).
     let mut storage = vec![0.0; n * d + ALIGN_F64S - 1];
     let offset = storage
         .as_ptr()
