@@ -106,6 +106,21 @@ pub struct CoarseCell {
     pub camera_xy: [f64; 2],
 }
 
+impl CoarseCell {
+    /// A page point's base position as the coarse tablet maps it, mm.
+    pub fn page_to_base(&self, p: [f64; 2]) -> [f64; 2] {
+        affine_page_to_base(&self.tablet, &self.tablet_origin, p)
+    }
+}
+
+/// The coarse tablet's page→base map, A·p + o.
+fn affine_page_to_base(a: &[[f64; 2]; 2], o: &[f64; 2], p: [f64; 2]) -> [f64; 2] {
+    [
+        a[0][0] * p[0] + a[0][1] * p[1] + o[0],
+        a[1][0] * p[0] + a[1][1] * p[1] + o[1],
+    ]
+}
+
 /// Why the coarse estimate (and so the data-derived bounds) cannot be had,
 /// naming the dataset's fields to look at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -208,11 +223,8 @@ pub fn coarse_estimate(problem: &Problem) -> Result<CoarseCell, Degenerate> {
     let pts: Vec<([f64; 2], [f64; 2])> = obs
         .iter()
         .map(|o| {
-            let p = o.page_mm;
-            let bt = nalgebra::Vector2::new(
-                tablet[0][0] * p[0] + tablet[0][1] * p[1] + tablet_origin[0] - cap.xy[0],
-                tablet[1][0] * p[0] + tablet[1][1] * p[1] + tablet_origin[1] - cap.xy[1],
-            );
+            let b = affine_page_to_base(&tablet, &tablet_origin, o.page_mm);
+            let bt = nalgebra::Vector2::new(b[0] - cap.xy[0], b[1] - cap.xy[1]);
             let w = s_inv * bt;
             ([o.camera_point[0], o.camera_point[1]], [w.x, w.y])
         })

@@ -42,18 +42,10 @@ fn starts_from(problem: &Problem, c: &CoarseCell, bounds: &[[f64; 2]]) -> Vec<Ve
         kind: ModelKind::Dh,
         dh_compat: false,
     };
-    let a = &c.tablet;
-    let o = &c.tablet_origin;
     let targets: Vec<[f64; 2]> = problem
         .observations
         .iter()
-        .map(|ob| {
-            let p = ob.page_mm;
-            [
-                a[0][0] * p[0] + a[0][1] * p[1] + o[0],
-                a[1][0] * p[0] + a[1][1] * p[1] + o[1],
-            ]
-        })
+        .map(|ob| c.page_to_base(ob.page_mm))
         .collect();
     // A DH vector of a camera block and a tablet block (joint angle θ
     // carrying the whole yaw, split onto its two parameters afterwards).
@@ -68,7 +60,7 @@ fn starts_from(problem: &Problem, c: &CoarseCell, bounds: &[[f64; 2]]) -> Vec<Ve
 
     let tab0 = [
         clamp(-c.tablet_yaw, summed(5, 9)),
-        clamp(o[0], bounds[6]),
+        clamp(c.tablet_origin[0], bounds[6]),
         clamp(TILT_START, bounds[7]),
         0.0,
     ];
@@ -159,7 +151,7 @@ mod tests {
             1.0 / n,
             &starts[0],
             &PAPER_DH,
-            &[(4, 0), (9, 5)],
+            model.summed_with(),
             0.3,
             4000,
         );
