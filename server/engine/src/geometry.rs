@@ -26,6 +26,16 @@ pub fn rot_z(deg: f64) -> Rotation3<f64> {
     Rotation3::from_axis_angle(&Vector3::z_axis(), deg.to_radians())
 }
 
+/// The plane affine map m·p + t (rows of `m`; each component summed left to
+/// right, m₀·p₀ + m₁·p₁ + t, the order every caller's bits depend on).
+#[inline(always)]
+pub fn affine_2d(m: &[[f64; 2]; 2], t: &[f64; 2], p: [f64; 2]) -> [f64; 2] {
+    [
+        m[0][0] * p[0] + m[0][1] * p[1] + t[0],
+        m[1][0] * p[0] + m[1][1] * p[1] + t[1],
+    ]
+}
+
 /// A rigid transform from a rotation and a translation (mm).
 pub fn transform(rotation: Rotation3<f64>, translation: Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(

@@ -19,6 +19,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::model::{ModelKind, Problem};
+use crate::geometry::affine_2d;
 
 /// Table 5: the paper's six-DoF search ranges, in parameter order.
 pub const PAPER_HTM: [[f64; 2]; 12] = [
@@ -109,16 +110,8 @@ pub struct CoarseCell {
 impl CoarseCell {
     /// A page point's base position as the coarse tablet maps it, mm.
     pub fn page_to_base(&self, p: [f64; 2]) -> [f64; 2] {
-        affine_page_to_base(&self.tablet, &self.tablet_origin, p)
+        affine_2d(&self.tablet, &self.tablet_origin, p)
     }
-}
-
-/// The coarse tablet's page→base map, A·p + o.
-fn affine_page_to_base(a: &[[f64; 2]; 2], o: &[f64; 2], p: [f64; 2]) -> [f64; 2] {
-    [
-        a[0][0] * p[0] + a[0][1] * p[1] + o[0],
-        a[1][0] * p[0] + a[1][1] * p[1] + o[1],
-    ]
 }
 
 /// Why the coarse estimate (and so the data-derived bounds) cannot be had,
@@ -223,7 +216,7 @@ pub fn coarse_estimate(problem: &Problem) -> Result<CoarseCell, Degenerate> {
     let pts: Vec<([f64; 2], [f64; 2])> = obs
         .iter()
         .map(|o| {
-            let b = affine_page_to_base(&tablet, &tablet_origin, o.page_mm);
+            let b = affine_2d(&tablet, &tablet_origin, o.page_mm);
             let bt = nalgebra::Vector2::new(b[0] - cap.xy[0], b[1] - cap.xy[1]);
             let w = s_inv * bt;
             ([o.camera_point[0], o.camera_point[1]], [w.x, w.y])

@@ -12,6 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::trig::sincos_deg;
+use crate::geometry::affine_2d;
 
 /// Which stage-1 model to fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -266,8 +267,7 @@ impl Kinematics {
     /// Base x, y of a page point given in mm (x^bt).
     #[inline(always)]
     pub fn page_to_base(&self, p: [f64; 2]) -> [f64; 2] {
-        let r = self.rotate_page(p);
-        [r[0] + self.tablet_origin[0], r[1] + self.tablet_origin[1]]
+        affine_2d(&self.tablet, &self.tablet_origin, p)
     }
 
     /// A page direction (mm) in the base frame, without translation.

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::model::{Kinematics, Model, Problem, Score};
 use super::trig::sincos_deg;
+use crate::geometry::affine_2d;
 
 /// The stage-2 parameter names (X, Y mm; θ deg; S^x, S^y scale) for A1 then A2.
 pub const STAGE2_PARAMS: [(&str, &str); 10] = [
@@ -73,16 +74,8 @@ impl Affine {
     /// A(p) about the centre `c`.
     pub fn apply(&self, c: [f64; 2], p: [f64; 2]) -> [f64; 2] {
         let (m, t) = self.prepared(c);
-        apply(&m, &t, p)
+        affine_2d(&m, &t, p)
     }
-}
-
-#[inline(always)]
-fn apply(m: &[[f64; 2]; 2], t: &[f64; 2], p: [f64; 2]) -> [f64; 2] {
-    [
-        m[0][0] * p[0] + m[0][1] * p[1] + t[0],
-        m[1][0] * p[0] + m[1][1] * p[1] + t[1],
-    ]
 }
 
 /// Stage 2's fixed inputs: the stage-1 points of every landmark.
@@ -160,10 +153,10 @@ impl Stage2Problem {
         let (m2, t2) = a2.prepared(self.centre2(&a1));
         let (mut f1, mut f2) = (0.0, 0.0);
         for i in 0..self.camera.len() {
-            let a = apply(&m1, &t1, self.camera[i]);
+            let a = affine_2d(&m1, &t1, self.camera[i]);
             let b = self.tablet[i];
             f1 += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-            let h = apply(&m2, &t2, [a[0] - self.pen[i][0], a[1] - self.pen[i][1]]);
+            let h = affine_2d(&m2, &t2, [a[0] - self.pen[i][0], a[1] - self.pen[i][1]]);
             let r = self.hand[i];
             f2 += ((h[0] - r[0]).powi(2) + (h[1] - r[1]).powi(2)).sqrt();
         }
@@ -183,10 +176,10 @@ impl Stage2Problem {
         let (m2, t2) = a2.prepared(self.centre2(&a1));
         out.clear();
         for i in 0..self.camera.len() {
-            let a = apply(&m1, &t1, self.camera[i]);
+            let a = affine_2d(&m1, &t1, self.camera[i]);
             let b = self.tablet[i];
             out.push([a[0] - b[0], a[1] - b[1]]);
-            let h = apply(&m2, &t2, [a[0] - self.pen[i][0], a[1] - self.pen[i][1]]);
+            let h = affine_2d(&m2, &t2, [a[0] - self.pen[i][0], a[1] - self.pen[i][1]]);
             let r = self.hand[i];
             out.push([h[0] - r[0], h[1] - r[1]]);
         }
