@@ -1323,7 +1323,8 @@ async fn the_console_page_shows_the_quality_report_and_runs_the_drift_check() {
 
 /// Every console is told when the one long job begins and ends, whichever
 /// console started it: a page that did not start a fit still shows it
-/// running (and waits with its own Calibrate).
+/// running (and waits with its own Calibrate). The fit's events name the
+/// page that asked for it, by the number it gave (`console`).
 #[tokio::test]
 async fn every_console_is_told_when_a_job_begins_and_ends() {
     let rig = Rig::start(None).await;
@@ -1342,12 +1343,19 @@ async fn every_console_is_told_when_a_job_begins_and_ends() {
             between.push(e["type"].as_str().unwrap_or("").to_owned());
         }
     };
-    let (_, (began, between, ended)) = tokio::join!(rig.calibrate(&id), watch);
+    let fit = rig.calibrate_with(
+        &id,
+        json!({"seed": 7, "quality_restarts": 1, "console": 41}),
+    );
+    let (_, (began, between, ended)) = tokio::join!(fit, watch);
     assert_eq!(began["job"], json!("calibrating"), "{began}");
+    assert_eq!(began["console"], json!(41), "{began}");
     assert!(between.iter().any(|t| t == "progress"), "{between:?}");
     assert!(between.iter().any(|t| t == "calibrated"), "{between:?}");
     assert_eq!(ended["job"], Value::Null, "{ended}");
+    assert_eq!(ended["console"], Value::Null, "{ended}");
     let (s, status) = rig.get("/api/console/status").await;
     assert_eq!(s, 200, "{status}");
     assert_eq!(status["job"], Value::Null, "{status}");
+    assert_eq!(status["job_console"], Value::Null, "{status}");
 }

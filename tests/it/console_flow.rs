@@ -124,7 +124,7 @@ pub(crate) async fn wait_note(
 
 /// The console page on a rig with no session yet, once it shows that and the
 /// robot connected.
-async fn fresh_console(rig: &Rig) -> Browser {
+pub(crate) async fn fresh_console(rig: &Rig) -> Browser {
     let mut b = console_page(rig).await;
     b.wait_for(
         "document.getElementById('session-none').hidden === false && \

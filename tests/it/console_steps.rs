@@ -15,7 +15,7 @@ use tabletcal::devices::default_phi_deg;
 use tabletcal::robot::{Robot, Speed};
 
 use crate::console::{Rig, console_page, ready_for_check};
-use crate::console_flow::{WAIT, click, screenshot_dir, shoot_steps, text_of};
+use crate::console_flow::{WAIT, click, fresh_console, screenshot_dir, shoot_steps, text_of};
 
 /// A fit with its quality report, and a check, on two shared cores.
 const LONG: Duration = Duration::from_secs(300);
@@ -546,6 +546,76 @@ async fn a_check_started_elsewhere_shows_as_running_from_its_trials() {
             "{want}: {seen:?}"
         );
     }
+    b.close().await.unwrap();
+}
+
+/// A fit refused at once (the session has no capture) keeps its refusal in
+/// the calibrate panel when the fit's job events reach the page only after
+/// the answer (on a busy machine they can: they come over the WebSocket,
+/// the answer over HTTP): the events name this page, so they are not taken
+/// for another console's fit, whose end would clear the panel. The same
+/// events naming another page still show that console's fit, and its end
+/// clears the panel.
+#[tokio::test]
+async fn a_refused_fits_late_job_events_leave_the_refusal_in_place() {
+    let rig = Rig::start(None).await;
+    let mut b = fresh_console(&rig).await;
+    click(&mut b, "session-new").await;
+    b.wait_for(
+        "document.getElementById('session-list').value !== '' && \
+         document.getElementById('record-count').textContent.startsWith('0 of')",
+        WAIT,
+    )
+    .await
+    .unwrap();
+    click(&mut b, "calibrate-btn").await;
+    let refusal = "no usable capture yet: take one in the capture step";
+    b.wait_for(
+        &format!(
+            "document.querySelector('#calibrate .note').className === 'note bad' && \
+             document.querySelector('#calibrate .note').textContent.startsWith({})",
+            json!(refusal)
+        ),
+        WAIT,
+    )
+    .await
+    .unwrap();
+    // The page's own modules (the same instances main.js imported): the job's
+    // two events, delivered now, after the answer.
+    let deliver = |console: &str| {
+        format!(
+            "(async () => {{ const api = await import('/console/api.js');
+               const panel = () => ({{ kind: document.querySelector('#calibrate .note').className,
+                 text: document.querySelector('#calibrate .note').textContent,
+                 button: document.getElementById('calibrate-btn').disabled }});
+               api.emit({{ type: 'job', job: 'calibrating', console: {console} }});
+               const running = panel();
+               api.emit({{ type: 'job', job: null, console: null }});
+               return {{ running, ended: panel() }}; }})()"
+        )
+    };
+    let own = b.eval(&deliver("api.CONSOLE_ID")).await.unwrap();
+    for at in ["running", "ended"] {
+        assert_eq!(own[at]["kind"], json!("note bad"), "{at}: {own}");
+        assert!(
+            own[at]["text"].as_str().unwrap().starts_with(refusal),
+            "{at}: {own}"
+        );
+        assert_eq!(own[at]["button"], json!(false), "{at}: {own}");
+    }
+    let other = b.eval(&deliver("api.CONSOLE_ID + 1")).await.unwrap();
+    assert_eq!(other["running"]["kind"], json!("note busy"), "{other}");
+    assert!(
+        other["running"]["text"]
+            .as_str()
+            .unwrap()
+            .contains("another console"),
+        "{other}"
+    );
+    assert_eq!(other["running"]["button"], json!(true), "{other}");
+    assert_eq!(other["ended"]["kind"], json!("note"), "{other}");
+    assert_eq!(other["ended"]["text"], json!(""), "{other}");
+    assert_eq!(other["ended"]["button"], json!(false), "{other}");
     b.close().await.unwrap();
 }
 

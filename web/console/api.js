@@ -14,6 +14,15 @@ export const state = {
   quality: null, fitting: false, checking: null,
 };
 
+/// This page's number, named in the fits it asks for: the daemon's status
+/// and job events carry it back, so the page knows its own fit even when
+/// the fit's events arrive after its answer (random, below 2⁵³; not
+/// crypto.randomUUID, which plain-HTTP LAN pages lack).
+export const CONSOLE_ID = (() => {
+  const w = crypto.getRandomValues(new Uint32Array(2));
+  return (w[0] & 0x1fffff) * 2 ** 32 + w[1];
+})();
+
 export function url(path) { return path + Q; }
 
 export function fmt(v, d = 2) {

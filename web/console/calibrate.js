@@ -5,7 +5,7 @@
 // (held-out), and a warning when the fit is poor; in-sample figures are
 // labelled in-sample.
 
-import { $, action, api, base, esc, fmt, latestCalibration, note, on, onDisabled, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
+import { $, CONSOLE_ID, action, api, base, esc, fmt, latestCalibration, note, on, onDisabled, onView, refresh, refreshDisabled, say, state, url } from "./api.js";
 
 let assessing = null;
 
@@ -154,10 +154,14 @@ onView((v) => {
 });
 
 /// A fit this page did not start (another console's) runs: the button
-/// waits, the step says so.
+/// waits, the step says so. This page's own fit is told by its number, not
+/// by `fitting` alone: its job's events may come after the answer (a fit
+/// refused at once), and would otherwise show as another console's and
+/// then clear the refusal.
 onDisabled(() => {
-  const job = state.status && state.status.job;
-  const elsewhere = job === "calibrating" && !state.fitting;
+  const status = state.status;
+  const job = status && status.job;
+  const elsewhere = job === "calibrating" && !state.fitting && status.job_console !== CONSOLE_ID;
   $("calibrate-btn").disabled = state.fitting || elsewhere;
   if (elsewhere) {
     $("progress").hidden = false;
@@ -201,7 +205,7 @@ action("calibrate-btn", "calibrate", async () => {
   refreshDisabled();
   let r;
   try {
-    r = await api("POST", `${path}/calibrate`, { model: $("model").value, stage2: $("stage2").checked, seed: Number(seed) });
+    r = await api("POST", `${path}/calibrate`, { model: $("model").value, stage2: $("stage2").checked, seed: Number(seed), console: CONSOLE_ID });
   } finally {
     state.fitting = false;
     $("progress").hidden = true;

@@ -55,7 +55,10 @@ on("lagged", (e) => showStatus(e.status));
 on("pose", (e) => showPose(e.pose, e.error));
 // The daemon's one long job, whichever console started it.
 on("job", (e) => {
-  if (state.status) state.status.job = e.job;
+  if (state.status) {
+    state.status.job = e.job;
+    state.status.job_console = e.console;
+  }
   refreshDisabled();
 });
 on("error", (e) => say(e.message));

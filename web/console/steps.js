@@ -4,7 +4,7 @@
 // session's view, the daemon's status and the job this page runs; and the
 // sticky status line under it: what runs now, else what to do next.
 
-import { $, esc, fmt, latestCalibration, on, onDisabled, onView, state } from "./api.js";
+import { $, CONSOLE_ID, esc, fmt, latestCalibration, on, onDisabled, onView, state } from "./api.js";
 
 /// The fewest touches a fit takes (the engine's MIN_LANDMARKS).
 const MIN_TOUCHES = 4;
@@ -50,7 +50,11 @@ function derive(v, s) {
   const cal = latest && latest.rec;
   const q = state.quality && latest && !latest.three_d && state.quality.record.calibration_n === cal.n ? state.quality : null;
   if (state.fitting) out.calibrate = running("fitting…", "the fit and its quality report");
-  else if (job === "calibrating") out.calibrate = running("fitting…", "a fit started from another console");
+  else if (job === "calibrating") {
+    out.calibrate = s.job_console === CONSOLE_ID
+      ? running("fitting…", "the fit and its quality report")
+      : running("fitting…", "a fit started from another console");
+  }
   else if (n < MIN_TOUCHES && auto < MIN_TOUCHES && !cal) out.calibrate = blocked(`needs ${MIN_TOUCHES} touches (${n} so far)`, `a fit needs at least ${MIN_TOUCHES} recorded touches (step 3)`);
   else if (!cal) out.calibrate = todo("not calibrated yet", auto ? "press Calibrate: the 3-D model fits the automatic touches (step 4)" : "press Calibrate (step 4)");
   else if (latest.three_d && cal.quality) {

@@ -50,6 +50,11 @@ pub struct CalibrateRequest {
     /// Seeds per held-out refit (the best is kept; default
     /// [`crate::calibration::quality::DEFAULT_RESTARTS`]).
     pub quality_restarts: usize,
+    /// The console page that asks, by a number it chose (any): the job's
+    /// status and events carry it, so the page tells its own fit from
+    /// another console's even when the fit's events reach it after the
+    /// answer.
+    pub console: Option<u64>,
 }
 
 /// The most seeds a held-out refit may try from the console: a request is a
@@ -66,6 +71,7 @@ impl Default for CalibrateRequest {
             seed: 1,
             quality: true,
             quality_restarts: crate::calibration::quality::DEFAULT_RESTARTS,
+            console: None,
         }
     }
 }
@@ -148,7 +154,7 @@ impl Console {
                 self.calibrate_planar(session, req).await?,
             ))),
             FitKind::ThreeD => Ok(Fitted::ThreeD(Box::new(
-                self.calibrate_3d(session, req.seed).await?,
+                self.calibrate_3d(session, req.seed, req.console).await?,
             ))),
         }
     }
@@ -156,7 +162,8 @@ impl Console {
     /// Fits the 3-D model to the session's version-2 dataset (every
     /// landmark of the current capture, every touch) on a blocking thread
     /// and keeps it: from the planar start when four or more landmarks were
-    /// touched, else from the touches alone. `seed`: the planar start's.
+    /// touched, else from the touches alone. `seed`: the planar start's;
+    /// `console`: the page that asks (see [`CalibrateRequest::console`]).
     ///
     /// # Errors
     /// Busy, no usable capture, too few touches, the fit failed, or the file
@@ -165,9 +172,10 @@ impl Console {
         self: &Arc<Self>,
         session: &str,
         seed: u64,
+        console: Option<u64>,
     ) -> Result<Calibrated3d, ConsoleError> {
         let s = self.session(session)?;
-        let _job = self.begin(Job::Calibrating)?;
+        let _job = self.begin_for(Job::Calibrating, console)?;
         let console = self.clone();
         let sid = session.to_owned();
         blocking(move || {
@@ -210,7 +218,7 @@ impl Console {
                 req.quality_restarts
             )));
         }
-        let _job = self.begin(Job::Calibrating)?;
+        let _job = self.begin_for(Job::Calibrating, req.console)?;
         let console = self.clone();
         let sid = session.to_owned();
         let result = blocking(move || {

@@ -154,9 +154,13 @@ impl Console {
         {
             let mut live = lock(&self.live);
             live.job = None;
+            live.job_console = None;
             live.check_stop = None;
         }
-        self.emit(Event::Job { job: None });
+        self.emit(Event::Job {
+            job: None,
+            console: None,
+        });
     }
 
     /// Before a check's or a drift check's touches: every pose of `plan`
@@ -190,10 +194,14 @@ impl Console {
             )));
         }
         live.job = Some(job);
+        live.job_console = None;
         live.check_stop = Some(stop.clone());
         live.active = None;
         drop(live);
-        self.emit(Event::Job { job: Some(job) });
+        self.emit(Event::Job {
+            job: Some(job),
+            console: None,
+        });
         Ok(stop)
     }
 

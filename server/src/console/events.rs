@@ -150,6 +150,9 @@ pub enum Event {
     Job {
         /// What runs now; `None`: nothing.
         job: Option<Job>,
+        /// The console page that started it, as it named itself (see
+        /// [`super::ConsoleStatus::job_console`]).
+        console: Option<u64>,
     },
     /// Something went wrong outside a request.
     Error {

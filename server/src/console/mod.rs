@@ -121,8 +121,14 @@ struct JobGuard<'a> {
 
 impl Drop for JobGuard<'_> {
     fn drop(&mut self) {
-        lock(&self.console.live).job = None;
-        self.console.emit(Event::Job { job: None });
+        let mut live = lock(&self.console.live);
+        live.job = None;
+        live.job_console = None;
+        drop(live);
+        self.console.emit(Event::Job {
+            job: None,
+            console: None,
+        });
     }
 }
 
@@ -256,6 +262,12 @@ impl Console {
     }
 
     fn begin(&self, job: Job) -> Result<JobGuard<'_>, ConsoleError> {
+        self.begin_for(job, None)
+    }
+
+    /// As [`Self::begin`], for the console page numbered `console` (its
+    /// status and events name the page, so it knows the job is its own).
+    fn begin_for(&self, job: Job, console: Option<u64>) -> Result<JobGuard<'_>, ConsoleError> {
         let mut live = lock(&self.live);
         if let Some(running) = live.job {
             return Err(ConsoleError::conflict(format!(
@@ -264,8 +276,12 @@ impl Console {
             )));
         }
         live.job = Some(job);
+        live.job_console = console;
         drop(live);
-        self.emit(Event::Job { job: Some(job) });
+        self.emit(Event::Job {
+            job: Some(job),
+            console,
+        });
         Ok(JobGuard { console: self })
     }
 
@@ -293,6 +309,7 @@ impl Console {
             active: live.active.as_ref().map(|(_, a)| *a),
             active_session: live.active.as_ref().map(|(s, _)| s.clone()),
             job: live.job,
+            job_console: live.job_console,
             consoles: *self.consoles.borrow(),
             phi_rule: "φ from 90° down to −90° in equal steps over the layout (90 − 22.5·m for nine); DENSO RZ = 180 − φ",
         }

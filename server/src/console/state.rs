@@ -66,6 +66,8 @@ pub(super) struct Live {
     pub(super) active: Option<(String, ActiveLandmark)>,
     pub(super) pose: Option<Result<DensoPose, String>>,
     pub(super) job: Option<Job>,
+    /// The console page that started the job, as it named itself.
+    pub(super) job_console: Option<u64>,
     pub(super) check_stop: Option<StopSignal>,
     /// The last camera check's overlay, PNG.
     pub(super) camera_check_png: Option<Arc<Vec<u8>>>,
@@ -97,6 +99,11 @@ pub struct ConsoleStatus {
     pub active_session: Option<String>,
     /// The long job running, if any.
     pub job: Option<Job>,
+    /// The console page that started it, by the number it named itself
+    /// with (`console` in a fit's request); `None`: not named. A page tells
+    /// its own job from another console's by it, whichever of its request's
+    /// answer and the job's events reaches it first.
+    pub job_console: Option<u64>,
     /// Consoles connected to `/ws/console`.
     pub consoles: usize,
     /// Hand yaws to use: 90° down to −90° in equal steps (φ_m = 90 − 22.5·m for nine).
